@@ -1,0 +1,203 @@
+"""Cell-index competitors for ``crowdskill bench index``.
+
+Every runner makes the same sequential decisions as :class:`DualGraphIndex.propose`
+(merge into the nearest cell found if within t, else create a cell), one point at a
+time, each decision seeing every earlier insert, and each gets the previous point's
+cell as a hint: if the hint is closer than t/2 it is provably the nearest cell (cells
+are more than t apart) and no search is run; otherwise the runner searches and keeps
+the better of the search result and the hint.
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from ..index import DualGraphIndex
+
+
+class Runner:
+    name = "?"
+
+    def __init__(self, dim, t, capacity):
+        self.dim, self.t = dim, t
+        self.t2, self.half2 = t * t, t * t / 4
+        self.C = np.zeros((capacity, dim), np.float32)
+        self.n = 0
+
+    def stream(self, trajs, hint=True):
+        ids, created = [], []
+        for tr in trajs:
+            i, c = self.run_trajectory(tr, hint)
+            ids.append(i)
+            created.append(c)
+        return np.concatenate(ids), np.concatenate(created)
+
+    def run_trajectory(self, tr, hint):
+        ids = np.empty(len(tr), np.int64)
+        created = np.zeros(len(tr), bool)
+        prev = -1
+        C, t2, half2 = self.C, self.t2, self.half2
+        for i, q in enumerate(tr):
+            if prev >= 0:
+                d = q - C[prev]
+                dh = float(d @ d)
+                if dh < half2:
+                    ids[i] = prev
+                    continue
+            else:
+                dh = np.inf
+            j, dj = self.search(q) if self.n else (-1, np.inf)
+            if dh < dj:
+                j, dj = prev, dh
+            if dj <= t2:
+                ids[i] = j
+            else:
+                j = self.n
+                C[j] = q
+                self.insert(q, j)
+                self.n += 1
+                ids[i] = j
+                created[i] = True
+            prev = j if hint else -1
+        return ids, created
+
+    def locate(self, q):
+        return self.search(q)[0]
+
+    def dist_evals_per_op(self):
+        return None
+
+
+class HnswlibRunner(Runner):
+    name = "hnswlib"
+
+    def __init__(self, dim, t, capacity, M=16, ef=50):
+        super().__init__(dim, t, capacity)
+        import hnswlib
+        self.index = hnswlib.Index(space="l2", dim=dim)
+        self.index.init_index(max_elements=capacity, M=M, ef_construction=ef)
+        self.index.set_ef(ef)
+        self.index.set_num_threads(1)
+
+    def search(self, q):
+        lab, dist = self.index.knn_query(q, k=1)
+        return int(lab[0, 0]), float(dist[0, 0])
+
+    def insert(self, q, j):
+        self.index.add_items(q[None], [j])
+
+
+class FaissRunner(Runner):
+    name = "faiss"
+
+    def __init__(self, dim, t, capacity, M=16, ef=50):
+        super().__init__(dim, t, capacity)
+        import faiss
+        faiss.omp_set_num_threads(1)
+        self.index = faiss.IndexHNSWFlat(dim, M)
+        self.index.hnsw.efConstruction = ef
+        self.index.hnsw.efSearch = ef
+
+    def search(self, q):
+        dist, lab = self.index.search(q[None], 1)
+        return int(lab[0, 0]), float(dist[0, 0])
+
+    def insert(self, q, j):
+        self.index.add(q[None])
+
+
+class CKDTreeRunner(Runner):
+    """scipy cKDTree over the cells up to the last rebuild plus a brute-force buffer of
+    the newer ones; rebuilt when the buffer exceeds max(256, n / 8). Exact."""
+    name = "ckdtree"
+
+    def __init__(self, dim, t, capacity):
+        super().__init__(dim, t, capacity)
+        from scipy.spatial import cKDTree
+        self._tree_cls = cKDTree
+        self.tree, self.built = None, 0
+
+    def search(self, q):
+        j, dj = -1, np.inf
+        if self.tree is not None:
+            d, j = self.tree.query(q)
+            dj = d * d
+        if self.n > self.built:
+            b = self.C[self.built:self.n] - q
+            d2 = np.einsum("ij,ij->i", b, b)
+            k = int(np.argmin(d2))
+            if d2[k] < dj:
+                j, dj = self.built + k, float(d2[k])
+        return int(j), float(dj)
+
+    def insert(self, q, j):
+        if j + 1 - self.built > max(256, (j + 1) // 8):
+            self.tree = self._tree_cls(self.C[:j + 1])
+            self.built = j + 1
+
+
+class BruteRunner(Runner):
+    """numpy brute force over all cells. Exact."""
+    name = "brute"
+
+    def __init__(self, dim, t, capacity):
+        super().__init__(dim, t, capacity)
+        self.evals = self.ops = 0
+
+    def search(self, q):
+        b = self.C[:self.n] - q
+        d2 = np.einsum("ij,ij->i", b, b)
+        k = int(np.argmin(d2))
+        self.evals += self.n
+        self.ops += 1
+        return k, float(d2[k])
+
+    def insert(self, q, j):
+        pass
+
+    def dist_evals_per_op(self):
+        return self.evals / max(self.ops, 1)
+
+
+class DualGraphRunner:
+    """Our index, each trajectory in one batch call (decisions still one at a time)."""
+
+    def __init__(self, dim, t, capacity, name="dualgraph", **params):
+        self.name = name
+        self.index = DualGraphIndex(dim, t, capacity=capacity, **params)
+
+    def stream(self, trajs, hint=True):
+        ids, created = [], []
+        for tr in trajs:
+            i, c = self.index.propose_batch(tr, chain=hint)
+            ids.append(i)
+            created.append(c)
+        return np.concatenate(ids), np.concatenate(created)
+
+    @property
+    def C(self):
+        return self.index.centres
+
+    @property
+    def n(self):
+        return len(self.index)
+
+    def locate(self, q):
+        return self.index.locate(q)[0]
+
+    def dist_evals_per_op(self):
+        return self.index.stats()["dist_evals_per_propose"]
+
+
+def time_locates(runner, Q):
+    """Per-query wall time (s) of single locate calls from Python, and the answers."""
+    out = np.empty(len(Q), np.int64)
+    lat = np.empty(len(Q))
+    loc = runner.locate
+    clock = time.perf_counter
+    for i, q in enumerate(Q):
+        t0 = clock()
+        out[i] = loc(q)
+        lat[i] = clock() - t0
+    return out, lat

@@ -1,0 +1,166 @@
+"""``crowdskill bench index``: our dual graph against hnswlib, faiss, cKDTree and brute
+force on the same sequential cell-allocation stream, in one process, one thread each.
+
+For each method it records stream throughput, wrong decisions against the exact rule
+(replayed exactly, see :mod:`.verify`), cold locate recall and latency on held-out
+states within t of a cell, distance evaluations per operation and memory growth.
+"""
+from __future__ import annotations
+
+import gc
+import json
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+import psutil
+
+from . import competitors as cp
+from .streams import crowd_trajectories, uniform
+from .verify import exact_nearest, score_decisions
+
+POINTS_PER_TRAJ = 200
+POINTS_PER_CELL = 5.0      # stream length, in points per final cell
+STEP = 1.0 / 3.0           # consecutive points of a trajectory, in units of t
+
+
+def make_stream(kind, dim, cells, seed=0, cell_size=None, log=print):
+    """The stream as a list of float32 (n_i, dim) arrays, the cell size t chosen so that
+    allocating it ends near ``cells`` cells, and held-out states."""
+    n_points = int(cells * POINTS_PER_CELL)
+    if kind == "uniform":
+        def gen(t):
+            return [uniform(dim, n_points, seed)]
+        held = uniform(dim, 2000, seed + 1000)
+        # half the cube within t of a cell at the end: n * V_D(t) ~ ln 2
+        vol = math.pi ** (dim / 2) / math.gamma(dim / 2 + 1)
+        t0 = (math.log(2) / (cells * vol)) ** (1 / dim)
+    else:
+        n_traj = max(1, n_points // POINTS_PER_TRAJ)
+
+        def gen(t):
+            return crowd_trajectories(dim, n_traj, POINTS_PER_TRAJ, STEP * t, seed=seed)
+        t0 = 0.1 * (1e4 / cells) ** (1 / max(dim - 1, 1))
+        held = None
+    if cell_size is None:
+        t = _calibrate(gen, dim, cells, t0, log)
+    else:
+        t = float(cell_size)
+    trajs = gen(t)
+    if held is None:
+        h = crowd_trajectories(dim, 200, POINTS_PER_TRAJ, STEP * t, seed=seed + 1000)
+        held = np.concatenate(h)[::10][:2000]
+    return trajs, t, np.ascontiguousarray(held, np.float32)
+
+
+def _count_cells(trajs, dim, t):
+    r = cp.DualGraphRunner(dim, t, 1 << 12)
+    r.stream(trajs)
+    return r.n
+
+
+def _calibrate(gen, dim, cells, t, log):
+    """Secant search on log t for the cell size that ends near ``cells`` cells."""
+    lo = hi = None
+    for it in range(12):
+        n = _count_cells(gen(t), dim, t)
+        log(f"  calibrating t: t={t:.5g} -> {n} cells (target {cells})")
+        if abs(n - cells) <= 0.05 * cells:
+            return t
+        if n > cells:
+            lo = (t, n)
+        else:
+            hi = (t, n)
+        if lo and hi:
+            # cells ~ t^-k locally: interpolate in log-log
+            k = math.log(lo[1] / hi[1]) / math.log(hi[0] / lo[0])
+            t = lo[0] * (lo[1] / cells) ** (1 / max(k, 0.1))
+            if not lo[0] < t < hi[0]:
+                t = math.sqrt(lo[0] * hi[0])
+        else:
+            t = t * (n / cells) ** (1 / max(dim / 2, 1)) if n else t / 2
+    return t
+
+
+def _rss_mb():
+    return psutil.Process().memory_info().rss / 2 ** 20
+
+
+def make_runners(methods, dim, t, capacity, hnsw_m=16, hnsw_ef=50):
+    out = []
+    for m in methods:
+        if m == "dualgraph":
+            out.append((cp.DualGraphRunner(dim, t, capacity), True))
+        elif m == "dualgraph-nohint":
+            out.append((cp.DualGraphRunner(dim, t, capacity, name=m), False))
+        elif m == "hnswlib":
+            out.append((cp.HnswlibRunner(dim, t, capacity, hnsw_m, hnsw_ef), True))
+        elif m == "faiss":
+            out.append((cp.FaissRunner(dim, t, capacity, hnsw_m, hnsw_ef), True))
+        elif m == "ckdtree":
+            out.append((cp.CKDTreeRunner(dim, t, capacity), True))
+        elif m == "brute":
+            out.append((cp.BruteRunner(dim, t, capacity), True))
+        else:
+            raise ValueError(f"unknown method {m!r}")
+    return out
+
+
+def run_one(runner, hint, trajs, held, t, dim, kind, progress=None):
+    gc.collect()
+    rss0 = _rss_mb()
+    ids, created, curve, pts_curve, ev_curve = [], [], [], [], []
+    index = runner.index if isinstance(runner, cp.DualGraphRunner) else None
+    last_ins = last_ev = 0
+    next_mark = 1000
+    pts = 0
+    t_start = time.perf_counter()
+    for k, tr in enumerate(trajs):
+        i, c = runner.stream([tr], hint=hint)
+        ids.append(i)
+        created.append(c)
+        pts += len(tr)
+        if progress:
+            progress(len(tr))
+        if index is not None and runner.n >= next_mark:
+            s = index.stats()
+            ins, ev = s["inserts"], s["dist_evals_per_insert"] * s["inserts"]
+            if ins > last_ins:
+                ev_curve.append((runner.n, (ev - last_ev) / (ins - last_ins)))
+            last_ins, last_ev = ins, ev
+            next_mark = runner.n * 1.25
+        curve.append((runner.n, time.perf_counter() - t_start))
+        pts_curve.append(pts)
+    elapsed = time.perf_counter() - t_start
+    mem = _rss_mb() - rss0
+    Q = np.concatenate(trajs)
+    ids = np.concatenate(ids)
+    created = np.concatenate(created)
+    C = np.array(runner.C[:runner.n])
+    fn, fm = score_decisions(C, Q, ids, created, t)
+    j_ex, d_ex = exact_nearest(C, held)
+    near = d_ex <= t
+    got, lat = cp.time_locates(runner, held[near])
+    recall = float(np.mean(got == j_ex[near])) if near.any() else float("nan")
+    return {
+        "method": runner.name, "data": kind, "dim": dim, "cells": int(runner.n),
+        "points": int(len(Q)), "cell_size": t,
+        "points_per_s": len(Q) / elapsed, "seconds": elapsed,
+        "false_new": int(fn), "false_merge": int(fm),
+        "locate_recall": recall, "locate_queries": int(near.sum()),
+        "locate_p50_us": float(np.median(lat) * 1e6) if near.any() else None,
+        "locate_p99_us": float(np.percentile(lat, 99) * 1e6) if near.any() else None,
+        "dist_evals_per_op": runner.dist_evals_per_op(),
+        "peak_mem_mb": mem,
+        "curve": _thin(curve),
+        "points_curve": _thin(pts_curve),
+        "insert_evals_curve": ev_curve,
+    }
+
+
+def _thin(curve, n=40):
+    if len(curve) <= n:
+        return curve
+    idx = np.unique(np.geomspace(1, len(curve), n).astype(int) - 1)
+    return [curve[i] for i in idx]

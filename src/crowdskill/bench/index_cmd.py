@@ -1,0 +1,171 @@
+"""The ``crowdskill bench index`` command: table, JSON and plots."""
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from .. import progress
+from . import index_bench as ib
+
+ALL_METHODS = ["dualgraph", "dualgraph-nohint", "hnswlib", "faiss", "ckdtree", "brute"]
+BRUTE_MAX_CELLS = 200_000
+
+
+def register(sub):
+    p = sub.add_parser("index", help="dual-graph index against hnswlib, faiss, cKDTree, brute force",
+                       description=ib.__doc__)
+    p.add_argument("--dim", type=int, nargs="+", default=[12], help="state dimensions D")
+    p.add_argument("--cells", type=int, nargs="+", default=None,
+                   help="target cell counts (default 1e5; --quick: 1e4)")
+    p.add_argument("--data", nargs="+", default=["trajectory", "uniform"],
+                   choices=["trajectory", "uniform"])
+    p.add_argument("--methods", nargs="+", default=ALL_METHODS, choices=ALL_METHODS)
+    p.add_argument("--quick", action="store_true", help="1e4 cells, a minute or so")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--json", type=Path, default=None, help="write the results here")
+    p.add_argument("--plots", type=Path, default=None,
+                   help="folder for PNG plots (default: next to --json, else ./out)")
+    p.set_defaults(func=run)
+
+
+def run(args):
+    cells_list = args.cells or ([10_000] if args.quick else [100_000])
+    runs = []
+    for kind in args.data:
+        for dim in args.dim:
+            for cells in cells_list:
+                runs.extend(_run_config(kind, dim, cells, args))
+    report = {"runs": runs}
+    fits = scaling_fits(runs)
+    if fits:
+        report["scaling"] = fits
+    print_table(runs)
+    for f in fits:
+        print(f"dist evals per insert ({f['method']}, {f['data']}, D={f['dim']}): "
+              f"{f['a']:.1f} + {f['c']:.2f} ln n  (power-law exponent {f['exponent']:.3f}, "
+              f"n = {f['n_min']:.0f}..{f['n_max']:.0f})")
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(report, indent=1))
+        print(f"wrote {args.json}")
+    plots = args.plots or (args.json.parent if args.json else Path("out"))
+    for path in plot(runs, plots):
+        print(f"wrote {path}")
+    return 0
+
+
+def _run_config(kind, dim, cells, args):
+    print(f"\n== {kind} stream, D={dim}, ~{cells} cells ==")
+    trajs, t, held = ib.make_stream(kind, dim, cells, seed=args.seed)
+    n_pts = sum(len(x) for x in trajs)
+    print(f"  t = {t:.5g}, {n_pts} points, {len(held)} held-out states")
+    out = []
+    for name in args.methods:
+        if name == "brute" and cells > BRUTE_MAX_CELLS:
+            print(f"  brute: skipped above {BRUTE_MAX_CELLS} cells")
+            continue
+        if name == "dualgraph-nohint" and kind == "uniform":
+            continue  # uniform points have no trajectory, so no hint to leave out
+        (runner, hint), = ib.make_runners([name], dim, t, int(cells * 2.5))
+        with progress.bar(total=n_pts, desc=f"  {name}", unit="pt") as bar:
+            res = ib.run_one(runner, hint, trajs, held, t, dim, kind, progress=bar.update)
+        out.append(res)
+        del runner
+    return out
+
+
+def print_table(runs):
+    cols = [("method", "{}"), ("data", "{}"), ("dim", "{}"), ("cells", "{}"),
+            ("points_per_s", "{:.0f}"), ("false_new", "{}"), ("false_merge", "{}"),
+            ("locate_recall", "{:.4f}"), ("locate_p50_us", "{:.1f}"),
+            ("locate_p99_us", "{:.1f}"), ("dist_evals_per_op", "{:.1f}"),
+            ("peak_mem_mb", "{:.1f}")]
+    rows = [[("-" if r.get(c) is None else f.format(r[c])) for c, f in cols] for r in runs]
+    head = [c for c, _ in cols]
+    w = [max(len(h), *(len(r[i]) for r in rows)) if rows else len(h) for i, h in enumerate(head)]
+    print()
+    print("  ".join(h.rjust(w[i]) for i, h in enumerate(head)))
+    for r in rows:
+        print("  ".join(v.rjust(w[i]) for i, v in enumerate(r)))
+    for kind, dim, cells in sorted({(r["data"], r["dim"], r["cells"] // 1000) for r in runs}):
+        base = [r for r in runs if r["data"] == kind and r["dim"] == dim
+                and r["cells"] // 1000 == cells]
+        ours = next((r for r in base if r["method"] == "dualgraph"), None)
+        hn = next((r for r in base if r["method"] == "hnswlib"), None)
+        if ours and hn:
+            print(f"  {kind} D={dim}: dualgraph streams {ours['points_per_s'] / hn['points_per_s']:.1f}x "
+                  f"hnswlib's points/s")
+
+
+def scaling_fits(runs):
+    """Fit distance evaluations per insert against cells, from the runs' growth curves."""
+    fits = []
+    for r in runs:
+        ev = r.get("insert_evals_curve")
+        if not ev or len(ev) < 4:
+            continue
+        n = np.array([e[0] for e in ev], float)
+        y = np.array([e[1] for e in ev], float)
+        ok = (n >= 1000) & (y > 0)
+        if ok.sum() < 3:
+            continue
+        n, y = n[ok], y[ok]
+        c, a = np.polyfit(np.log(n), y, 1)
+        expo = np.polyfit(np.log(n), np.log(y), 1)[0]
+        fits.append({"method": r["method"], "data": r["data"], "dim": r["dim"], "a": float(a),
+                     "c": float(c), "exponent": float(expo), "n_min": float(n.min()),
+                     "n_max": float(n.max())})
+    return fits
+
+
+def plot(runs, folder):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    paths = []
+    groups = sorted({(r["data"], r["dim"]) for r in runs})
+    fig, axes = plt.subplots(1, len(groups), figsize=(5 * len(groups), 4), squeeze=False)
+    for ax, (kind, dim) in zip(axes[0], groups):
+        for r in runs:
+            if (r["data"], r["dim"]) != (kind, dim) or len(r["curve"]) < 2:
+                continue
+            c = np.array(r["curve"], float)
+            # throughput over each stretch of the stream, against cells at its end
+            cells = c[1:, 0]
+            dt = np.diff(c[:, 1])
+            pts = np.diff(np.array(r["points_curve"], float)) if "points_curve" in r else None
+            if pts is None:
+                continue
+            ok = (dt > 0) & (cells > 0)
+            ax.loglog(cells[ok], pts[ok] / dt[ok], label=r["method"])
+        ax.set_xlabel("cells")
+        ax.set_ylabel("points / s")
+        ax.set_title(f"{kind}, D={dim}")
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    p = folder / "index-throughput.png"
+    fig.savefig(p, dpi=110)
+    plt.close(fig)
+    paths.append(p)
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for r in runs:
+        ev = r.get("insert_evals_curve")
+        if ev:
+            e = np.array(ev, float)
+            ax.loglog(e[:, 0], e[:, 1], marker=".", label=f"{r['method']} {r['data']} D={r['dim']}")
+    ax.set_xlabel("cells")
+    ax.set_ylabel("distance evaluations per insert")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    p = folder / "index-dist-evals.png"
+    fig.savefig(p, dpi=110)
+    plt.close(fig)
+    paths.append(p)
+    return paths

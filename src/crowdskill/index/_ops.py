@@ -1,0 +1,280 @@
+"""Propose and locate: the IDG -> DG decision of paper Alg. 3, on flat arrays.
+
+State passed to every kernel (owned by :class:`DualGraphIndex`):
+
+- ``X``   float32 (cap, D)      cell centres
+- ``idg`` int32 (3, cap)        IDG tree (see ``_idg``)
+- ``dg``  int32 (cap, R + 1)    base diversified graph (see ``_dg``)
+- ``up``  int32 (rows, R + 1)   upper layers; layer l holds cells with id % stride**l == 0
+- ``tag`` int32 (cap,)          visited epochs
+- ``meta`` int64                counters, see META_*
+- ``fp``  float64               [t^2, (t/2)^2, alpha^2]
+- ``ip``  int64                 see IP_*; ip[IP_OFF + l] is the first row of layer l in ``up``
+"""
+import numpy as np
+from numba import njit
+
+from ._dg import beam_search, register
+from ._distance import sqdist
+from ._idg import idg_append, idg_search
+
+META_N, META_EPOCH, META_NLEV = 0, 1, 2
+META_PROPOSE_EVALS, META_PROPOSES, META_LOCATE_EVALS, META_LOCATES = 3, 4, 5, 6
+META_INSERT_EVALS, META_INSERTS = 7, 8
+META_SIZE = 10
+
+IP_M, IP_MUP, IP_STRIDE, IP_GLOBAL, IP_IDG_FROM_DG, IP_REVERSE_ALL, IP_MHINT = 0, 1, 2, 3, 4, 5, 6
+IP_OFF = 8
+MAX_LEVELS = 6
+IP_SIZE = IP_OFF + MAX_LEVELS + 1
+
+FP_T2, FP_HALF2, FP_ALPHA2 = 0, 1, 2
+
+BAD_INPUT = -2
+
+
+@njit(inline="always", cache=True)
+def _next_epoch(meta, tag):
+    e = meta[META_EPOCH] + 1
+    if e >= 2147483646:
+        tag[:] = 0
+        e = 1
+    meta[META_EPOCH] = e
+    return np.int32(e)
+
+
+@njit(cache=True)
+def _finite(q):
+    for k in range(q.shape[0]):
+        if not np.isfinite(q[k]):
+            return False
+    return True
+
+
+@njit(cache=True)
+def _descend(X, up, tag, meta, ip, q, ent):
+    """Search the upper layers from the top (entry: cell 0) down to layer 1.
+
+    ``ent[l]`` receives the best cell found in layer l. Returns ``(best, evals)``.
+    """
+    nlev = meta[META_NLEV]
+    best = 0
+    evals = 0
+    if nlev == 0:
+        return best, evals
+    mup = ip[IP_MUP]
+    stride = ip[IP_STRIDE]
+    pool_id = np.empty(mup, np.int32)
+    pool_d = np.empty(mup, np.float32)
+    pool_chk = np.empty(mup, np.uint8)
+    seeds = np.zeros(1, np.int32)
+    div = stride ** nlev
+    for lev in range(nlev, 0, -1):
+        seeds[0] = best
+        epoch = _next_epoch(meta, tag)
+        size, ev = beam_search(X, up, ip[IP_OFF + lev], div, q, seeds, 1, mup, tag,
+                               epoch, pool_id, pool_d, pool_chk, -1.0)
+        evals += ev
+        best = pool_id[0]
+        ent[lev] = best
+        div //= stride
+    return best, evals
+
+
+@njit(cache=True)
+def _search(X, idg, dg, up, tag, meta, fp, ip, q, hint, pool_id, pool_d, pool_chk, ent):
+    """Find q's cell. Returns ``(j, d2_j, k_idg, pool_size, have_ent, evals)``.
+
+    Any cell found closer than t/2 ends the search: it is provably q's cell while cells
+    are more than t apart. With a hint (the previous point's cell) the search stays
+    local (IDG from the hint, then a small DG beam); only when that finds no cell
+    within t, i.e. before a new cell would be created, does it also search from the
+    upper layers, so a cell of another trajectory that the hint cannot reach is found.
+    """
+    half2 = fp[FP_HALF2]
+    evals = 0
+    seeds = np.empty(2, np.int32)
+    if hint >= 0:
+        dk = sqdist(X, hint, q)
+        evals += 1
+        if dk < half2:
+            return hint, dk, hint, 0, False, evals
+        k, dk, ev = idg_search(X, idg, q, hint, dk)
+        evals += ev
+        if dk < half2:
+            return k, dk, k, 0, False, evals
+        seeds[0] = k
+        seeds[1] = hint
+        epoch = _next_epoch(meta, tag)
+        mh = min(ip[IP_MHINT], pool_id.shape[0])
+        size, ev = beam_search(X, dg, 0, 1, q, seeds, 2, mh, tag, epoch,
+                               pool_id, pool_d, pool_chk, half2)
+        evals += ev
+        if pool_d[0] <= fp[FP_T2] or not ip[IP_GLOBAL]:
+            return pool_id[0], pool_d[0], k, size, False, evals
+        seeds[0] = pool_id[0]
+        e, ev = _descend(X, up, tag, meta, ip, q, ent)
+        evals += ev
+        seeds[1] = e
+    else:
+        e, ev = _descend(X, up, tag, meta, ip, q, ent)
+        evals += ev + 1
+        k, dk, ev = idg_search(X, idg, q, e, sqdist(X, e, q))
+        evals += ev
+        if dk < half2:
+            return k, dk, k, 0, True, evals
+        seeds[0] = k
+        seeds[1] = e
+    epoch = _next_epoch(meta, tag)
+    size, ev = beam_search(X, dg, 0, 1, q, seeds, 2, ip[IP_M], tag, epoch,
+                           pool_id, pool_d, pool_chk, half2)
+    evals += ev
+    return pool_id[0], pool_d[0], k, size, True, evals
+
+
+@njit(cache=True)
+def _insert_upper(X, up, tag, meta, fp, ip, g, ent, have_ent):
+    """Register the new cell g in every upper layer it belongs to. Returns evals."""
+    stride = ip[IP_STRIDE]
+    evals = 0
+    if not have_ent:
+        for lev in range(MAX_LEVELS + 1):
+            ent[lev] = 0
+        b, ev = _descend(X, up, tag, meta, ip, X[g], ent)
+        evals += ev
+    mup = ip[IP_MUP]
+    pool_id = np.empty(mup, np.int32)
+    pool_d = np.empty(mup, np.float32)
+    pool_chk = np.empty(mup, np.uint8)
+    seeds = np.zeros(1, np.int32)
+    div = stride
+    lev = 1
+    while lev <= MAX_LEVELS and g % div == 0:
+        off = ip[IP_OFF + lev]
+        up[off + g // div, 0] = 0
+        if g == div:
+            # the layer's second node: link it with the entry cell 0
+            up[off, 0] = 1
+            up[off, 1] = g
+            up[off + 1, 0] = 1
+            up[off + 1, 1] = 0
+            meta[META_NLEV] = lev
+        else:
+            seeds[0] = ent[lev] if lev <= meta[META_NLEV] else 0
+            epoch = _next_epoch(meta, tag)
+            size, ev = beam_search(X, up, off, div, X[g], seeds, 1, mup, tag, epoch,
+                                   pool_id, pool_d, pool_chk, -1.0)
+            evals += ev
+            evals += register(X, up, off, div, g, pool_id, pool_d, size, fp[FP_ALPHA2],
+                              ip[IP_REVERSE_ALL])
+        div *= stride
+        lev += 1
+    return evals
+
+
+@njit(cache=True)
+def _create(X, idg, dg, up, tag, meta, fp, ip, q, parent, pool_id, pool_d, size, ent,
+            have_ent):
+    g = meta[META_N]
+    for k in range(q.shape[0]):
+        X[g, k] = q[k]
+    idg[0, g] = -1
+    idg[1, g] = -1
+    idg[2, g] = -1
+    dg[g, 0] = 0
+    meta[META_N] = g + 1
+    evals = 0
+    if g == 0:
+        return g, evals
+    idg_append(idg, parent, g)
+    evals += register(X, dg, 0, 1, g, pool_id, pool_d, size, fp[FP_ALPHA2],
+                      ip[IP_REVERSE_ALL])
+    if g % ip[IP_STRIDE] == 0:
+        evals += _insert_upper(X, up, tag, meta, fp, ip, g, ent, have_ent)
+    return g, evals
+
+
+@njit(cache=True)
+def propose_one(X, idg, dg, up, tag, meta, fp, ip, q, hint):
+    """Alg. 3 decision for candidate q. Returns ``(cell, created, d2)``; cell is
+    BAD_INPUT if q is not finite. The caller guarantees capacity for one more cell."""
+    if not _finite(q):
+        return BAD_INPUT, False, np.inf
+    m = ip[IP_M]
+    pool_id = np.empty(m, np.int32)
+    pool_d = np.empty(m, np.float32)
+    pool_chk = np.empty(m, np.uint8)
+    ent = np.zeros(MAX_LEVELS + 1, np.int32)
+    meta[META_PROPOSES] += 1
+    if meta[META_N] == 0:
+        g, ev = _create(X, idg, dg, up, tag, meta, fp, ip, q, -1, pool_id, pool_d, 0,
+                        ent, False)
+        return g, True, 0.0
+    if hint >= meta[META_N]:
+        hint = -1
+    j, dj, k, size, have_ent, evals = _search(X, idg, dg, up, tag, meta, fp, ip, q, hint,
+                                              pool_id, pool_d, pool_chk, ent)
+    if dj <= fp[FP_T2]:
+        meta[META_PROPOSE_EVALS] += evals
+        return j, False, dj
+    parent = j if ip[IP_IDG_FROM_DG] else k
+    g, ev = _create(X, idg, dg, up, tag, meta, fp, ip, q, parent, pool_id, pool_d, size,
+                    ent, have_ent)
+    meta[META_PROPOSE_EVALS] += evals + ev
+    meta[META_INSERT_EVALS] += evals + ev
+    meta[META_INSERTS] += 1
+    return g, True, 0.0
+
+
+@njit(cache=True)
+def locate_one(X, idg, dg, up, tag, meta, fp, ip, q, hint):
+    """The cell nearest to q as the index finds it: ``(cell, d2)``; (-1, inf) when empty,
+    (BAD_INPUT, inf) when q is not finite."""
+    if not _finite(q):
+        return BAD_INPUT, np.inf
+    if meta[META_N] == 0:
+        return -1, np.inf
+    m = ip[IP_M]
+    pool_id = np.empty(m, np.int32)
+    pool_d = np.empty(m, np.float32)
+    pool_chk = np.empty(m, np.uint8)
+    ent = np.zeros(MAX_LEVELS + 1, np.int32)
+    if hint >= meta[META_N]:
+        hint = -1
+    j, dj, k, size, have_ent, evals = _search(X, idg, dg, up, tag, meta, fp, ip, q, hint,
+                                              pool_id, pool_d, pool_chk, ent)
+    meta[META_LOCATES] += 1
+    meta[META_LOCATE_EVALS] += evals
+    return j, dj
+
+
+@njit(cache=True)
+def propose_batch(X, idg, dg, up, tag, meta, fp, ip, Q, hints, chain, start,
+                  out_id, out_created, out_d2):
+    """Propose the rows of Q in order from ``start``; each decision sees every earlier
+    insert. Hint of row i: ``hints[i]`` if >= 0, else the previous row's cell when
+    ``chain``. Stops early when the arrays are full; returns the next row to process."""
+    cap = X.shape[0]
+    for i in range(start, Q.shape[0]):
+        if meta[META_N] >= cap:
+            return i
+        h = hints[i]
+        if h < 0 and chain and i > 0:
+            h = out_id[i - 1]
+        c, created, d2 = propose_one(X, idg, dg, up, tag, meta, fp, ip, Q[i], h)
+        out_id[i] = c
+        out_created[i] = created
+        out_d2[i] = d2
+    return Q.shape[0]
+
+
+@njit(cache=True)
+def locate_batch(X, idg, dg, up, tag, meta, fp, ip, Q, hints, chain, out_id, out_d2):
+    """Locate the rows of Q; with ``chain``, each row starts from the previous row's cell."""
+    for i in range(Q.shape[0]):
+        h = hints[i]
+        if h < 0 and chain and i > 0:
+            h = out_id[i - 1]
+        c, d2 = locate_one(X, idg, dg, up, tag, meta, fp, ip, Q[i], h)
+        out_id[i] = c
+        out_d2[i] = d2
