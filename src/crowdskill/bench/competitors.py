@@ -54,6 +54,8 @@ class Runner:
                 ids[i] = j
             else:
                 j = self.n
+                if j == len(C):
+                    C = self._grow()
                 C[j] = q
                 self.insert(q, j)
                 self.n += 1
@@ -62,7 +64,28 @@ class Runner:
             prev = j if hint else -1
         return ids, created
 
+    def _grow(self):
+        C = np.zeros((2 * len(self.C), self.dim), np.float32)
+        C[:self.n] = self.C[:self.n]
+        self.C = C
+        self.resize(len(C))
+        return C
+
+    def resize(self, capacity):
+        pass
+
     def locate(self, q):
+        return self.search(q)[0]
+
+    def locate_hinted(self, q, hint):
+        """Locate with the previous state's cell as a hint, as a controller does."""
+        if hint >= 0:
+            d = q - self.C[hint]
+            dh = float(d @ d)
+            if dh < self.half2:
+                return hint
+            j, dj = self.search(q)
+            return hint if dh < dj else j
         return self.search(q)[0]
 
     def dist_evals_per_op(self):
@@ -86,6 +109,9 @@ class HnswlibRunner(Runner):
 
     def insert(self, q, j):
         self.index.add_items(q[None], [j])
+
+    def resize(self, capacity):
+        self.index.resize_index(capacity)
 
 
 class FaissRunner(Runner):
@@ -186,6 +212,9 @@ class DualGraphRunner:
     def locate(self, q):
         return self.index.locate(q)[0]
 
+    def locate_hinted(self, q, hint):
+        return self.index.locate(q, hint)[0]
+
     def dist_evals_per_op(self):
         return self.index.stats()["dist_evals_per_propose"]
 
@@ -201,3 +230,21 @@ def time_locates(runner, Q):
         out[i] = loc(q)
         lat[i] = clock() - t0
     return out, lat
+
+
+def time_hinted_locates(runner, trajs):
+    """The same along whole trajectories, each query hinted with the previous answer."""
+    outs, lats = [], []
+    loc = runner.locate_hinted
+    clock = time.perf_counter
+    for tr in trajs:
+        out = np.empty(len(tr), np.int64)
+        lat = np.empty(len(tr))
+        h = -1
+        for i, q in enumerate(tr):
+            t0 = clock()
+            h = out[i] = loc(q, h)
+            lat[i] = clock() - t0
+        outs.append(out)
+        lats.append(lat)
+    return np.concatenate(outs), np.concatenate(lats)

@@ -7,6 +7,7 @@ states within t of a cell, distance evaluations per operation and memory growth.
 """
 from __future__ import annotations
 
+import ctypes
 import gc
 import json
 import math
@@ -27,12 +28,14 @@ STEP = 1.0 / 3.0           # consecutive points of a trajectory, in units of t
 
 def make_stream(kind, dim, cells, seed=0, cell_size=None, log=print):
     """The stream as a list of float32 (n_i, dim) arrays, the cell size t chosen so that
-    allocating it ends near ``cells`` cells, and held-out states."""
+    allocating it ends near ``cells`` cells, held-out states (2000, dim) and held-out
+    trajectories (for hinted locates; None for uniform data)."""
     n_points = int(cells * POINTS_PER_CELL)
     if kind == "uniform":
         def gen(t):
             return [uniform(dim, n_points, seed)]
         held = uniform(dim, 2000, seed + 1000)
+        held_trajs = None
         # half the cube within t of a cell at the end: n * V_D(t) ~ ln 2
         vol = math.pi ** (dim / 2) / math.gamma(dim / 2 + 1)
         t0 = (math.log(2) / (cells * vol)) ** (1 / dim)
@@ -51,11 +54,12 @@ def make_stream(kind, dim, cells, seed=0, cell_size=None, log=print):
     if held is None:
         h = crowd_trajectories(dim, 200, POINTS_PER_TRAJ, STEP * t, seed=seed + 1000)
         held = np.concatenate(h)[::10][:2000]
-    return trajs, t, np.ascontiguousarray(held, np.float32)
+        held_trajs = h[:10]
+    return trajs, t, np.ascontiguousarray(held, np.float32), held_trajs
 
 
 def _count_cells(trajs, dim, t):
-    r = cp.DualGraphRunner(dim, t, 1 << 12)
+    r, _ = make_runner("dualgraph", dim, t, 1 << 12)
     r.stream(trajs)
     return r.n
 
@@ -87,29 +91,38 @@ def _rss_mb():
     return psutil.Process().memory_info().rss / 2 ** 20
 
 
-def make_runners(methods, dim, t, capacity, hnsw_m=16, hnsw_ef=50):
-    out = []
-    for m in methods:
-        if m == "dualgraph":
-            out.append((cp.DualGraphRunner(dim, t, capacity), True))
-        elif m == "dualgraph-nohint":
-            out.append((cp.DualGraphRunner(dim, t, capacity, name=m), False))
-        elif m == "hnswlib":
-            out.append((cp.HnswlibRunner(dim, t, capacity, hnsw_m, hnsw_ef), True))
-        elif m == "faiss":
-            out.append((cp.FaissRunner(dim, t, capacity, hnsw_m, hnsw_ef), True))
-        elif m == "ckdtree":
-            out.append((cp.CKDTreeRunner(dim, t, capacity), True))
-        elif m == "brute":
-            out.append((cp.BruteRunner(dim, t, capacity), True))
-        else:
-            raise ValueError(f"unknown method {m!r}")
-    return out
-
-
-def run_one(runner, hint, trajs, held, t, dim, kind, progress=None):
+def _release_memory():
+    """Collect garbage and hand freed heap back to the OS, so that the next runner's
+    resident-memory growth is its own."""
     gc.collect()
-    rss0 = _rss_mb()
+    try:
+        ctypes.CDLL("libc.so.6").malloc_trim(0)
+    except (OSError, AttributeError):
+        pass
+
+
+def make_runner(method, dim, t, capacity, hnsw_m=16, hnsw_ef=50):
+    """(runner, uses_hint) for a method name."""
+    if method == "dualgraph":
+        return cp.DualGraphRunner(dim, t, capacity), True
+    if method == "dualgraph-nohint":
+        return cp.DualGraphRunner(dim, t, capacity, name=method), False
+    if method == "hnswlib":
+        return cp.HnswlibRunner(dim, t, capacity, hnsw_m, hnsw_ef), True
+    if method == "faiss":
+        return cp.FaissRunner(dim, t, capacity, hnsw_m, hnsw_ef), True
+    if method == "ckdtree":
+        return cp.CKDTreeRunner(dim, t, capacity), True
+    if method == "brute":
+        return cp.BruteRunner(dim, t, capacity), True
+    raise ValueError(f"unknown method {method!r}")
+
+
+def run_one(method, trajs, held, held_trajs, t, dim, kind, capacity, progress=None):
+    """Stream ``trajs`` through a fresh runner of ``method`` and score it."""
+    _release_memory()
+    rss0 = peak = _rss_mb()
+    runner, hint = make_runner(method, dim, t, capacity)
     ids, created, curve, pts_curve, ev_curve = [], [], [], [], []
     index = runner.index if isinstance(runner, cp.DualGraphRunner) else None
     last_ins = last_ev = 0
@@ -132,8 +145,10 @@ def run_one(runner, hint, trajs, held, t, dim, kind, progress=None):
             next_mark = runner.n * 1.25
         curve.append((runner.n, time.perf_counter() - t_start))
         pts_curve.append(pts)
+        if k % 64 == 0:
+            peak = max(peak, _rss_mb())
     elapsed = time.perf_counter() - t_start
-    mem = _rss_mb() - rss0
+    mem = max(peak, _rss_mb()) - rss0
     Q = np.concatenate(trajs)
     ids = np.concatenate(ids)
     created = np.concatenate(created)
@@ -143,6 +158,15 @@ def run_one(runner, hint, trajs, held, t, dim, kind, progress=None):
     near = d_ex <= t
     got, lat = cp.time_locates(runner, held[near])
     recall = float(np.mean(got == j_ex[near])) if near.any() else float("nan")
+    hinted = {}
+    if held_trajs is not None:
+        got_h, lat_h = cp.time_hinted_locates(runner, held_trajs)
+        jh, dh = exact_nearest(C, np.concatenate(held_trajs))
+        nh = dh <= t
+        hinted = {"locate_hint_recall": float(np.mean(got_h[nh] == jh[nh])),
+                  "locate_hint_queries": int(nh.sum()),
+                  "locate_hint_p50_us": float(np.median(lat_h[nh]) * 1e6),
+                  "locate_hint_p99_us": float(np.percentile(lat_h[nh], 99) * 1e6)}
     return {
         "method": runner.name, "data": kind, "dim": dim, "cells": int(runner.n),
         "points": int(len(Q)), "cell_size": t,
@@ -151,6 +175,7 @@ def run_one(runner, hint, trajs, held, t, dim, kind, progress=None):
         "locate_recall": recall, "locate_queries": int(near.sum()),
         "locate_p50_us": float(np.median(lat) * 1e6) if near.any() else None,
         "locate_p99_us": float(np.percentile(lat, 99) * 1e6) if near.any() else None,
+        **hinted,
         "dist_evals_per_op": runner.dist_evals_per_op(),
         "peak_mem_mb": mem,
         "curve": _thin(curve),

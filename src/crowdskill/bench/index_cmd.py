@@ -59,7 +59,7 @@ def run(args):
 
 def _run_config(kind, dim, cells, args):
     print(f"\n== {kind} stream, D={dim}, ~{cells} cells ==")
-    trajs, t, held = ib.make_stream(kind, dim, cells, seed=args.seed)
+    trajs, t, held, held_trajs = ib.make_stream(kind, dim, cells, seed=args.seed)
     n_pts = sum(len(x) for x in trajs)
     print(f"  t = {t:.5g}, {n_pts} points, {len(held)} held-out states")
     out = []
@@ -69,11 +69,10 @@ def _run_config(kind, dim, cells, args):
             continue
         if name == "dualgraph-nohint" and kind == "uniform":
             continue  # uniform points have no trajectory, so no hint to leave out
-        (runner, hint), = ib.make_runners([name], dim, t, int(cells * 2.5))
         with progress.bar(total=n_pts, desc=f"  {name}", unit="pt") as bar:
-            res = ib.run_one(runner, hint, trajs, held, t, dim, kind, progress=bar.update)
+            res = ib.run_one(name, trajs, held, held_trajs, t, dim, kind, int(cells * 1.2),
+                             progress=bar.update)
         out.append(res)
-        del runner
     return out
 
 
@@ -81,7 +80,8 @@ def print_table(runs):
     cols = [("method", "{}"), ("data", "{}"), ("dim", "{}"), ("cells", "{}"),
             ("points_per_s", "{:.0f}"), ("false_new", "{}"), ("false_merge", "{}"),
             ("locate_recall", "{:.4f}"), ("locate_p50_us", "{:.1f}"),
-            ("locate_p99_us", "{:.1f}"), ("dist_evals_per_op", "{:.1f}"),
+            ("locate_p99_us", "{:.1f}"), ("locate_hint_recall", "{:.4f}"),
+            ("locate_hint_p50_us", "{:.1f}"), ("dist_evals_per_op", "{:.1f}"),
             ("peak_mem_mb", "{:.1f}")]
     rows = [[("-" if r.get(c) is None else f.format(r[c])) for c, f in cols] for r in runs]
     head = [c for c, _ in cols]

@@ -92,6 +92,29 @@ def beam_search(X, G, off, div, q, seeds, nseeds, m, tag, epoch,
 
 
 @njit(cache=True)
+def two_hop(X, G, q, j, tag, epoch, best, best_d, stop2):
+    """Scan the neighbours of j's neighbours (all of them, not only those close to q):
+    a cell pruned from j's list by the relative-neighbourhood rule hangs off the
+    neighbour that pruned it. Returns ``(best, best_d, evals)``."""
+    evals = 0
+    for a in range(1, G[j, 0] + 1):
+        l = G[j, a]
+        for b in range(1, G[l, 0] + 1):
+            n = G[l, b]
+            if tag[n] == epoch:
+                continue
+            tag[n] = epoch
+            d = sqdist(X, n, q)
+            evals += 1
+            if d < best_d:
+                best = n
+                best_d = d
+                if d < stop2:
+                    return best, best_d, evals
+    return best, best_d, evals
+
+
+@njit(cache=True)
 def diversify(X, base, cand, cand_d, nc, R, alpha2, out):
     """Alg. 4 (relative-neighbourhood rule): walk candidates by distance to ``base`` and
     keep c only if ``alpha^2 * d2(c, l) > d2(c, base)`` for every kept l; stop at R.

@@ -14,7 +14,7 @@ State passed to every kernel (owned by :class:`DualGraphIndex`):
 import numpy as np
 from numba import njit
 
-from ._dg import beam_search, register
+from ._dg import beam_search, register, two_hop
 from ._distance import sqdist
 from ._idg import idg_append, idg_search
 
@@ -82,54 +82,92 @@ def _descend(X, up, tag, meta, ip, q, ent):
 
 
 @njit(cache=True)
+def _merge_pools(pool_id, pool_d, na, off, nb, m):
+    """Merge sorted pools pool[:na] and pool[off:off + nb] into pool[:min(m, na + nb)]."""
+    a_id = pool_id[:na].copy()
+    a_d = pool_d[:na].copy()
+    i = j = k = 0
+    while k < m and (i < na or j < nb):
+        if j >= nb or (i < na and a_d[i] <= pool_d[off + j]):
+            pool_id[k] = a_id[i]
+            pool_d[k] = a_d[i]
+            i += 1
+        else:
+            pool_id[k] = pool_id[off + j]
+            pool_d[k] = pool_d[off + j]
+            j += 1
+        k += 1
+    return k
+
+
+@njit(cache=True)
 def _search(X, idg, dg, up, tag, meta, fp, ip, q, hint, pool_id, pool_d, pool_chk, ent):
     """Find q's cell. Returns ``(j, d2_j, k_idg, pool_size, have_ent, evals)``.
 
-    Any cell found closer than t/2 ends the search: it is provably q's cell while cells
-    are more than t apart. With a hint (the previous point's cell) the search stays
-    local (IDG from the hint, then a small DG beam); only when that finds no cell
-    within t, i.e. before a new cell would be created, does it also search from the
-    upper layers, so a cell of another trajectory that the hint cannot reach is found.
+    1. Start: the hint (the previous point's cell) if given, else the best cell of a
+       descent through the upper layers; then IDG search (Alg. 1) from there.
+    2. A small DG beam (``hint_memory``) from the start.
+    3. If it found a cell j within t: a closer cell would lie within 2t of j, and the
+       relative-neighbourhood rule leaves such a cell hanging off the neighbour that
+       pruned it, so j's two-hop neighbourhood is scanned.
+    4. Otherwise, before a new cell is created (or "off-library" is answered), a full
+       beam (``search_memory``) in a pool of its own: from the upper layers when the
+       search was hinted, so cells of other trajectories that the hint cannot reach
+       are found, else from the small beam's pool.
+    Any cell found closer than t/2 ends the search: it is provably q's cell while
+    cells are more than t apart. ``pool[:pool_size]`` holds the candidates for
+    linking a new cell (0 when the search ended early).
     """
     half2 = fp[FP_HALF2]
+    t2 = fp[FP_T2]
     evals = 0
-    seeds = np.empty(2, np.int32)
+    have_ent = False
+    seeds = np.empty(max(2, ip[IP_MHINT]), np.int32)
     if hint >= 0:
         dk = sqdist(X, hint, q)
         evals += 1
         if dk < half2:
             return hint, dk, hint, 0, False, evals
-        k, dk, ev = idg_search(X, idg, q, hint, dk)
-        evals += ev
-        if dk < half2:
-            return k, dk, k, 0, False, evals
-        seeds[0] = k
-        seeds[1] = hint
-        epoch = _next_epoch(meta, tag)
-        mh = min(ip[IP_MHINT], pool_id.shape[0])
-        size, ev = beam_search(X, dg, 0, 1, q, seeds, 2, mh, tag, epoch,
-                               pool_id, pool_d, pool_chk, half2)
-        evals += ev
-        if pool_d[0] <= fp[FP_T2] or not ip[IP_GLOBAL]:
-            return pool_id[0], pool_d[0], k, size, False, evals
-        seeds[0] = pool_id[0]
-        e, ev = _descend(X, up, tag, meta, ip, q, ent)
-        evals += ev
-        seeds[1] = e
+        start = hint
     else:
-        e, ev = _descend(X, up, tag, meta, ip, q, ent)
+        start, ev = _descend(X, up, tag, meta, ip, q, ent)
+        have_ent = True
+        dk = sqdist(X, start, q)
         evals += ev + 1
-        k, dk, ev = idg_search(X, idg, q, e, sqdist(X, e, q))
-        evals += ev
-        if dk < half2:
-            return k, dk, k, 0, True, evals
-        seeds[0] = k
-        seeds[1] = e
+    k, dk, ev = idg_search(X, idg, q, start, dk)
+    evals += ev
+    if dk < half2:
+        return k, dk, k, 0, have_ent, evals
+    seeds[0] = k
+    seeds[1] = start
     epoch = _next_epoch(meta, tag)
-    size, ev = beam_search(X, dg, 0, 1, q, seeds, 2, ip[IP_M], tag, epoch,
+    mh = ip[IP_MHINT]
+    size, ev = beam_search(X, dg, 0, 1, q, seeds, 2, mh, tag, epoch,
                            pool_id, pool_d, pool_chk, half2)
     evals += ev
-    return pool_id[0], pool_d[0], k, size, True, evals
+    if pool_d[0] > t2 and ip[IP_GLOBAL]:
+        m = ip[IP_M]
+        if hint >= 0:
+            start, ev = _descend(X, up, tag, meta, ip, q, ent)
+            have_ent = True
+            evals += ev
+            seeds[0] = start
+            nseeds = 1
+        else:
+            epoch = _next_epoch(meta, tag)
+            for s in range(size):
+                seeds[s] = pool_id[s]
+            nseeds = size
+        gsize, ev = beam_search(X, dg, 0, 1, q, seeds, nseeds, m, tag, epoch,
+                                pool_id[mh:], pool_d[mh:], pool_chk[mh:], half2)
+        evals += ev
+        size = _merge_pools(pool_id, pool_d, size, mh, gsize, m)
+    j = pool_id[0]
+    dj = pool_d[0]
+    if half2 <= dj <= t2:
+        j, dj, ev = two_hop(X, dg, q, j, tag, epoch, j, dj, half2)
+        evals += ev
+    return j, dj, k, size, have_ent, evals
 
 
 @njit(cache=True)
@@ -200,7 +238,7 @@ def propose_one(X, idg, dg, up, tag, meta, fp, ip, q, hint):
     BAD_INPUT if q is not finite. The caller guarantees capacity for one more cell."""
     if not _finite(q):
         return BAD_INPUT, False, np.inf
-    m = ip[IP_M]
+    m = ip[IP_M] + ip[IP_MHINT]
     pool_id = np.empty(m, np.int32)
     pool_d = np.empty(m, np.float32)
     pool_chk = np.empty(m, np.uint8)
@@ -234,7 +272,7 @@ def locate_one(X, idg, dg, up, tag, meta, fp, ip, q, hint):
         return BAD_INPUT, np.inf
     if meta[META_N] == 0:
         return -1, np.inf
-    m = ip[IP_M]
+    m = ip[IP_M] + ip[IP_MHINT]
     pool_id = np.empty(m, np.int32)
     pool_d = np.empty(m, np.float32)
     pool_chk = np.empty(m, np.uint8)

@@ -1,0 +1,4 @@
+"""Demonstrations: the timed (state, control) sequences mentors send, and their formats."""
+from .demonstration import Demonstration, DemonstrationError, OUTCOMES, SOURCES
+
+__all__ = ["Demonstration", "DemonstrationError", "OUTCOMES", "SOURCES"]
