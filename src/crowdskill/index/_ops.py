@@ -265,6 +265,32 @@ def propose_one(X, idg, dg, up, tag, meta, fp, ip, q, hint):
 
 
 @njit(cache=True)
+def insert_batch(X, idg, dg, up, tag, meta, fp, ip, Q):
+    """Make every row of Q a cell, in order, whatever its distance to the others (used
+    to rebuild an index from stored cells). The caller guarantees the capacity."""
+    m = ip[IP_M] + ip[IP_MHINT]
+    pool_id = np.empty(m, np.int32)
+    pool_d = np.empty(m, np.float32)
+    pool_chk = np.empty(m, np.uint8)
+    ent = np.zeros(MAX_LEVELS + 1, np.int32)
+    for i in range(Q.shape[0]):
+        q = Q[i]
+        if meta[META_N] == 0:
+            _create(X, idg, dg, up, tag, meta, fp, ip, q, -1, pool_id, pool_d, 0, ent, False)
+            continue
+        hint = meta[META_N] - 1
+        j, dj, k, size, have_ent, evals = _search(X, idg, dg, up, tag, meta, fp, ip, q, hint,
+                                                  pool_id, pool_d, pool_chk, ent)
+        if size == 0:
+            # the search stopped at a cell closer than t/2: link with its neighbourhood
+            size = 1
+            pool_id[0] = j
+            pool_d[0] = dj
+        _create(X, idg, dg, up, tag, meta, fp, ip, q, k, pool_id, pool_d, size, ent,
+                have_ent)
+
+
+@njit(cache=True)
 def locate_one(X, idg, dg, up, tag, meta, fp, ip, q, hint):
     """The cell nearest to q as the index finds it: ``(cell, d2)``; (-1, inf) when empty,
     (BAD_INPUT, inf) when q is not finite."""

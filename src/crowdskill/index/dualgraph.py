@@ -211,6 +211,13 @@ class DualGraphIndex(CellIndex):
                                    out_d2)
         return out_id, out_created
 
+    def insert_batch(self, X):
+        """Make every row a cell, in order, without the merge rule: rebuilds an index
+        from stored cells (ids continue from ``len(self)``)."""
+        Q = check_batch(X, self.dim)
+        self._reserve(len(Q))
+        _ops.insert_batch(*self._state(), Q)
+
     def locate_batch(self, X, chain=False, hints=None):
         Q = check_batch(X, self.dim)
         n = Q.shape[0]

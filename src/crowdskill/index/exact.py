@@ -29,11 +29,11 @@ def nearest(X, n, q):
 
 
 @njit(cache=True)
-def _propose_batch(X, n0, t2, Q, out_id, out_created):
+def _propose_batch(X, n0, t2, Q, out_id, out_created, grow):
     n = n0
     for i in range(Q.shape[0]):
         j, d = nearest(X, n, Q[i])
-        if j >= 0 and d <= t2:
+        if j >= 0 and (d <= t2 or not grow):
             out_id[i] = j
         else:
             X[n] = Q[i]
@@ -49,12 +49,26 @@ class ExactIndex(CellIndex):
     A candidate merges into its exact nearest cell when that is within t
     (``cell_size``), else it becomes a new cell. Used as the reference in tests and
     benchmarks; O(n) per operation.
+
+    :meth:`preallocated` makes the earlier method's index (paper ref. [23]): a fixed
+    set of cells (a grid or a Sobol sequence) into whose nearest every candidate merges.
     """
 
     def __init__(self, dim, cell_size, capacity=1024):
         super().__init__(dim, cell_size)
         self._X = np.zeros((max(int(capacity), 16), self.dim), np.float32)
         self._n = 0
+        self.grow = True
+
+    @classmethod
+    def preallocated(cls, centres, cell_size):
+        """A fixed index over ``centres`` (n, dim): proposals never create cells."""
+        C = np.asarray(centres, np.float32)
+        self = cls(C.shape[1], cell_size, capacity=len(C))
+        self._X[:len(C)] = C
+        self._n = len(C)
+        self.grow = False
+        return self
 
     def __len__(self):
         return self._n
@@ -91,8 +105,14 @@ class ExactIndex(CellIndex):
         out_id = np.empty(Q.shape[0], np.int64)
         out_created = np.zeros(Q.shape[0], np.bool_)
         self._n = int(_propose_batch(self._X, self._n, self.cell_size ** 2, Q, out_id,
-                                     out_created))
+                                     out_created, self.grow))
         return out_id, out_created
+
+    def insert_batch(self, X):
+        Q = check_batch(X, self.dim)
+        self._reserve(len(Q))
+        self._X[self._n:self._n + len(Q)] = Q
+        self._n += len(Q)
 
     def locate_batch(self, X, chain=False, hints=None):
         Q = check_batch(X, self.dim)
@@ -101,7 +121,7 @@ class ExactIndex(CellIndex):
                 np.sqrt(np.array([r[1] for r in res], np.float64)))
 
     def save(self, path):
-        header = dict(format=FORMAT, dim=self.dim, cell_size=self.cell_size)
+        header = dict(format=FORMAT, dim=self.dim, cell_size=self.cell_size, grow=self.grow)
         with open(path, "wb") as f:
             np.savez(f, header=np.frombuffer(json.dumps(header).encode(), np.uint8),
                      X=self._X[:self._n])
@@ -121,4 +141,5 @@ class ExactIndex(CellIndex):
         self = cls(header["dim"], header["cell_size"], capacity=max(len(X), 16))
         self._X[:len(X)] = X
         self._n = len(X)
+        self.grow = bool(header.get("grow", True))
         return self

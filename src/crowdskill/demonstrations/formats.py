@@ -1,0 +1,98 @@
+"""Demonstrations in the formats users already have.
+
+- LeRobot-style Parquet: one row per frame with columns ``observation.state`` (list of
+  float), ``action`` (list of float), ``timestamp`` (s), ``episode_index``,
+  ``frame_index``, plus per-episode ``mentor``, ``task``, ``source``, ``outcome``
+  columns (LeRobot keeps the task in a side table; we keep it on each row).
+- robomimic/Minari-style HDF5: ``data/demo_<i>/`` groups with ``actions`` (N, C),
+  ``obs/state`` (N, D), ``timestamps`` (N,), and the metadata as attributes.
+"""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+
+from .demonstration import Demonstration, DemonstrationError
+
+_META = ("mentor", "task", "source", "outcome")
+
+
+def write_parquet(demos, path):
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+    cols = {"observation.state": [], "action": [], "timestamp": [], "episode_index": [],
+            "frame_index": [], **{k: [] for k in _META}, "meta": []}
+    for e, d in enumerate(demos):
+        n = len(d)
+        cols["observation.state"].extend(d.states.tolist())
+        cols["action"].extend(d.controls.tolist())
+        cols["timestamp"].extend(d.t.tolist())
+        cols["episode_index"].extend([e] * n)
+        cols["frame_index"].extend(range(n))
+        for k in _META:
+            cols[k].extend([getattr(d, k)] * n)
+        cols["meta"].extend([json.dumps(d.meta)] * n)
+    pq.write_table(pa.table(cols), path)
+
+
+def read_parquet(path):
+    import pyarrow.parquet as pq
+    tab = pq.read_table(path)
+    names = set(tab.column_names)
+    for need in ("observation.state", "action", "timestamp", "episode_index"):
+        if need not in names:
+            raise DemonstrationError(need, f"column missing from {path}")
+    ep = np.asarray(tab.column("episode_index").to_numpy())
+    order = np.lexsort((np.asarray(tab.column("frame_index")) if "frame_index" in names
+                        else np.arange(len(ep)), ep))
+    state = tab.column("observation.state").to_pylist()
+    action = tab.column("action").to_pylist()
+    ts = np.asarray(tab.column("timestamp").to_numpy(), np.float64)
+    extra = {k: tab.column(k).to_pylist() for k in (*_META, "meta") if k in names}
+    out = []
+    for e in np.unique(ep):
+        idx = order[ep[order] == e]
+        i0 = int(idx[0])
+        kw = {k: extra[k][i0] for k in _META if k in extra}
+        meta = json.loads(extra["meta"][i0]) if "meta" in extra else {}
+        meta.setdefault("episode_index", int(e))
+        out.append(Demonstration(ts[idx], [state[i] for i in idx], [action[i] for i in idx],
+                                 meta=meta, **kw))
+    return out
+
+
+def write_hdf5(demos, path):
+    import h5py
+    with h5py.File(path, "w") as f:
+        g = f.create_group("data")
+        g.attrs["total"] = sum(len(d) for d in demos)
+        for i, d in enumerate(demos):
+            e = g.create_group(f"demo_{i}")
+            e.create_dataset("actions", data=d.controls)
+            e.create_dataset("obs/state", data=d.states)
+            e.create_dataset("timestamps", data=d.t)
+            e.attrs["num_samples"] = len(d)
+            for k in _META:
+                e.attrs[k] = getattr(d, k)
+            e.attrs["meta"] = json.dumps(d.meta)
+
+
+def read_hdf5(path):
+    import h5py
+    out = []
+    with h5py.File(path, "r") as f:
+        if "data" not in f:
+            raise DemonstrationError("data", f"group missing from {path}")
+        keys = sorted(f["data"].keys(), key=lambda k: int(k.split("_")[-1]) if k.split("_")[-1].isdigit() else k)
+        for k in keys:
+            e = f["data"][k]
+            for need in ("actions", "obs/state"):
+                if need not in e:
+                    raise DemonstrationError(need, f"missing from {path}:data/{k}")
+            x = e["obs/state"][()]
+            t = e["timestamps"][()] if "timestamps" in e else np.arange(len(x), dtype=float)
+            kw = {m: str(e.attrs[m]) for m in _META if m in e.attrs}
+            meta = json.loads(e.attrs["meta"]) if "meta" in e.attrs else {}
+            out.append(Demonstration(t, x, e["actions"][()], meta=meta, **kw))
+    return out

@@ -1,0 +1,1 @@
+"""Simulated mentors: scripted, imperfect crowds that produce demonstrations."""

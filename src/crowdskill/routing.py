@@ -1,0 +1,142 @@
+"""The routing graph (cells as nodes, archived segments as edges) and Dijkstra's
+algorithm on its flat CSR arrays, with multi-target search for goal regions."""
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+
+class NoRoute(Exception):
+    """No route exists; ``leg`` is the index of the unreachable leg (0 = start to the
+    first key state or goal)."""
+
+    def __init__(self, leg, message):
+        self.leg = leg
+        super().__init__(message)
+
+
+@njit(cache=True)
+def _heap_push(hk, hv, n, key, val):
+    i = n
+    hk[i] = key
+    hv[i] = val
+    while i > 0:
+        p = (i - 1) >> 1
+        if hk[p] <= hk[i]:
+            break
+        hk[p], hk[i] = hk[i], hk[p]
+        hv[p], hv[i] = hv[i], hv[p]
+        i = p
+    return n + 1
+
+
+@njit(cache=True)
+def _heap_pop(hk, hv, n):
+    key, val = hk[0], hv[0]
+    n -= 1
+    hk[0] = hk[n]
+    hv[0] = hv[n]
+    i = 0
+    while True:
+        l = 2 * i + 1
+        if l >= n:
+            break
+        c = l
+        if l + 1 < n and hk[l + 1] < hk[l]:
+            c = l + 1
+        if hk[i] <= hk[c]:
+            break
+        hk[c], hk[i] = hk[i], hk[c]
+        hv[c], hv[i] = hv[i], hv[c]
+        i = c
+    return key, val, n
+
+
+@njit(cache=True)
+def dijkstra(indptr, indices, weights, sources, is_target, dist, pred):
+    """Shortest paths from any of ``sources`` until the first target is settled.
+
+    ``dist``/``pred`` (n,) are scratch arrays filled here. Returns the target reached,
+    or -1. Edge weights must be non-negative.
+    """
+    n = indptr.shape[0] - 1
+    dist[:] = np.inf
+    pred[:] = -1
+    cap = indices.shape[0] + sources.shape[0] + 1
+    hk = np.empty(cap, np.float64)
+    hv = np.empty(cap, np.int64)
+    h = 0
+    for s in sources:
+        if 0 <= s < n:
+            dist[s] = 0.0
+            h = _heap_push(hk, hv, h, 0.0, s)
+    while h > 0:
+        d, u, h = _heap_pop(hk, hv, h)
+        if d > dist[u]:
+            continue
+        if is_target[u]:
+            return u
+        for e in range(indptr[u], indptr[u + 1]):
+            v = indices[e]
+            nd = d + weights[e]
+            if nd < dist[v]:
+                dist[v] = nd
+                pred[v] = u
+                h = _heap_push(hk, hv, h, nd, v)
+    return -1
+
+
+class RoutingGraph:
+    """Directed graph over cells with one weighted arc per (a, b) pair: the cheapest
+    archived segment from a to b. Self-loops are left out (they go nowhere)."""
+
+    def __init__(self, n_cells, src, dst, cost, seg):
+        src = np.asarray(src, np.int64)
+        dst = np.asarray(dst, np.int64)
+        cost = np.asarray(cost, np.float64)
+        seg = np.asarray(seg, np.int64)
+        keep = src != dst
+        src, dst, cost, seg = src[keep], dst[keep], cost[keep], seg[keep]
+        if (cost < 0).any():
+            raise ValueError("edge costs must be non-negative")
+        # cheapest segment per (src, dst)
+        order = np.lexsort((cost, dst, src))
+        src, dst, cost, seg = src[order], dst[order], cost[order], seg[order]
+        first = np.ones(len(src), bool)
+        first[1:] = (src[1:] != src[:-1]) | (dst[1:] != dst[:-1])
+        self.src, self.dst = src[first], dst[first]
+        self.weights, self.segment = cost[first], seg[first]
+        self.n = int(n_cells)
+        self.indptr = np.zeros(self.n + 1, np.int64)
+        np.add.at(self.indptr, self.src + 1, 1)
+        np.cumsum(self.indptr, out=self.indptr)
+        self.indices = self.dst.astype(np.int64)
+        self._dist = np.empty(self.n)
+        self._pred = np.empty(self.n, np.int64)
+
+    @property
+    def n_edges(self):
+        return len(self.indices)
+
+    def shortest(self, sources, targets):
+        """Cheapest path from any source cell to any target cell: ``(cells, arcs, cost)``
+        where arcs index this graph's arcs (``self.segment[arcs]`` are the segments)."""
+        is_target = np.zeros(self.n, np.bool_)
+        t = np.asarray(targets, np.int64)
+        is_target[t[(t >= 0) & (t < self.n)]] = True
+        s = np.asarray(sources, np.int64)
+        hit = dijkstra(self.indptr, self.indices, self.weights, s, is_target,
+                       self._dist, self._pred)
+        if hit < 0:
+            return None
+        cells = [int(hit)]
+        while self._pred[cells[-1]] >= 0:
+            cells.append(int(self._pred[cells[-1]]))
+        cells.reverse()
+        arcs = [self._arc(a, b) for a, b in zip(cells[:-1], cells[1:])]
+        return cells, arcs, float(self._dist[hit])
+
+    def _arc(self, a, b):
+        lo, hi = self.indptr[a], self.indptr[a + 1]
+        k = lo + int(np.flatnonzero(self.indices[lo:hi] == b)[0])
+        return k

@@ -1,0 +1,175 @@
+"""Persistence of a knowledge library in one SQLite file (WAL mode, versioned schema).
+
+Tables: ``meta`` (schema version, parameters), ``demonstrations`` (the append-only raw
+log: every accepted demonstration, whole), ``cells`` (centres in creation order),
+``segments`` (the archived segments, i.e. the routing edges' data) and ``edges``
+(per-edge counters). Adding a demonstration is one transaction.
+"""
+from __future__ import annotations
+
+import io
+import json
+import sqlite3
+import time
+
+import numpy as np
+
+SCHEMA_VERSION = 1
+
+_SCHEMA = [
+    """CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL)""",
+    """CREATE TABLE IF NOT EXISTS demonstrations (
+        id INTEGER PRIMARY KEY,
+        mentor TEXT NOT NULL, task TEXT NOT NULL, source TEXT NOT NULL,
+        outcome TEXT NOT NULL, n_points INTEGER NOT NULL, duration REAL NOT NULL,
+        meta TEXT NOT NULL, idempotency_key TEXT UNIQUE, received REAL NOT NULL,
+        new_cells INTEGER NOT NULL DEFAULT 0, deleted INTEGER NOT NULL DEFAULT 0,
+        data BLOB NOT NULL)""",
+    """CREATE INDEX IF NOT EXISTS demonstrations_mentor ON demonstrations (mentor)""",
+    """CREATE TABLE IF NOT EXISTS cells (
+        id INTEGER PRIMARY KEY, demo_id INTEGER NOT NULL, state BLOB NOT NULL)""",
+    """CREATE TABLE IF NOT EXISTS segments (
+        id INTEGER PRIMARY KEY, demo_id INTEGER NOT NULL,
+        src INTEGER NOT NULL, dst INTEGER NOT NULL, start INTEGER NOT NULL,
+        duration REAL NOT NULL, outcome TEXT NOT NULL, data BLOB NOT NULL)""",
+    """CREATE INDEX IF NOT EXISTS segments_demo ON segments (demo_id)""",
+    """CREATE TABLE IF NOT EXISTS edges (
+        src INTEGER NOT NULL, dst INTEGER NOT NULL, seen INTEGER NOT NULL,
+        successes INTEGER NOT NULL, PRIMARY KEY (src, dst))""",
+]
+
+# migrations[v] upgrades a schema at version v to v + 1
+MIGRATIONS: dict[int, list[str]] = {}
+
+
+def pack(*arrays):
+    """Arrays to one blob (npy records back to back)."""
+    buf = io.BytesIO()
+    for a in arrays:
+        np.save(buf, np.ascontiguousarray(a), allow_pickle=False)
+    return buf.getvalue()
+
+
+def unpack(blob, n):
+    buf = io.BytesIO(blob)
+    return [np.load(buf, allow_pickle=False) for _ in range(n)]
+
+
+class Store:
+    """One library's SQLite file."""
+
+    def __init__(self, path, create_params=None):
+        self.path = str(path)
+        self.db = sqlite3.connect(self.path, isolation_level=None, timeout=30,
+                                  check_same_thread=False)
+        self.db.execute("PRAGMA journal_mode=WAL")
+        self.db.execute("PRAGMA synchronous=FULL")
+        self.db.execute("PRAGMA foreign_keys=ON")
+        version = self._version()
+        if version is None:
+            if create_params is None:
+                raise FileNotFoundError(f"{self.path}: no crowdskill library here")
+            with self.transaction():
+                for stmt in _SCHEMA:
+                    self.db.execute(stmt)
+                self._set("schema_version", SCHEMA_VERSION)
+                self._set("params", create_params)
+                self._set("created", time.time())
+        else:
+            self._migrate(version)
+
+    def _version(self):
+        try:
+            row = self.db.execute("SELECT value FROM meta WHERE key='schema_version'").fetchone()
+        except sqlite3.DatabaseError as e:
+            if "no such table" in str(e):
+                return None
+            raise ValueError(f"{self.path}: not a crowdskill library ({e})") from e
+        return None if row is None else int(json.loads(row[0]))
+
+    def _migrate(self, version):
+        if version > SCHEMA_VERSION:
+            raise ValueError(f"{self.path}: schema version {version} is newer than this "
+                             f"crowdskill ({SCHEMA_VERSION})")
+        while version < SCHEMA_VERSION:
+            with self.transaction():
+                for stmt in MIGRATIONS[version]:
+                    self.db.execute(stmt)
+                version += 1
+                self._set("schema_version", version)
+
+    def _set(self, key, value):
+        self.db.execute("INSERT OR REPLACE INTO meta VALUES (?, ?)", (key, json.dumps(value)))
+
+    def get(self, key, default=None):
+        row = self.db.execute("SELECT value FROM meta WHERE key=?", (key,)).fetchone()
+        return default if row is None else json.loads(row[0])
+
+    def transaction(self):
+        return _Transaction(self.db)
+
+    def close(self):
+        self.db.close()
+
+    # -- reads -------------------------------------------------------------------------
+    def cells(self):
+        rows = self.db.execute("SELECT id, state FROM cells ORDER BY id").fetchall()
+        return [r[0] for r in rows], [np.frombuffer(r[1], np.float64) for r in rows]
+
+    def segments(self):
+        return self.db.execute(
+            "SELECT s.id, s.demo_id, s.src, s.dst, s.start, s.duration, s.outcome, s.data, "
+            "d.mentor, d.source FROM segments s JOIN demonstrations d ON d.id = s.demo_id "
+            "ORDER BY s.id").fetchall()
+
+    def edges(self):
+        return self.db.execute("SELECT src, dst, seen, successes FROM edges").fetchall()
+
+    def demonstration_ids(self, include_deleted=False):
+        q = "SELECT id FROM demonstrations" + ("" if include_deleted else " WHERE deleted=0")
+        return [r[0] for r in self.db.execute(q + " ORDER BY id")]
+
+    def demonstration(self, demo_id):
+        return self.db.execute(
+            "SELECT id, mentor, task, source, outcome, meta, data, deleted, new_cells, "
+            "received FROM demonstrations WHERE id=?", (demo_id,)).fetchone()
+
+    def find_idempotent(self, key):
+        row = self.db.execute("SELECT id FROM demonstrations WHERE idempotency_key=?",
+                              (key,)).fetchone()
+        return None if row is None else row[0]
+
+    def library_bytes(self):
+        """Payload of the knowledge tables (cells, segments, edges), in bytes."""
+        q = self.db.execute
+        cells = q("SELECT COALESCE(SUM(LENGTH(state)) + 16 * COUNT(*), 0) FROM cells").fetchone()[0]
+        segs = q("SELECT COALESCE(SUM(LENGTH(data)) + 48 * COUNT(*), 0) FROM segments").fetchone()[0]
+        edges = q("SELECT 32 * COUNT(*) FROM edges").fetchone()[0]
+        return int(cells + segs + edges)
+
+    def log_bytes(self):
+        """Payload of the raw demonstration log, in bytes."""
+        return int(self.db.execute("SELECT COALESCE(SUM(LENGTH(data)), 0) FROM "
+                                   "demonstrations").fetchone()[0])
+
+    def bytes(self):
+        page = self.db.execute("PRAGMA page_count").fetchone()[0]
+        size = self.db.execute("PRAGMA page_size").fetchone()[0]
+        free = self.db.execute("PRAGMA freelist_count").fetchone()[0]
+        return (page - free) * size
+
+
+class _Transaction:
+    def __init__(self, db):
+        self.db = db
+
+    def __enter__(self):
+        self.db.execute("BEGIN IMMEDIATE")
+        return self.db
+
+    def __exit__(self, exc_type, exc, tb):
+        if exc_type is None:
+            self.db.execute("COMMIT")
+        else:
+            self.db.execute("ROLLBACK")
+        return False

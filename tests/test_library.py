@@ -1,0 +1,255 @@
+import multiprocessing as mp
+import os
+import signal
+import time
+
+import numpy as np
+import pytest
+
+from crowdskill.demonstrations import Demonstration, DemonstrationError
+from crowdskill.demonstrations.formats import read_hdf5, read_parquet, write_hdf5, write_parquet
+from crowdskill.envs.block import BlockEnv
+from crowdskill.goals import Region
+from crowdskill.library import KnowledgeLibrary
+from crowdskill.mentors.block import pd_mentor, record
+from crowdskill.routing import NoRoute
+from crowdskill.space import StateSpace
+
+
+def block_demos(n, seed=0, noise=0.3):
+    env = BlockEnv()
+    rng = np.random.default_rng(seed)
+    out = []
+    for i in range(n):
+        a, b = rng.uniform(0.05, 0.95, 2)
+        out.append(record(env, pd_mentor(b, noise=noise, rng=rng), [a, 0.0], 80,
+                          mentor=f"m{i % 3}", seed=int(rng.integers(1 << 30))))
+    return out
+
+
+def new_library(path=None, **kw):
+    env = BlockEnv()
+    kw.setdefault("cell_size", 0.04)
+    kw.setdefault("segment_points", 4)
+    return KnowledgeLibrary(env.state_space(), env.control_space(), path=path, **kw)
+
+
+def test_space_encoding_wraps_angles():
+    sp = StateSpace(["x", "th"], [0, -np.pi], [2, np.pi], periodic=["th"])
+    assert sp.encoded_dim == 3
+    a, b = sp.encode([1.0, np.pi - 0.01]), sp.encode([1.0, -np.pi + 0.01])
+    assert np.linalg.norm(a - b) < 0.01
+    assert np.linalg.norm(sp.encode([0, 0]) - sp.encode([2, 0])) == pytest.approx(1.0)
+    np.testing.assert_allclose(sp.difference([0, np.pi - 0.1], [0, -np.pi + 0.1]), [0, -0.2], atol=1e-12)
+    assert sp.wrap([0, 3 * np.pi])[1] == pytest.approx(-np.pi)
+    assert StateSpace.from_dict(sp.to_dict()) == sp
+
+
+@pytest.mark.parametrize("change, field, row", [
+    (lambda d: setattr(d, "states", d.states[:, :1]), "states", None),
+    (lambda d: d.states.__setitem__((5, 1), np.nan), "states", 5),
+    (lambda d: d.controls.__setitem__((7, 0), np.inf), "controls", 7),
+    (lambda d: d.states.__setitem__((3, 0), 7.0), "states", 3),
+    (lambda d: d.t.__setitem__(4, d.t[3]), "t", 4),
+    (lambda d: setattr(d, "outcome", "maybe"), "outcome", None),
+    (lambda d: setattr(d, "source", "robot"), "source", None),
+    (lambda d: setattr(d, "state_names", ["x", "speed"]), "state_names", None),
+    (lambda d: setattr(d, "controls", d.controls[:-2]), "controls", None),
+])
+def test_bad_demonstrations_are_rejected_and_change_nothing(change, field, row):
+    lib = new_library()
+    good = block_demos(2)
+    lib.add(good[0])
+    before = lib.stats()
+    bad = block_demos(2)[1]
+    change(bad)
+    with pytest.raises(DemonstrationError) as e:
+        lib.add(bad)
+    assert e.value.field == field
+    assert e.value.row == row
+    assert field in str(e.value)
+    after = lib.stats()
+    assert {k: after[k] for k in ("cells", "segments", "demonstrations")} == \
+        {k: before[k] for k in ("cells", "segments", "demonstrations")}
+
+
+def test_empty_and_one_point_demonstrations_are_rejected():
+    lib = new_library()
+    for n in (0, 1):
+        with pytest.raises(DemonstrationError, match="t"):
+            lib.add(Demonstration(np.arange(n, dtype=float), np.zeros((n, 2)), np.zeros((n, 1))))
+
+
+def test_named_columns_are_reordered():
+    lib = new_library()
+    d = block_demos(1)[0]
+    swapped = Demonstration(d.t, d.states[:, ::-1], d.controls, state_names=["v", "x"])
+    lib.add(swapped)
+    np.testing.assert_allclose(lib.demonstration(1).states, d.states)
+
+
+def test_add_registers_segments_and_edges():
+    lib = new_library(max_segments_per_edge=100)
+    d = block_demos(1)[0]
+    r = lib.add(d)
+    s = lib.stats()
+    assert r.new_cells == s["cells"] > 3
+    n_seg = int(np.ceil((len(d) - 1) / 4))
+    assert r.segments == s["segments"] == n_seg
+    for sid in lib.segments_from(0):
+        seg = lib.segment(sid)
+        assert seg.src == 0
+        np.testing.assert_allclose(seg.states[0], d.states[seg.start])
+
+
+def test_route_stitches_segments_of_different_demonstrations():
+    # demo A goes 0.2 -> 0.5, demo B goes 0.5 -> 0.8; no demonstration connects 0.2 to 0.8
+    env = BlockEnv(friction_spread=0.0)
+    lib = new_library()
+    a = record(env, pd_mentor(0.5), [0.2, 0.0], 120, mentor="a")
+    b = record(env, pd_mentor(0.8), [0.5, 0.0], 120, mentor="b")
+    lib.add(a)
+    lib.add(b)
+    route = lib.route([0.2, 0.0], Region(lib.space, {"x": (0.77, 0.83), "v": (-0.05, 0.05)}))
+    mentors = {lib.segment(s).mentor for s in route.segments}
+    assert mentors == {"a", "b"}
+    assert route.states[0][0] == pytest.approx(0.2, abs=0.05)
+    assert route.states[-1][0] == pytest.approx(0.8, abs=0.04)
+    assert np.all(np.diff(route.t) > 0)
+    assert route.cost == pytest.approx(sum(lib.segment(s).duration for s in route.segments))
+    with pytest.raises(NoRoute) as e:
+        lib.route([0.8, 0.0], [0.2, 0.0])
+    assert e.value.leg == 0
+    via = lib.route([0.2, 0.0], [0.8, 0.0], via=[[0.5, 0.0]])
+    assert len(via.legs) == 2
+    with pytest.raises(NoRoute) as e:
+        lib.route([0.2, 0.0], Region(lib.space, {"x": (-5, -4)}))
+
+
+def test_bounded_growth_on_a_stationary_crowd():
+    lib = new_library(max_segments_per_edge=3)
+    sizes, new_cells = [], []
+    for k, d in enumerate(block_demos(120, seed=1)):
+        new_cells.append(lib.add(d).new_cells)
+        sizes.append(lib.stats()["segments"])
+    assert np.mean(new_cells[-20:]) < 0.25 * np.mean(new_cells[:20])
+    # storage is bounded by cells x the per-cell cap, and its growth slows down
+    assert sizes[-1] <= lib.n_cells * lib.max_segments_per_cell
+    assert sizes[-1] - sizes[59] < 0.8 * sizes[59]
+    assert all(len(v) <= 3 for v in lib._edges.values())
+    assert all(len(lib.segments_from(c)) <= lib.max_segments_per_cell for c in range(lib.n_cells))
+
+
+def test_persistence_round_trip(tmp_path):
+    p = tmp_path / "lib.sqlite"
+    lib = new_library(p)
+    demos = block_demos(6)
+    for d in demos[:4]:
+        lib.add(d)
+    s1 = lib.stats()
+    r1 = lib.route(demos[0].states[0], demos[0].states[-1])
+    lib.close()
+    lib2 = KnowledgeLibrary.open(p)
+    assert {k: lib2.stats()[k] for k in ("cells", "edges", "segments", "demonstrations")} == \
+        {k: s1[k] for k in ("cells", "edges", "segments", "demonstrations")}
+    r2 = lib2.route(demos[0].states[0], demos[0].states[-1])
+    assert r2.cells == r1.cells and r2.segments == r1.segments
+    lib2.add(demos[4])  # continues
+    n2 = lib2.n_cells
+    os.remove(str(p) + ".index.npz")  # no snapshot: rebuilt from the stored cells
+    lib2._store.close()
+    lib3 = KnowledgeLibrary.open(p)
+    assert lib3.n_cells == n2
+    assert lib3.route(demos[0].states[0], demos[0].states[-1]).cells == r1.cells
+    with pytest.raises(FileExistsError):
+        new_library(p)
+
+
+def test_idempotency_key_adds_once(tmp_path):
+    lib = new_library(tmp_path / "l.sqlite")
+    d = block_demos(1)[0]
+    a = lib.add(d, idempotency_key="k1")
+    b = lib.add(d, idempotency_key="k1")
+    assert b.duplicate and b.demo_id == a.demo_id
+    assert lib.stats()["demonstrations"] == 1
+
+
+def test_rebuild_from_the_raw_log():
+    lib = new_library()
+    for d in block_demos(10):
+        lib.add(d)
+    finer = lib.rebuild(cell_size=0.02)
+    assert finer.stats()["demonstrations"] == 10
+    assert finer.stats()["cells"] > lib.stats()["cells"]
+    np.testing.assert_allclose(finer.demonstration(3).states, lib.demonstration(3).states)
+
+
+def test_delete_demonstration_removes_its_segments():
+    lib = new_library()
+    for d in block_demos(3):
+        lib.add(d)
+    n = lib.stats()["segments"]
+    lib.delete_demonstration(2)
+    assert lib.stats()["segments"] < n
+    assert all(s.demo_id != 2 for s in lib._segments.values())
+    assert [d["id"] for d in lib.demonstrations()] == [1, 3]
+
+
+def test_formats_round_trip(tmp_path):
+    demos = block_demos(3)
+    demos[1].outcome = "success"
+    demos[2].meta = {"note": "x"}
+    for write, read, name in ((write_parquet, read_parquet, "d.parquet"),
+                              (write_hdf5, read_hdf5, "d.hdf5")):
+        write(demos, tmp_path / name)
+        back = read(tmp_path / name)
+        assert len(back) == 3
+        for a, b in zip(demos, back):
+            np.testing.assert_allclose(a.t, b.t)
+            np.testing.assert_allclose(a.states, b.states)
+            np.testing.assert_allclose(a.controls, b.controls)
+            assert (a.mentor, a.outcome, a.source) == (b.mentor, b.outcome, b.source)
+        assert back[2].meta["note"] == "x"
+
+
+def _add_forever(path, acked):
+    lib = KnowledgeLibrary.open(path)
+    for i, d in enumerate(block_demos(1000, seed=5)):
+        r = lib.add(d, idempotency_key=f"d{i}")
+        acked.put(r.demo_id)
+
+
+def test_sigkill_while_adding_loses_nothing_acknowledged(tmp_path):
+    p = tmp_path / "crash.sqlite"
+    lib = new_library(p)
+    lib.add(block_demos(1)[0])
+    lib.close()
+    ctx = mp.get_context("spawn")
+    acked = ctx.Queue()
+    proc = ctx.Process(target=_add_forever, args=(str(p), acked))
+    proc.start()
+    got = []
+    deadline = time.time() + 120
+    while len(got) < 25 and time.time() < deadline:
+        try:
+            got.append(acked.get(timeout=1))
+        except Exception:
+            pass
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.join()
+    while not acked.empty():
+        got.append(acked.get())
+    assert len(got) >= 25
+    lib = KnowledgeLibrary.open(p)
+    ids = [d["id"] for d in lib.demonstrations()]
+    assert set(got) <= set(ids)
+    # nothing half-written: every stored demonstration has all its segments or was dropped
+    # by the bound, and every segment's cells exist
+    n = lib.n_cells
+    for s in lib._segments.values():
+        assert 0 <= s.src < n and 0 <= s.dst < n
+    rows = lib._store.db.execute("SELECT COUNT(*) FROM demonstrations").fetchone()[0]
+    assert rows == len(ids)
+    d = block_demos(1, seed=9)[0]
+    lib.add(d)
+    assert lib.route(d.states[0], d.states[-1]).cells
