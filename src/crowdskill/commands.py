@@ -1,10 +1,50 @@
-"""Sub-commands of ``crowdskill``; each module adds its own parser here."""
+"""Sub-commands of ``crowdskill``; each job or benchmark module adds its parser here."""
 from __future__ import annotations
+
+from pathlib import Path
+
+DATA = Path("crowdskill-data")
+
+
+def _group(sub, name, help_):
+    p = sub.add_parser(name, help=help_)
+    s = p.add_subparsers(dest=f"{name}_command", metavar="COMMAND")
+    p.set_defaults(func=lambda a: p.print_help())
+    return p, s
 
 
 def register_all(sub):
-    bench = sub.add_parser("bench", help="run a benchmark (prints a table, writes JSON and plots)")
-    bsub = bench.add_subparsers(dest="bench_command", metavar="BENCHMARK")
-    bench.set_defaults(func=lambda a: bench.print_help())
-    from .bench import index_cmd
+    from .bench import index_cmd, library_cmd
+    from .jobs import library_cmds
+
+    demo, dsub = _group(sub, "demo", "run an end-to-end job (default: the main job)")
+    demo.add_argument("--out", default=str(DATA / "demo"), help="output folder")
+    demo.add_argument("--quick", action="store_true")
+    demo.set_defaults(func=_main_job)
+    c = dsub.add_parser("cells", help="cells allocated along trajectories + the quick index benchmark")
+    c.add_argument("--out", default=str(DATA / "cells"))
+    c.set_defaults(func=_lazy("crowdskill.jobs.cells_demo"))
+    b = dsub.add_parser("block", help="the paper's Fig. 2 and data-oriented vs grid/Sobol cells")
+    b.add_argument("--out", default=str(DATA / "block"))
+    b.add_argument("--quick", action="store_true", help="fewer budgets and dimensions")
+    b.set_defaults(func=_lazy("crowdskill.jobs.block_demo"))
+
+    _, bsub = _group(sub, "bench", "run a benchmark (prints a table, writes JSON and plots)")
     index_cmd.register(bsub)
+    library_cmd.register(bsub)
+
+    _, lsub = _group(sub, "library", "inspect and rebuild knowledge libraries")
+    library_cmds.register(lsub)
+
+
+def _lazy(module):
+    def run(args):
+        import importlib
+        return importlib.import_module(module).run(args)
+    return run
+
+
+def _main_job(args):
+    from .jobs import cells_demo
+    args.out = str(DATA / "cells") if args.out == str(DATA / "demo") else args.out
+    return cells_demo.run(args)

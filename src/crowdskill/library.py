@@ -28,7 +28,7 @@ from .goals import Region
 from .index import DualGraphIndex, ExactIndex
 from .routing import NoRoute, RoutingGraph
 from .space import StateSpace
-from .store import Store, pack, unpack
+from .store import Store, pack_points, unpack_points
 
 COSTS = ("duration", "effort", "success", "trust")
 
@@ -105,7 +105,7 @@ class KnowledgeLibrary:
     max_segments_per_edge : int
         K, the most segments an edge keeps.
     max_segments_per_cell : int
-        The most segments leaving one cell, over all its edges (default 4 K).
+        The most segments leaving one cell, over all its edges (default 2 K).
     path : str or Path, optional
         The SQLite file; created if missing. Default: in memory.
     cost : {"duration", "effort", "success", "trust"} or callable
@@ -137,7 +137,7 @@ class KnowledgeLibrary:
         self.cell_size = float(cell_size)
         self.segment_points = int(segment_points)
         self.max_segments_per_edge = int(max_segments_per_edge)
-        self.max_segments_per_cell = int(max_segments_per_cell or 4 * max_segments_per_edge)
+        self.max_segments_per_cell = int(max_segments_per_cell or 2 * max_segments_per_edge)
         if self.max_segments_per_cell < self.max_segments_per_edge:
             raise ValueError("max_segments_per_cell must be >= max_segments_per_edge")
         self.cost = cost
@@ -203,6 +203,7 @@ class KnowledgeLibrary:
         self._edges = {}               # (src, dst) -> [segment ids]
         self._edge_stats = {}          # (src, dst) -> [seen, successes]
         self._from_cell = {}           # src -> set of (src, dst)
+        self._cell_count = {}          # src -> number of segments leaving it
         self._graph = None
         self._next_segment = 1
         self._n_demos = 0
@@ -220,7 +221,7 @@ class KnowledgeLibrary:
         self._load_index(S)
         for row in self._store.segments():
             sid, demo_id, src, dst, start, dur, outcome, blob, mentor, source = row
-            t, x, u = unpack(blob, 3)
+            t, x, u = unpack_points(blob, self.space.dim, self.controls.dim)
             self._archive(Segment(sid, demo_id, src, dst, start, t, x, u, outcome, mentor,
                                   source))
             self._next_segment = max(self._next_segment, sid + 1)
@@ -306,6 +307,13 @@ class KnowledgeLibrary:
                                 demo.t[a:b + 1] - demo.t[a], demo.states[a:b + 1],
                                 demo.controls[a:b + 1], demo.outcome, demo.mentor,
                                 demo.source))
+        # shape features for the bound's competition, in one vectorised pass
+        n = bounds[1:] - bounds[:-1]
+        idx = np.stack([bounds[:-1], bounds[:-1] + n // 3, bounds[:-1] + (2 * n) // 3,
+                        bounds[1:]], axis=1)
+        F = self.space.encode(demo.states[idx.ravel()]).reshape(len(segs), -1)
+        for sg, f in zip(segs, F):
+            sg._shape = f
         db = self._store.db
         with self._store.transaction():
             cur = db.execute(
@@ -314,7 +322,7 @@ class KnowledgeLibrary:
                 "VALUES (?,?,?,?,?,?,?,?,?,?,?)",
                 (demo.mentor, demo.task, demo.source, demo.outcome, len(demo),
                  demo.duration, json.dumps(demo.meta), idempotency_key, time.time(),
-                 int(len(new_ids)), pack(demo.t, demo.states, demo.controls)))
+                 int(len(new_ids)), pack_points(demo.t, demo.states, demo.controls)))
             demo_id = cur.lastrowid
             db.executemany("INSERT INTO cells (id, demo_id, state) VALUES (?,?,?)",
                            [(int(cells[i]), demo_id,
@@ -333,17 +341,17 @@ class KnowledgeLibrary:
                 touched.add(key)
                 self._archive(s)
                 if len(self._edges[key]) > self.max_segments_per_edge:
-                    dropped.append(self._evict(self._edges[key]))
-                out = self.segments_from(s.src)
-                if len(out) > self.max_segments_per_cell:
-                    dropped.append(self._evict(out))
+                    dropped.append(self._evict(s, self._edges[key]))
+                elif self._cell_count[s.src] > self.max_segments_per_cell:
+                    dropped.append(self._evict(s, self.segments_from(s.src)))
             kept = [s for s in segs if s.id in self._segments]
             db.executemany(
                 "INSERT INTO segments (id, demo_id, src, dst, start, duration, outcome, data) "
                 "VALUES (?,?,?,?,?,?,?,?)",
                 [(s.id, demo_id, s.src, s.dst, s.start, s.duration, s.outcome,
-                  pack(s.t, s.states, s.controls)) for s in kept])
-            old = [sid for sid in dropped if sid not in {s.id for s in segs}]
+                  pack_points(s.t, s.states, s.controls)) for s in kept])
+            new_seg_ids = {s.id for s in segs}
+            old = [sid for sid in dropped if sid not in new_seg_ids]
             db.executemany("DELETE FROM segments WHERE id=?", [(sid,) for sid in old])
             db.executemany("INSERT OR REPLACE INTO edges VALUES (?,?,?,?)",
                            [(a, b, *self._edge_stats[(a, b)]) for a, b in touched])
@@ -356,25 +364,27 @@ class KnowledgeLibrary:
     def _archive(self, s):
         key = (s.src, s.dst)
         self._segments[s.id] = s
+        self._cell_count[s.src] = self._cell_count.get(s.src, 0) + 1
         self._edges.setdefault(key, []).append(s.id)
         self._from_cell.setdefault(s.src, set()).add(key)
 
-    def _evict(self, ids):
-        """Drop one of the segments ``ids``: of the two most similar (states resampled
-        at 4 points, normalised), the one from a failed demonstration, else the slower,
-        else the older. Keeps what is archived diverse. Returns the dropped id."""
-        feats = np.stack([self._shape(self._segments[i]) for i in ids])
-        d = np.linalg.norm(feats[:, None] - feats[None], axis=2)
-        np.fill_diagonal(d, np.inf)
-        a, b = np.unravel_index(np.argmin(d), d.shape)
-        sa, sb = self._segments[ids[a]], self._segments[ids[b]]
+    def _evict(self, new, ids):
+        """Make room among the segments ``ids`` (which include the new segment ``new``):
+        the new one competes with its nearest archived segment (states resampled at 4
+        points, normalised) and the lower-ranked of the two is dropped; rank: from a
+        successful demonstration, then faster, then newer. Returns the dropped id."""
+        others = [i for i in ids if i != new.id]
+        F = np.array([self._shape(self._segments[i]) for i in others])
+        d = ((F - self._shape(new)) ** 2).sum(axis=1)
+        near = self._segments[others[int(np.argmin(d))]]
 
-        def rank(s):  # larger = more worth keeping
-            return (s.outcome == "success", -s.duration, s.id)
-        victim = sa if rank(sa) < rank(sb) else sb
+        def rank(s):
+            return (s.outcome == "success", -round(s.duration, 9), s.id)
+        victim = near if rank(near) < rank(new) else new
         key = (victim.src, victim.dst)
         self._edges[key].remove(victim.id)
         del self._segments[victim.id]
+        self._cell_count[victim.src] -= 1
         if not self._edges[key]:
             del self._edges[key]
             self._from_cell[victim.src].discard(key)
@@ -383,8 +393,8 @@ class KnowledgeLibrary:
     def _shape(self, s):
         f = getattr(s, "_shape", None)
         if f is None:
-            idx = np.linspace(0, len(s.t) - 1, 4).round().astype(int)
-            f = s._shape = self.space.encode(s.states[idx]).ravel()
+            n = len(s.t) - 1
+            f = s._shape = self.space.encode(s.states[[0, n // 3, (2 * n) // 3, n]]).ravel()
         return f
 
     # -- queries -----------------------------------------------------------------------
@@ -530,7 +540,7 @@ class KnowledgeLibrary:
         if row is None:
             raise KeyError(f"no demonstration {demo_id}")
         _, mentor, task, source, outcome, meta, blob, deleted, new_cells, received = row
-        t, x, u = unpack(blob, 3)
+        t, x, u = unpack_points(blob, self.space.dim, self.controls.dim)
         d = Demonstration(t, x, u, mentor, task, source, outcome, meta=json.loads(meta))
         d.meta.setdefault("_id", demo_id)
         return d
@@ -560,6 +570,7 @@ class KnowledgeLibrary:
             s = self._segments.pop(sid)
             key = (s.src, s.dst)
             self._edges[key].remove(sid)
+            self._cell_count[s.src] -= 1
             if not self._edges[key]:
                 del self._edges[key]
                 self._from_cell[s.src].discard(key)

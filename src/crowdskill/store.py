@@ -7,7 +7,6 @@ log: every accepted demonstration, whole), ``cells`` (centres in creation order)
 """
 from __future__ import annotations
 
-import io
 import json
 import sqlite3
 import time
@@ -42,17 +41,16 @@ _SCHEMA = [
 MIGRATIONS: dict[int, list[str]] = {}
 
 
-def pack(*arrays):
-    """Arrays to one blob (npy records back to back)."""
-    buf = io.BytesIO()
-    for a in arrays:
-        np.save(buf, np.ascontiguousarray(a), allow_pickle=False)
-    return buf.getvalue()
+def pack_points(t, states, controls):
+    """Data points (t (n,), states (n, D), controls (n, C)) as one float64 blob, row by
+    row: [t, state, control] per point."""
+    return np.hstack([np.asarray(t, np.float64)[:, None], states, controls]).astype(
+        np.float64).tobytes()
 
 
-def unpack(blob, n):
-    buf = io.BytesIO(blob)
-    return [np.load(buf, allow_pickle=False) for _ in range(n)]
+def unpack_points(blob, D, C):
+    a = np.frombuffer(blob, np.float64).reshape(-1, 1 + D + C)
+    return a[:, 0].copy(), a[:, 1:1 + D].copy(), a[:, 1 + D:].copy()
 
 
 class Store:

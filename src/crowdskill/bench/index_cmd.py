@@ -11,7 +11,7 @@ from .. import progress
 from . import index_bench as ib
 
 ALL_METHODS = ["dualgraph", "dualgraph-nohint", "hnswlib", "faiss", "ckdtree", "brute"]
-BRUTE_MAX_CELLS = 200_000
+BRUTE_MAX_CELLS = 50_000
 
 
 def register(sub):

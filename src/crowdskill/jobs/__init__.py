@@ -1,0 +1,1 @@
+"""The jobs behind ``crowdskill demo ...``: end-to-end runs that write reports and figures."""

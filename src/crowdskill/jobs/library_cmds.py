@@ -1,0 +1,60 @@
+"""``crowdskill library ...``: stats, plot and rebuild of a library file."""
+from __future__ import annotations
+
+import json
+
+from .. import progress
+
+
+def register(sub):
+    s = sub.add_parser("stats", help="print a library's statistics as JSON")
+    s.add_argument("path")
+    s.set_defaults(func=_stats)
+    p = sub.add_parser("plot", help="cells and edges projected onto two dimensions (PNG)")
+    p.add_argument("path")
+    p.add_argument("--dims", nargs=2, default=None, help="two state dimension names")
+    p.add_argument("--out", default=None, help="PNG path (default: next to the library)")
+    p.set_defaults(func=_plot)
+    r = sub.add_parser("rebuild", help="rebuild a library from its raw demonstration log "
+                                       "with other parameters")
+    r.add_argument("path", help="the library to read")
+    r.add_argument("out", help="the new library file")
+    r.add_argument("--cell-size", type=float)
+    r.add_argument("--segment-points", type=int)
+    r.add_argument("--max-segments-per-edge", type=int)
+    r.add_argument("--max-segments-per-cell", type=int)
+    r.set_defaults(func=_rebuild)
+
+
+def _open(path):
+    from ..library import KnowledgeLibrary
+    return KnowledgeLibrary.open(path)
+
+
+def _stats(args):
+    lib = _open(args.path)
+    print(json.dumps(lib.stats(), indent=1))
+
+
+def _plot(args):
+    from ..plots import plot_library
+    lib = _open(args.path)
+    dims = args.dims or lib.space.names[:2]
+    out = args.out or args.path + ".png"
+    plot_library(lib, out, dims=dims)
+    print(f"wrote {out}")
+
+
+def _rebuild(args):
+    lib = _open(args.path)
+    changes = {k: v for k, v in (("cell_size", args.cell_size),
+                                 ("segment_points", args.segment_points),
+                                 ("max_segments_per_edge", args.max_segments_per_edge),
+                                 ("max_segments_per_cell", args.max_segments_per_cell))
+               if v is not None}
+    n = lib.stats()["demonstrations"]
+    with progress.bar(total=n, desc="rebuilding", unit="demo") as bar:
+        new = lib.rebuild(path=args.out, progress=bar.update, **changes)
+    print(f"rebuilt {n} demonstrations into {args.out} with {changes}:")
+    print(json.dumps({k: v for k, v in new.stats().items() if k != "index"}, indent=1))
+    new.close()
