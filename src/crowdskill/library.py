@@ -461,9 +461,12 @@ class KnowledgeLibrary:
     def target_cells(self, goal):
         """Cells a goal accepts. For a Region: the cells whose centre, or a state
         registered to them (a segment's first or last point), lies in it; for a goal
-        state: its cell."""
+        state: its cell and every cell whose centre is within t of it."""
         if not isinstance(goal, Region):
-            return np.array([self.locate(goal)[0]])
+            c, _ = self.locate(goal)
+            z = self.space.encode(self.space.wrap(np.asarray(goal, np.float64)))
+            d2 = ((self.index.centres - z) ** 2).sum(1)
+            return np.union1d([c], np.flatnonzero(d2 <= self.cell_size ** 2))
         if not len(self):
             return np.zeros(0, int)
         hit = set(np.flatnonzero(goal.contains(self._cell_states)).tolist())
@@ -482,9 +485,11 @@ class KnowledgeLibrary:
         s_cell, s_dist = self.locate(start)
         return self.route_from_cell(s_cell, goal, via, start_distance=s_dist)
 
-    def route_from_cell(self, cell, goal, via=(), start_distance=0.0) -> Route:
+    def route_from_cell(self, cell, goal, via=(), start_distance=0.0, targets=None) -> Route:
+        """:meth:`route` from a cell; ``targets`` may give the goal's cells, precomputed."""
         g = self.graph()
-        stops = [np.array([self.locate(v)[0]]) for v in via] + [self.target_cells(goal)]
+        stops = [np.array([self.locate(v)[0]]) for v in via] + [
+            self.target_cells(goal) if targets is None else np.asarray(targets)]
         cells, arcs, cost, legs = [int(cell)], [], 0.0, []
         for leg, targets in enumerate(stops):
             if len(targets) == 0:

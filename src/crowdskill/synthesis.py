@@ -1,0 +1,328 @@
+"""Skill synthesis and the online re-synthesis controller (paper §2, §5).
+
+``SkillController(library, goal)`` is called every control period with the measured
+state. It locates the state's cell, routes from it to the goal through the archived
+segments (Dijkstra), fits a local Gaussian process on the data points of the segments
+along the next stretch of the route, and returns the control the GP infers for
+(actual state, target state a few points ahead on the route). It re-synthesizes (locate
++ route + refit) every ``replan_period`` seconds, and at once when the state leaves the
+route's cells, so the plan follows the system's actual response: this is what makes
+open-loop-unstable skills work.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .gp import GPHyperparameters, LocalGP
+from .goals import Region
+from .routing import NoRoute
+
+
+def _single_thread_blas():
+    """Small dense algebra (a few hundred points) is fastest and steadiest on one
+    thread; multi-threaded BLAS makes each factorisation several times slower here."""
+    try:
+        from threadpoolctl import threadpool_limits
+        threadpool_limits(1, user_api="blas")
+    except ImportError:  # pragma: no cover
+        pass
+
+
+@dataclass
+class Decision:
+    """Why the controller acted as it did at the last call."""
+    cell: int = -1
+    distance: float = 0.0          # to the cell's centre, in units of the cell size t
+    off_library: bool = False      # farther than t from every cell
+    route_cells: list = field(default_factory=list)
+    route_cost: float = float("nan")
+    mode: str = "idle"             # "route", "hold" (at the goal), "fallback"
+    variance: float = float("nan")  # GP predictive variance, as a fraction of the prior
+    replanned: bool = False
+    target: np.ndarray | None = None
+
+
+class SkillController:
+    """A closed-loop controller synthesized from a knowledge library.
+
+    Parameters
+    ----------
+    library : KnowledgeLibrary
+    goal : state (D,) or Region
+    via : optional list of key states, visited in order
+    replan_period : float
+        Seconds between re-syntheses (0: every call). ``None``: plan once, never again
+        (the open-loop baseline: follows the first route's stitched controls).
+    lookahead : int
+        How many data points ahead on the route the GP's target state lies.
+    horizon : int
+        Route edges ahead whose archived segments train the local GP.
+    max_points : int
+        Most data points in the local GP.
+    hyper : GPHyperparameters, optional
+        Fitted on a sample of the library when not given (cached on the controller).
+    fallback : {"nearest", "zero"}
+        Control when the state is farther than ``fallback_distance`` cell sizes from
+        every cell, or no route exists even from a neighbouring cell: the control of the
+        nearest archived data point, or zero. Off-library states closer than that are
+        still controlled along the route of the nearest cell (the GP's variance says how
+        far it extrapolates); the decision flags them either way.
+    """
+
+    def __init__(self, library, goal, via=(), replan_period=0.0, lookahead=3, horizon=4,
+                 max_points=250, hyper=None, fallback="nearest", fallback_distance=2.0,
+                 seed=0):
+        if fallback not in ("nearest", "zero"):
+            raise ValueError("fallback must be 'nearest' or 'zero'")
+        _single_thread_blas()
+        self.lib = library
+        self.goal = goal
+        self.via = list(via)
+        self.replan_period = replan_period
+        self.lookahead = int(lookahead)
+        self.horizon = int(horizon)
+        self.max_points = int(max_points)
+        self.fallback = fallback
+        self.fallback_distance = float(fallback_distance)
+        self.rng = np.random.default_rng(seed)
+        self._target_cells = library.target_cells(goal)
+        self.targets = set(self._target_cells.tolist())
+        self.hyper = hyper or self.fit_hyperparameters(library, lookahead, seed=seed)
+        self.gp = LocalGP(self.hyper)
+        self.replans = 0
+        self.resynth_seconds = []
+        self.reset()
+
+    # -- training pairs ------------------------------------------------------------------
+    @staticmethod
+    def pairs(lib, segments, lookahead):
+        """GP inputs [x, target - x] (normalised) and outputs u from segments' points;
+        the target of point i is point i + lookahead of the same segment."""
+        X, U = [], []
+        for s in segments:
+            z = lib.space.encode(s.states)
+            n = len(z)
+            j = np.minimum(np.arange(n) + lookahead, n - 1)
+            keep = np.arange(n - 1) if n > 1 else np.arange(n)
+            X.append(np.hstack([z[keep], z[j[keep]] - z[keep]]))
+            U.append(s.controls[keep])
+        if not X:
+            return np.zeros((0, 2 * lib.space.encoded_dim)), np.zeros((0, lib.controls.dim))
+        return np.vstack(X), np.vstack(U)
+
+    @classmethod
+    def fit_hyperparameters(cls, lib, lookahead=3, n_sample=400, seed=0):
+        ids = list(lib._segments)
+        rng = np.random.default_rng(seed)
+        pick = rng.choice(len(ids), min(len(ids), 300), replace=False)
+        X, U = cls.pairs(lib, [lib.segment(ids[i]) for i in pick], lookahead)
+        return GPHyperparameters.fit(X, U, n_sample=n_sample, seed=seed)
+
+    # -- control -----------------------------------------------------------------------
+    def reset(self):
+        self.route = None
+        self.t_plan = -np.inf
+        self.cell = -1
+        self.ref = None          # reference states (normalised) of the current plan
+        self.ref_i = 0
+        self.decision = Decision()
+        self._open_loop = None
+
+    def __call__(self, state, t):
+        x = np.asarray(state, np.float64)
+        d = Decision()
+        cell, dist = self.lib.locate(x, self.cell)
+        d.cell, d.distance, d.off_library = int(cell), float(dist), bool(dist > 1.0)
+        z = self.lib.space.encode(x)
+        if self.replan_period is None and self._open_loop is not None:
+            return self._play_open_loop(t, d)
+        due = self.ref is None or (self.replan_period is not None
+                                   and t - self.t_plan >= self.replan_period - 1e-9)
+        left = self.route is not None and cell not in self._route_cells
+        if due or left:
+            self._resynthesize(cell, t)
+            d.replanned = True
+        d.mode = self._mode
+        d.route_cells = list(self.route.cells) if self.route is not None else []
+        d.route_cost = self.route.cost if self.route is not None else float("nan")
+        if self._mode == "fallback" or d.distance > self.fallback_distance:
+            u = self._fallback(x)
+            d.mode = "fallback"
+        else:
+            target = self._target(z)
+            d.target = target
+            u, var = self.gp.predict(np.concatenate([z, target - z]))
+            d.variance = float(var)
+        self.cell = int(cell)
+        self.decision = d
+        if self.replan_period is None and self._mode == "route":
+            self._open_loop = (t, self.route)
+        return np.clip(u, self.lib.controls.low, self.lib.controls.high)
+
+    def _resynthesize(self, cell, t):
+        t0 = time.perf_counter()
+        self.replans += 1
+        self.t_plan = t
+        segs = []
+        try:
+            if cell in self.targets:
+                raise _AtGoal
+            self.route = self.lib.route_from_cell(cell, self.goal, self.via,
+                                                  targets=self._target_cells)
+            self._route_cells = set(self.route.cells)
+            self._mode = "route"
+            for sid in self.route.segments[:self.horizon]:
+                s = self.lib.segment(sid)
+                segs.extend(self.lib.segment(k) for k in self.lib._edges[(s.src, s.dst)])
+            self.ref = self.lib.space.encode(self.route.states)
+            self.ref_i = 0
+        except _AtGoal:
+            self.route = None
+            self._route_cells = set()
+            segs = self._hold_segments(cell)
+            self._mode = "hold" if segs else "fallback"
+            self.ref = None
+        except NoRoute as e:
+            self.no_route = str(e)
+            near = self._reachable_neighbour(cell)
+            if near is None:
+                self.route = None
+                self._route_cells = set()
+                self._mode = "fallback"
+                self.ref = None
+            else:
+                # recover: join the route of a nearby cell from which the goal is reachable
+                self.route = self.lib.route_from_cell(near, self.goal, self.via,
+                                                      targets=self._target_cells)
+                self._route_cells = set(self.route.cells) | {cell}
+                self._mode = "route"
+                for sid in self.route.segments[:self.horizon]:
+                    s = self.lib.segment(sid)
+                    segs.extend(self.lib.segment(k) for k in self.lib._edges[(s.src, s.dst)])
+                self.ref = self.lib.space.encode(self.route.states)
+                self.ref_i = 0
+        if segs:
+            X, U = self.pairs(self.lib, segs, self.lookahead)
+            if len(X) > self.max_points:
+                keep = self.rng.choice(len(X), self.max_points, replace=False)
+                X, U = X[keep], U[keep]
+            self.gp.fit(X, U)
+            self._train = X
+            if self._mode == "hold":
+                self.ref = None
+                self._hold_ref = self._in_goal(X)
+        self.resynth_seconds.append(time.perf_counter() - t0)
+
+    def cost_to_go(self):
+        """Route cost from every cell to the goal (inf where unreachable), by Dijkstra on
+        the reversed routing graph from the goal's cells; computed once."""
+        if getattr(self, "_ctg", None) is None:
+            from scipy.sparse import csr_matrix
+            from scipy.sparse.csgraph import dijkstra
+            g = self.lib.graph()
+            n = g.n
+            A = csr_matrix((g.weights + 1e-12, (g.dst, g.src)), shape=(n, n))
+            if len(self._target_cells):
+                d = dijkstra(A, directed=True, indices=self._target_cells, min_only=True)
+            else:
+                d = np.full(n, np.inf)
+            self._ctg = d
+        return self._ctg
+
+    def _reachable_neighbour(self, cell):
+        """The cell nearest to ``cell`` among its dual-graph neighbours (two hops) from
+        which the goal is reachable, or None."""
+        ctg = self.cost_to_go()
+        dg = self.lib.index._dg
+        first = dg[cell, 1:dg[cell, 0] + 1]
+        cands = set(first.tolist())
+        for c in first:
+            cands.update(dg[c, 1:dg[c, 0] + 1].tolist())
+        cands.discard(cell)
+        cands = [c for c in cands if np.isfinite(ctg[c])]
+        if not cands:
+            return None
+        C = self.lib.index.centres
+        d = ((C[cands] - C[cell]) ** 2).sum(1)
+        return int(cands[int(np.argmin(d))])
+
+    def _hold_segments(self, cell):
+        """At the goal: segments from this cell that stay in the goal's cells."""
+        out = [self.lib.segment(s) for s in self.lib.segments_from(cell)]
+        stay = [s for s in out if s.dst in self.targets]
+        return stay or out
+
+    def _in_goal(self, X):
+        """Training points (inputs [z, dz]) to hold on: those whose state and target lie
+        in the goal region (all of them when none does or the goal is a state)."""
+        if not isinstance(self.goal, Region):
+            return X
+        E = X.shape[1] // 2
+        # decode normalised linear coordinates only when the space has no angles;
+        # otherwise compare the target with the goal in state units via the segments
+        inside = self.goal.contains(self._decode(X[:, :E])) & \
+            self.goal.contains(self._decode(X[:, :E] + X[:, E:]))
+        return X[inside] if inside.any() else X
+
+    def _decode(self, Z):
+        sp = self.lib.space
+        D = sp.dim
+        lin, per = np.flatnonzero(~sp.periodic), np.flatnonzero(sp.periodic)
+        S = np.empty((len(Z), D))
+        S[:, lin] = sp.low[lin] + Z[:, :len(lin)] * sp.span[lin]
+        if len(per):
+            c = Z[:, len(lin):len(lin) + len(per)]
+            s_ = Z[:, len(lin) + len(per):]
+            S[:, per] = sp.low[per] + (np.arctan2(s_, c) % (2 * np.pi)) / (2 * np.pi) * sp.span[per]
+        return S
+
+    def _target(self, z):
+        """The state ``lookahead`` points ahead of the nearest reference point: on the
+        route (progress only forward), or, when holding, among the local data points
+        that lie in the goal."""
+        if self.ref is None:
+            H = self._hold_ref
+            D = H[:, :len(z)]
+            i = int(np.argmin(((D - z) ** 2).sum(1)))
+            return D[i] + H[i, len(z):]
+        lo = self.ref_i
+        hi = min(len(self.ref), lo + 4 * self.lookahead + 8)
+        i = lo + int(np.argmin(((self.ref[lo:hi] - z) ** 2).sum(1)))
+        self.ref_i = i
+        return self.ref[min(i + self.lookahead, len(self.ref) - 1)]
+
+    def _fallback(self, x):
+        if self.fallback == "zero":
+            return np.zeros(self.lib.controls.dim)
+        cell, _ = self.lib.locate(x, self.cell)
+        best, bd = None, np.inf
+        z = self.lib.space.encode(x)
+        for sid in self.lib.segments_from(cell):
+            s = self.lib.segment(sid)
+            dd = ((self.lib.space.encode(s.states) - z) ** 2).sum(1)
+            i = int(np.argmin(dd))
+            if dd[i] < bd:
+                bd, best = dd[i], s.controls[i]
+        return best if best is not None else np.zeros(self.lib.controls.dim)
+
+    def _play_open_loop(self, t, d):
+        t0, route = self._open_loop
+        k = int(np.searchsorted(route.t, t - t0, side="right")) - 1
+        d.mode = "open-loop"
+        self.decision = d
+        if k >= len(route.t) - 1:
+            return np.zeros(self.lib.controls.dim)
+        return route.controls[max(k, 0)]
+
+    def stats(self):
+        r = np.array(self.resynth_seconds) * 1e3
+        return {"replans": self.replans,
+                "resynth_p50_ms": float(np.median(r)) if len(r) else None,
+                "resynth_p99_ms": float(np.percentile(r, 99)) if len(r) else None}
+
+
+class _AtGoal(Exception):
+    pass

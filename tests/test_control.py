@@ -1,0 +1,84 @@
+import numpy as np
+import pytest
+
+from crowdskill.envs.block import BlockEnv
+from crowdskill.gp import GPHyperparameters, LocalGP
+from crowdskill.goals import Region
+from crowdskill.library import KnowledgeLibrary
+from crowdskill.mentors.block import pd_mentor, record
+from crowdskill.synthesis import SkillController
+
+
+def test_gp_recovers_a_known_function():
+    rng = np.random.default_rng(0)
+    X = rng.uniform(-2, 2, (400, 3))
+    f = lambda X: np.stack([np.sin(X[:, 0]) * X[:, 1], np.cos(X[:, 2])], 1)
+    Y = f(X) + 0.01 * rng.normal(size=(400, 2))
+    h = GPHyperparameters.fit(X, Y, n_sample=300)
+    gp = LocalGP(h).fit(X, Y)
+    Xt = rng.uniform(-1.8, 1.8, (100, 3))
+    P = np.array([gp.predict(x)[0] for x in Xt])
+    assert np.sqrt(((P - f(Xt)) ** 2).mean()) < 0.05
+    _, v_near = gp.predict(X[0])
+    _, v_far = gp.predict(np.array([30.0, 30.0, 30.0]))
+    assert v_near < 0.05 and v_far > 0.9
+
+
+@pytest.fixture(scope="module")
+def block_library():
+    env = BlockEnv()
+    rng = np.random.default_rng(0)
+    lib = KnowledgeLibrary(env.state_space(), env.control_space(), cell_size=0.05,
+                           segment_points=5)
+    starts = []
+    for i in range(60):
+        a, b = rng.uniform(0.05, 0.95, 2)
+        starts.append(a)
+        lib.add(record(env, pd_mentor(b, kp=rng.uniform(3, 8), kd=rng.uniform(2, 4),
+                                      noise=0.4, rng=rng), [a, 0.0], 100, seed=i))
+    return env, lib
+
+
+def _run(env, ctrl, start, goal, steps=300):
+    env.reset(seed=1, options={"state": start, "goal": goal})
+    ctrl.reset()
+    for k in range(steps):
+        _, _, term, _, _ = env.step(ctrl(env.state, k * env.dt))
+        if term:
+            return True, k
+    return False, steps
+
+
+def test_controller_reaches_a_goal_from_an_uncovered_start(block_library):
+    env, lib = block_library
+    goal = Region(lib.space, {"x": (0.77, 0.83), "v": (-0.05, 0.05)})
+    ctrl = SkillController(lib, goal, replan_period=0.0)
+    # every demonstration starts at rest; these starts move
+    reached = [_run(env, ctrl, s, [0.8, 0.0])[0] for s in ([0.5, 0.4], [0.2, 0.2], [0.3, -0.3])]
+    assert sum(reached) >= 2
+    assert ctrl.replans > 10  # re-synthesis really happens: every control period here
+
+
+def test_resynthesis_period_is_respected(block_library):
+    env, lib = block_library
+    goal = Region(lib.space, {"x": (0.77, 0.83), "v": (-0.05, 0.05)})
+    ctrl = SkillController(lib, goal, replan_period=0.5)
+    env.reset(seed=1, options={"state": [0.5, 0.4]})
+    ctrl.reset()
+    for k in range(20):  # 1 s at 20 Hz: replans at 0 and 0.5 s (+ when leaving the route)
+        env.step(ctrl(env.state, k * env.dt))
+    assert 2 <= ctrl.replans < 20
+
+
+def test_off_library_states_are_reported(block_library):
+    env, lib = block_library
+    goal = Region(lib.space, {"x": (0.77, 0.83), "v": (-0.05, 0.05)})
+    ctrl = SkillController(lib, goal, replan_period=0.0)
+    u = ctrl(np.array([0.5, 0.99]), 0.0)  # fast: no demonstration moved at 1 m/s
+    d = ctrl.decision
+    assert d.off_library and d.distance > 1.0
+    assert np.all(np.abs(u) <= 2.0)
+    moving = lib.cell_states[np.argmax(np.abs(lib.cell_states[:, 1]) > 0.2)]
+    u = ctrl(moving, 0.05)
+    assert not ctrl.decision.off_library and ctrl.decision.mode == "route"
+    assert ctrl.decision.route_cells and np.isfinite(ctrl.decision.variance)
