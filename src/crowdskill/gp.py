@@ -88,12 +88,20 @@ class LocalGP:
     ``fit(X (n, d), Y (n, c))`` factors the kernel matrix (O(n^3), n <= a few hundred);
     ``predict(x (d,))`` returns the mean control (c,) and the predictive variance, as a
     fraction of the prior variance (0: at the data, 1: far from it).
+
+    The prior mean is a ridge-regularised linear fit of the local data (``ridge``; None
+    for a constant mean): away from the data a controller then extrapolates like the
+    local linear feedback the mentors showed instead of reverting to their average.
     """
 
-    def __init__(self, hyper: GPHyperparameters):
+    def __init__(self, hyper: GPHyperparameters, ridge=1e-2):
         self.h = hyper
         self.inv_ls = 1.0 / hyper.length_scales
+        self.ridge = ridge
         self.X = None
+
+    def _linear(self, X):
+        return np.hstack([np.ones((len(X), 1)), (X - self.xm) * self.inv_ls])
 
     def fit(self, X, Y):
         X = np.asarray(X, np.float64)
@@ -103,6 +111,15 @@ class LocalGP:
         self.mu = Y.mean(0)
         self.sd = Y.std(0) + 1e-9
         Yn = (Y - self.mu) / self.sd
+        self.xm = X.mean(0)
+        if self.ridge is not None and len(X) > X.shape[1] + 1:
+            A = self._linear(X)
+            R = self.ridge * len(X) * np.eye(A.shape[1])
+            R[0, 0] = 0.0
+            self.beta = np.linalg.solve(A.T @ A + R, A.T @ Yn)
+            Yn = Yn - A @ self.beta
+        else:
+            self.beta = np.zeros((X.shape[1] + 1, Y.shape[1]))
         K = self.h.signal_var * np.exp(-0.5 * _sqdist(X, X, self.inv_ls))
         K[np.diag_indices_from(K)] += self.h.noise_var
         L, info = lapack.dpotrf(K, lower=1, clean=1, overwrite_a=1)
@@ -119,7 +136,8 @@ class LocalGP:
         xs = np.asarray(x, np.float64) * self.inv_ls
         d2 = np.maximum(self.xs2 + xs @ xs - 2.0 * (self.Xs @ xs), 0.0)
         k = self.h.signal_var * np.exp(-0.5 * d2)
-        mean = self.mu + self.sd * (k @ self.alpha)
+        lin = self.beta[0] + ((np.asarray(x, np.float64) - self.xm) * self.inv_ls) @ self.beta[1:]
+        mean = self.mu + self.sd * (k @ self.alpha + lin)
         if not return_var:
             return mean
         v = solve_triangular(self.L, k, lower=True, check_finite=False)

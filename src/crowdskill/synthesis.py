@@ -87,6 +87,7 @@ class SkillController:
         self.max_points = int(max_points)
         self.fallback = fallback
         self.fallback_distance = float(fallback_distance)
+        self.hold_candidates = 8
         self.rng = np.random.default_rng(seed)
         self._target_cells = library.target_cells(goal)
         self.targets = set(self._target_cells.tolist())
@@ -207,7 +208,11 @@ class SkillController:
         if segs:
             X, U = self.pairs(self.lib, segs, self.lookahead)
             if len(X) > self.max_points:
-                keep = self.rng.choice(len(X), self.max_points, replace=False)
+                if self._mode == "hold":  # the points nearest to the state
+                    z = self.lib.index.centres[cell]
+                    keep = np.argsort(((X[:, :len(z)] - z) ** 2).sum(1))[:self.max_points]
+                else:
+                    keep = self.rng.choice(len(X), self.max_points, replace=False)
                 X, U = X[keep], U[keep]
             self.gp.fit(X, U)
             self._train = X
@@ -250,22 +255,39 @@ class SkillController:
         return int(cands[int(np.argmin(d))])
 
     def _hold_segments(self, cell):
-        """At the goal: segments from this cell that stay in the goal's cells."""
-        out = [self.lib.segment(s) for s in self.lib.segments_from(cell)]
-        stay = [s for s in out if s.dst in self.targets]
+        """At the goal: the segments from this cell and its dual-graph neighbours that
+        end in the goal region (the mentors' motions that keep the goal; the GP keeps
+        the points nearest to the state)."""
+        dg = self.lib.index._dg
+        near = [cell] + [int(c) for c in dg[cell, 1:dg[cell, 0] + 1]]
+        out = []
+        for c in near:
+            out.extend(self.lib.segment(s) for s in self.lib.segments_from(c))
+        if isinstance(self.goal, Region):
+            stay = [s for s in out if s.src in self.targets and self.goal.contains(s.states[-1])[0]]
+        else:
+            stay = [s for s in out if s.dst in self.targets and s.src in self.targets]
         return stay or out
 
     def _in_goal(self, X):
-        """Training points (inputs [z, dz]) to hold on: those whose state and target lie
-        in the goal region (all of them when none does or the goal is a state)."""
+        """Training points (inputs [z, dz]) to hold on: those whose future state lies in
+        the goal region, i.e. the mentors' motions that end in the goal (all of them
+        when none does or the goal is a state)."""
         if not isinstance(self.goal, Region):
             return X
         E = X.shape[1] // 2
-        # decode normalised linear coordinates only when the space has no angles;
-        # otherwise compare the target with the goal in state units via the segments
-        inside = self.goal.contains(self._decode(X[:, :E])) & \
-            self.goal.contains(self._decode(X[:, :E] + X[:, E:]))
+        inside = self.goal.contains(self._decode(X[:, :E] + X[:, E:]))
         return X[inside] if inside.any() else X
+
+    def _goal_centre(self, z):
+        """The goal state nearest in spirit to z: for a region, the box centre in the
+        dimensions it bounds and z's own values elsewhere (normalised)."""
+        if not isinstance(self.goal, Region):
+            return self.lib.space.encode(self.goal)
+        x = self._decode(z[None])[0]
+        for k, (lo, hi) in self.goal.bounds.items():
+            x[self.lib.space.names.index(k)] = 0.5 * (lo + hi)
+        return self.lib.space.encode(x)
 
     def _decode(self, Z):
         sp = self.lib.space
@@ -284,10 +306,16 @@ class SkillController:
         route (progress only forward), or, when holding, among the local data points
         that lie in the goal."""
         if self.ref is None:
+            # of the demonstrated motions from the states nearest to this one, take the
+            # one that ends closest to the goal's centre
             H = self._hold_ref
-            D = H[:, :len(z)]
-            i = int(np.argmin(((D - z) ** 2).sum(1)))
-            return D[i] + H[i, len(z):]
+            E = len(z)
+            d = ((H[:, :E] - z) ** 2).sum(1)
+            near = np.argsort(d)[:self.hold_candidates]
+            F = H[near, :E] + H[near, E:]
+            c = self._goal_centre(z)
+            i = near[int(np.argmin(((F - c) ** 2).sum(1)))]
+            return H[i, :E] + H[i, E:]
         lo = self.ref_i
         hi = min(len(self.ref), lo + 4 * self.lookahead + 8)
         i = lo + int(np.argmin(((self.ref[lo:hi] - z) ** 2).sum(1)))
