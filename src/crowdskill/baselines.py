@@ -34,7 +34,7 @@ class BehaviourCloning:
         self.scaler = StandardScaler().fit(Xtr)
         best = None
         for a in self.alphas:
-            m = MLPRegressor((64, 64), alpha=a, early_stopping=len(Xtr) >= 20,
+            m = MLPRegressor(hidden_layer_sizes=(64, 64), alpha=a, early_stopping=len(Xtr) >= 20,
                              max_iter=400, random_state=self.seed)
             m.fit(self.scaler.transform(Xtr), Ytr.ravel() if Ytr.shape[1] == 1 else Ytr)
             if n_val:

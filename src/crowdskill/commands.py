@@ -36,6 +36,10 @@ def register_all(sub):
     _, lsub = _group(sub, "library", "inspect and rebuild knowledge libraries")
     library_cmds.register(lsub)
 
+    from .jobs import gym_eval
+    _, esub = _group(sub, "eval", "evaluate synthesized skills against baselines")
+    gym_eval.register(esub)
+
 
 def _lazy(module):
     def run(args):

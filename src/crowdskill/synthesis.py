@@ -241,11 +241,11 @@ class SkillController:
         """The cell nearest to ``cell`` among its dual-graph neighbours (two hops) from
         which the goal is reachable, or None."""
         ctg = self.cost_to_go()
-        dg = self.lib.index._dg
-        first = dg[cell, 1:dg[cell, 0] + 1]
+        nb = self.lib.index.neighbours
+        first = nb(cell)
         cands = set(first.tolist())
         for c in first:
-            cands.update(dg[c, 1:dg[c, 0] + 1].tolist())
+            cands.update(nb(c).tolist())
         cands.discard(cell)
         cands = [c for c in cands if np.isfinite(ctg[c])]
         if not cands:
@@ -258,8 +258,7 @@ class SkillController:
         """At the goal: the segments from this cell and its dual-graph neighbours that
         end in the goal region (the mentors' motions that keep the goal; the GP keeps
         the points nearest to the state)."""
-        dg = self.lib.index._dg
-        near = [cell] + [int(c) for c in dg[cell, 1:dg[cell, 0] + 1]]
+        near = [cell] + self.lib.index.neighbours(cell).tolist()
         out = []
         for c in near:
             out.extend(self.lib.segment(s) for s in self.lib.segments_from(c))

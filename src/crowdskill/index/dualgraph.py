@@ -226,6 +226,10 @@ class DualGraphIndex(CellIndex):
         _ops.locate_batch(*self._state(), Q, _hints(hints, n), chain, out_id, out_d2)
         return out_id, np.sqrt(out_d2)
 
+    def neighbours(self, cell):
+        """The cell's DG neighbour list (ids), nearest structure first."""
+        return self._dg[cell, 1:self._dg[cell, 0] + 1].astype(np.int64)
+
     def stats(self):
         n = len(self)
         m = self._meta

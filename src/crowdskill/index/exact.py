@@ -108,6 +108,13 @@ class ExactIndex(CellIndex):
                                      out_created, self.grow))
         return out_id, out_created
 
+    def neighbours(self, cell, k=8):
+        """The k cells nearest to ``cell`` (exact)."""
+        d = ((self._X[:self._n] - self._X[cell]) ** 2).sum(1)
+        d[cell] = np.inf
+        k = min(k, self._n - 1)
+        return np.argsort(d)[:k] if k > 0 else np.zeros(0, np.int64)
+
     def insert_batch(self, X):
         Q = check_batch(X, self.dim)
         self._reserve(len(Q))
