@@ -194,6 +194,12 @@ class SkillController:
                 self._route_cells = set()
                 self._mode = "fallback"
                 self.ref = None
+            elif near in self.targets:
+                self.route = None
+                self._route_cells = set()
+                segs = self._hold_segments(near)
+                self._mode = "hold" if segs else "fallback"
+                self.ref = None
             else:
                 # recover: join the route of a nearby cell from which the goal is reachable
                 self.route = self.lib.route_from_cell(near, self.goal, self.via,
@@ -315,7 +321,7 @@ class SkillController:
             c = self._goal_centre(z)
             i = near[int(np.argmin(((F - c) ** 2).sum(1)))]
             return H[i, :E] + H[i, E:]
-        lo = self.ref_i
+        lo = min(self.ref_i, len(self.ref) - 1)
         hi = min(len(self.ref), lo + 4 * self.lookahead + 8)
         i = lo + int(np.argmin(((self.ref[lo:hi] - z) ** 2).sum(1)))
         self.ref_i = i

@@ -54,7 +54,7 @@ def make_stream(kind, dim, cells, seed=0, cell_size=None, log=print):
     if held is None:
         h = crowd_trajectories(dim, 200, POINTS_PER_TRAJ, STEP * t, seed=seed + 1000)
         held = np.concatenate(h)[::10][:2000]
-        held_trajs = h[:10]
+        held_trajs = h[:50]
     return trajs, t, np.ascontiguousarray(held, np.float32), held_trajs
 
 
@@ -163,10 +163,11 @@ def run_one(method, trajs, held, held_trajs, t, dim, kind, capacity, progress=No
         got_h, lat_h = cp.time_hinted_locates(runner, held_trajs)
         jh, dh = exact_nearest(C, np.concatenate(held_trajs))
         nh = dh <= t
-        hinted = {"locate_hint_recall": float(np.mean(got_h[nh] == jh[nh])),
-                  "locate_hint_queries": int(nh.sum()),
-                  "locate_hint_p50_us": float(np.median(lat_h[nh]) * 1e6),
-                  "locate_hint_p99_us": float(np.percentile(lat_h[nh], 99) * 1e6)}
+        hinted = {"locate_hint_queries": int(nh.sum())}
+        if nh.any():
+            hinted.update(locate_hint_recall=float(np.mean(got_h[nh] == jh[nh])),
+                          locate_hint_p50_us=float(np.median(lat_h[nh]) * 1e6),
+                          locate_hint_p99_us=float(np.percentile(lat_h[nh], 99) * 1e6))
     return {
         "method": runner.name, "data": kind, "dim": dim, "cells": int(runner.n),
         "points": int(len(Q)), "cell_size": t,

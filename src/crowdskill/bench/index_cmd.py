@@ -38,6 +38,9 @@ def run(args):
         for dim in args.dim:
             for cells in cells_list:
                 runs.extend(_run_config(kind, dim, cells, args))
+                if args.json:  # keep what is done if a later configuration fails
+                    args.json.parent.mkdir(parents=True, exist_ok=True)
+                    args.json.write_text(json.dumps({"runs": runs, "partial": True}, indent=1))
     report = {"runs": runs}
     fits = scaling_fits(runs)
     if fits:

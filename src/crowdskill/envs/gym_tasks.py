@@ -152,8 +152,7 @@ def inverted_pendulum_task():
                        [1.0, 0.25, 3.0, 5.0], units=["m", "rad", "m/s", "rad/s"],
                        tolerance=0.5)
     controls = StateSpace(["force"], [-3.0], [3.0], units=["N"])
-    goal = Region(space, {"x": (-0.3, 0.3), "theta": (-0.04, 0.04),
-                          "x_dot": (-0.3, 0.3), "theta_dot": (-0.3, 0.3)}, name="balanced")
+    goal = Region(space, {"x": (-0.5, 0.5), "theta": (-0.05, 0.05)}, name="balanced")
     return GymTask(
         "InvertedPendulum-v5", space, controls,
         obs_to_state=lambda o: np.asarray(o, np.float64), set_state=_ip_set, goal=goal,

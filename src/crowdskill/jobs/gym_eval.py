@@ -16,8 +16,8 @@ from ..mentors.gym_crowds import crowd_demonstrations
 from ..synthesis import SkillController
 from .discretization import sobol_cells
 
-# cell size (normalised) and points per segment for each task
-LIBRARY = {"Pendulum-v1": (0.03, 5), "InvertedPendulum-v5": (0.05, 5)}
+# cell size (normalised), points per segment and GP lookahead (points) for each task
+LIBRARY = {"Pendulum-v1": (0.03, 5, 3), "InvertedPendulum-v5": (0.05, 5, 3)}
 
 
 def register(sub):
@@ -34,7 +34,7 @@ def register(sub):
 
 
 def build_library(task, demos, preallocated=None):
-    t, sp = LIBRARY[task.env_id]
+    t, sp, _ = LIBRARY[task.env_id]
     lib = KnowledgeLibrary(task.space, task.controls, cell_size=t, segment_points=sp,
                            preallocated=preallocated)
     for d in demos:
@@ -83,10 +83,13 @@ def evaluate(task, policies, starts, seed=0, bar=None):
 def methods(task, demos, seed=0):
     """The policies compared, each as (policy(state, t), reset(start) or None)."""
     lib = build_library(task, demos)
-    ours = SkillController(lib, task.goal, replan_period=0.0, seed=seed)
-    open_loop = SkillController(lib, task.goal, replan_period=None, hyper=ours.hyper)
+    la = LIBRARY[task.env_id][2]
+    ours = SkillController(lib, task.goal, replan_period=0.0, lookahead=la, seed=seed)
+    open_loop = SkillController(lib, task.goal, replan_period=None, hyper=ours.hyper,
+                                lookahead=la)
     sobol_lib = build_library(task, demos, preallocated=sobol_cells(task.space, lib.n_cells, seed))
-    sobol = SkillController(sobol_lib, task.goal, replan_period=0.0, hyper=ours.hyper)
+    sobol = SkillController(sobol_lib, task.goal, replan_period=0.0, hyper=ours.hyper,
+                            lookahead=la)
     succ = [d for d in demos if d.outcome == "success"]
     bc = BehaviourCloning(task.space, task.controls, seed=seed).fit(demos)
     replay = NearestReplay(task.space, task.controls, demos)

@@ -1,0 +1,121 @@
+"""``crowdskill bench control``: re-synthesis and GP latency at ~8,000 cells, and our GP
+against scikit-learn's GaussianProcessRegressor on the same local data."""
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ..goals import Region
+from ..gp import LocalGP
+from ..library import KnowledgeLibrary
+from ..synthesis import SkillController
+from .library_cmd import _crowd_demos, _spaces
+
+
+def register(sub):
+    p = sub.add_parser("control", help="re-synthesis (locate + route + GP fit) and GP "
+                                       "prediction latency; ours vs scikit-learn's GP")
+    p.add_argument("--cells", type=int, default=8000)
+    p.add_argument("--queries", type=int, default=500)
+    p.add_argument("--json", type=Path, default=None)
+    p.set_defaults(func=run)
+
+
+def build(cells, log=print):
+    """A 12-D library with about ``cells`` cells from the benchmark crowd."""
+    space, controls = _spaces(12)
+    t = 0.12
+    for _ in range(8):
+        lib = KnowledgeLibrary(space, controls, cell_size=t, segment_points=10)
+        seed = 0
+        while lib.n_cells < cells and seed < 400:
+            for d in _crowd_demos(12, 10, 1000, 0.012, seed):
+                lib.add(d)
+            seed += 1
+        if lib.n_cells >= 0.9 * cells or seed >= 400:
+            break
+        t *= 0.8
+    log(f"  library: {lib.n_cells} cells, {lib.stats()['segments']} segments (t = {t:.3f})")
+    return lib
+
+
+def run(args):
+    lib = build(args.cells)
+    rng = np.random.default_rng(0)
+    # the goal: the region around a cell's state, far from most
+    g = lib.cell_states[rng.integers(lib.n_cells)]
+    w = 0.1
+    goal = Region(lib.space, {n: (v - w, v + w) for n, v in zip(lib.space.names[:3], g[:3])})
+    ctrl = SkillController(lib, goal, replan_period=0.0)
+    ctrl.cost_to_go()
+    states = lib.cell_states[rng.integers(lib.n_cells, size=args.queries)]
+    states = states + rng.normal(0, 0.2 * lib.cell_size, states.shape)
+    lat = []
+    for x in np.clip(states, 0, 1):
+        ctrl.reset()
+        cell, _ = lib.locate(x)
+        t0 = time.perf_counter()
+        ctrl._resynthesize(cell, 0.0)
+        lat.append(time.perf_counter() - t0)
+    lat = np.array(lat) * 1e3
+    # GP prediction with 500 local points
+    ids = list(lib._segments)
+    segs = [lib.segment(ids[i]) for i in rng.choice(len(ids), 80, replace=False)]
+    X, U = SkillController.pairs(lib, segs, ctrl.lookahead)
+    X, U = X[:500], U[:500]
+    gp = LocalGP(ctrl.hyper)
+    t0 = time.perf_counter()
+    gp.fit(X, U)
+    fit_ms = (time.perf_counter() - t0) * 1e3
+    Q = X[rng.integers(len(X), size=300)] + rng.normal(0, 0.01, (300, X.shape[1]))
+    pl = []
+    for q in Q:
+        t0 = time.perf_counter()
+        gp.predict(q)
+        pl.append(time.perf_counter() - t0)
+    pl = np.array(pl) * 1e3
+    sk = _sklearn(ctrl.hyper, X, U, Q)
+    report = {"cells": lib.n_cells, "resynth_p50_ms": float(np.median(lat)),
+              "resynth_p99_ms": float(np.percentile(lat, 99)),
+              "gp_points": len(X), "gp_fit_ms": fit_ms,
+              "gp_predict_p50_ms": float(np.median(pl)),
+              "gp_predict_p99_ms": float(np.percentile(pl, 99)), "sklearn": sk,
+              "modes": {}}
+    print(f"re-synthesis at {lib.n_cells} cells: p50 {report['resynth_p50_ms']:.2f} ms, "
+          f"p99 {report['resynth_p99_ms']:.2f} ms")
+    print(f"GP with {len(X)} points: fit {fit_ms:.2f} ms, predict p50 "
+          f"{report['gp_predict_p50_ms'] * 1e3:.0f} us, p99 {report['gp_predict_p99_ms'] * 1e3:.0f} us")
+    print(f"scikit-learn GaussianProcessRegressor, same kernel and data: fit "
+          f"{sk['fit_ms']:.2f} ms, predict p99 {sk['predict_p99_ms'] * 1e3:.0f} us "
+          f"(max |difference| of means {sk['max_abs_diff']:.2e})")
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(report, indent=1))
+        print(f"wrote {args.json}")
+    return 0
+
+
+def _sklearn(h, X, U, Q):
+    """scikit-learn's GP with our fitted kernel, hyperparameters frozen (constant mean:
+    the comparison is of the factorisation and prediction, ours without its linear mean)."""
+    from sklearn.gaussian_process import GaussianProcessRegressor
+    from sklearn.gaussian_process.kernels import RBF, ConstantKernel
+    Y = (U - U.mean(0)) / (U.std(0) + 1e-9)
+    kern = ConstantKernel(h.signal_var, "fixed") * RBF(h.length_scales, "fixed")
+    m = GaussianProcessRegressor(kern, alpha=h.noise_var, optimizer=None)
+    t0 = time.perf_counter()
+    m.fit(X, Y)
+    fit = (time.perf_counter() - t0) * 1e3
+    pl = []
+    for q in Q:
+        t0 = time.perf_counter()
+        m.predict(q[None], return_std=True)
+        pl.append(time.perf_counter() - t0)
+    ours = LocalGP(h, ridge=None).fit(X, U)
+    diff = max(float(np.abs(ours.predict(q, False) - (m.predict(q[None])[0] * (U.std(0) + 1e-9)
+                                                      + U.mean(0))).max()) for q in Q[:50])
+    return {"fit_ms": fit, "predict_p50_ms": float(np.median(pl) * 1e3),
+            "predict_p99_ms": float(np.percentile(pl, 99) * 1e3), "max_abs_diff": diff}
