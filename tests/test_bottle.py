@@ -1,0 +1,82 @@
+import os
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import crowdskill.envs  # noqa: F401  (registers BottlePuzzle-v0)
+from crowdskill.envs.bottle import BottlePuzzleEnv, state_space
+from crowdskill.mentors.bottle import BottleExpert
+
+
+def test_registered_with_gymnasium_api():
+    env = gym.make("BottlePuzzle-v0")
+    obs, info = env.reset(seed=0)
+    assert env.observation_space.shape == (12,) and env.action_space.shape == (6,)
+    obs, r, term, trunc, info = env.step(env.action_space.sample())
+    assert obs.shape == (12,) and isinstance(term, bool) and isinstance(trunc, bool)
+
+
+def test_ball_rests_stably():
+    env = BottlePuzzleEnv()
+    env.reset()
+    for _ in range(50):  # settle 1 s against the wall
+        env.step(np.zeros(6))
+    s0 = env.get_state()
+    for _ in range(250):  # then 5 s
+        env.step(np.zeros(6))
+    s = env.get_state()
+    assert np.linalg.norm(s[6:9] - s0[6:9]) < 2e-4
+    assert np.linalg.norm(s[9:12]) < 1e-3
+    assert state_space().out_of_range(s[None]).sum() == 0
+
+
+@pytest.mark.parametrize("speed", [1.0, 2.5, 5.0])
+def test_ball_never_passes_through_the_wall(speed):
+    # a tool at its 5 N force limit and 3 N s/m damping moves at most ~1.7 m/s
+    env = BottlePuzzleEnv()
+    for k in range(12):
+        a = 2 * np.pi * k / 12
+        s = np.zeros(12)
+        s[2] = 0.35
+        s[6:9] = [0.0, 0.0, 0.06]
+        s[9:12] = [speed * np.cos(a), speed * np.sin(a), 0.3 * speed * (k % 3 - 1)]
+        env.reset(options={"state": s})
+        for _ in range(50):
+            env.step(np.zeros(6))
+            b = env.get_state()[6:9]
+            assert np.hypot(b[0], b[1]) < 0.062 or b[2] > 0.20, (speed, k, b)
+            assert b[2] > 0.0
+
+
+def test_scripted_expert_solves_it_without_noise():
+    env = BottlePuzzleEnv()
+    env.reset()
+    ex = BottleExpert()
+    for _ in range(env.max_steps):
+        _, _, term, trunc, _ = env.step(ex(env.get_state(), env.dt))
+        if term or trunc:
+            break
+    assert term, ex.phase
+    s = env.get_state()
+    assert s[8] > 0.25 and env.ball_on_tool()
+
+
+def test_state_round_trip():
+    env = BottlePuzzleEnv()
+    s = np.zeros(12)
+    s[:6] = [0.01, -0.02, 0.2, 0.1, -0.1, 1.0]
+    s[6:12] = [0.02, 0.01, 0.03, 0.1, 0.0, -0.1]
+    env.reset(options={"state": s})
+    np.testing.assert_allclose(env.get_state(), s, atol=1e-9)
+
+
+def test_renders_a_frame():
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    env = BottlePuzzleEnv(render_mode="rgb_array", width=160, height=160)
+    env.reset()
+    try:
+        img = env.render()
+    except Exception as e:  # no offscreen GL on this machine
+        pytest.skip(f"offscreen rendering unavailable: {e}")
+    assert img.shape == (160, 160, 3) and img.std() > 5
