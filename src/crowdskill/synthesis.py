@@ -73,10 +73,10 @@ class SkillController:
     """
 
     def __init__(self, library, goal, via=(), replan_period=0.0, lookahead=3, horizon=4,
-                 max_points=250, hyper=None, fallback="nearest", fallback_distance=2.0,
+                 max_points=250, hyper=None, fallback="approach", fallback_distance=2.0,
                  seed=0):
-        if fallback not in ("nearest", "zero"):
-            raise ValueError("fallback must be 'nearest' or 'zero'")
+        if fallback not in ("approach", "nearest", "zero"):
+            raise ValueError("fallback must be 'approach', 'nearest' or 'zero'")
         _single_thread_blas()
         self.lib = library
         self.goal = goal
@@ -131,6 +131,7 @@ class SkillController:
         self.ref_i = 0
         self.decision = Decision()
         self._open_loop = None
+        self._approach_cell = None
 
     def __call__(self, state, t):
         x = np.asarray(state, np.float64)
@@ -331,6 +332,23 @@ class SkillController:
         if self.fallback == "zero":
             return np.zeros(self.lib.controls.dim)
         cell, _ = self.lib.locate(x, self.cell)
+        if self.fallback == "approach":
+            if getattr(self, "_approach_cell", None) != cell:
+                near = [cell] + self.lib.index.neighbours(cell).tolist()
+                segs = [self.lib.segment(s) for c in near for s in self.lib.segments_from(c)]
+                if segs:
+                    X, U = self.pairs(self.lib, segs, self.lookahead)
+                    if len(X) > self.max_points:
+                        keep = self.rng.choice(len(X), self.max_points, replace=False)
+                        X, U = X[keep], U[keep]
+                    self._approach_gp = LocalGP(self.hyper).fit(X, U)
+                else:
+                    self._approach_gp = None
+                self._approach_cell = cell
+            if self._approach_gp is not None:
+                z = self.lib.space.encode(x)
+                target = self.lib.index.centres[cell].astype(np.float64)
+                return self._approach_gp.predict(np.concatenate([z, target - z]), False)
         best, bd = None, np.inf
         z = self.lib.space.encode(x)
         for sid in self.lib.segments_from(cell):

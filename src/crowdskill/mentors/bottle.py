@@ -139,3 +139,104 @@ class BottleExpert:
     def _next(self, phase):
         self.phase = phase
         self.t_phase = 0.0
+
+
+class BottleMentor:
+    """A non-expert mentor: the expert's strategy with this person's own skill.
+
+    ``noise``: action noise (std, fraction of each limit); ``sensing``: std of the
+    error in the ball position they perceive (m); ``delay``: reaction delay (control
+    steps); ``patience``: seconds after which they give up; ``strategy``: parameters of
+    :class:`BottleExpert` (tilt, lift speed, balance gains, push).
+    """
+
+    def __init__(self, name, noise=0.005, sensing=0.0, delay=0, patience=25.0,
+                 strategy=None, seed=0):
+        self.name, self.noise, self.sensing = name, noise, sensing
+        self.delay, self.patience = int(delay), float(patience)
+        self.strategy = dict(strategy or {})
+        self.rng = np.random.default_rng(seed)
+
+    def demonstrate(self, env, start, source="human", task="bottle"):
+        from collections import deque
+
+        from ..demonstrations import Demonstration
+        env.reset(options={"state": start})
+        expert = BottleExpert(**self.strategy)
+        seen = deque(maxlen=self.delay + 1)
+        ts, xs, us = [], [], []
+        limit = env.controls.high
+        term = False
+        for k in range(min(env.max_steps, int(self.patience / env.dt))):
+            s = env.get_state()
+            obs = s.copy()
+            obs[6:9] += self.sensing * self.rng.normal(size=3)
+            seen.append(obs)
+            u = expert(seen[0], env.dt) + self.noise * limit * self.rng.normal(size=6)
+            u = np.clip(u, env.controls.low, env.controls.high)
+            ts.append(k * env.dt)
+            xs.append(s)
+            us.append(u)
+            _, _, term, trunc, _ = env.step(u)
+            if term or trunc:
+                break
+        xs.append(env.get_state())
+        us.append(np.zeros(6))
+        ts.append(len(ts) * env.dt)
+        X = np.clip(env.space.wrap(np.array(xs)), env.space.low, env.space.high)
+        return Demonstration(np.array(ts), X, np.array(us), mentor=self.name, task=task,
+                             source=source, outcome="success" if term else "failure",
+                             meta={"start": np.asarray(start).tolist()})
+
+
+def crowd(seed=0):
+    """Ten mentors, from careful to clumsy (the paper's ten non-experts)."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for i in range(10):
+        strategy = {"tilt": float(rng.uniform(0.07, 0.12)),
+                    "lift_speed": float(rng.uniform(0.03, 0.09)),
+                    "balance": (float(rng.uniform(3.0, 9.0)), float(rng.uniform(0.6, 1.6))),
+                    "push": float(rng.uniform(0.003, 0.009))}
+        out.append(BottleMentor(f"mentor-{i}", noise=float(rng.uniform(0.002, 0.012)),
+                                sensing=float(rng.uniform(0.0, 0.001)),
+                                delay=int(rng.integers(0, 3)),
+                                patience=float(rng.uniform(8.0, 25.0)), strategy=strategy,
+                                seed=int(rng.integers(1 << 30))))
+    return out
+
+
+def demo_start(rng):
+    """A demonstration's start: the tool upright above the neck, the ball resting
+    against the wall at a random place."""
+    a = rng.uniform(-np.pi, np.pi)
+    s = np.zeros(12)
+    s[2] = 0.30
+    s[5] = rng.uniform(-0.3, 0.3)
+    s[6:9] = [0.045 * np.cos(a), 0.045 * np.sin(a), 0.026]
+    return s
+
+
+def beneath_start(rng):
+    """The autonomous test's start, which no demonstration begins from: the tool already
+    inside the bottle with its foot above the ball (horizontally within a foot length
+    of it, not touching it), the ball beneath the tool against the wall."""
+    a = rng.uniform(-np.pi, np.pi)
+    s = np.zeros(12)
+    rc = rng.uniform(0.011, 0.02)
+    s[0:3] = [rc * np.cos(a), rc * np.sin(a), rng.uniform(0.048, 0.07)]
+    s[5] = _wrap(a + rng.uniform(-0.3, 0.3))
+    s[6:9] = [0.045 * np.cos(a), 0.045 * np.sin(a), 0.026]
+    return s
+
+
+def crowd_demonstrations(env, n=50, seed=0, progress=None):
+    """The crowd's n demonstrations, mentors taking turns."""
+    rng = np.random.default_rng(seed + 1)
+    mentors = crowd(seed)
+    out = []
+    for k in range(n):
+        out.append(mentors[k % len(mentors)].demonstrate(env, demo_start(rng)))
+        if progress:
+            progress(1)
+    return out
