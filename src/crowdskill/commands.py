@@ -17,9 +17,9 @@ def register_all(sub):
     from .bench import control_cmd, index_cmd, library_cmd
     from .jobs import library_cmds
 
-    demo, dsub = _group(sub, "demo", "run an end-to-end job (default: the main job)")
+    demo, dsub = _group(sub, "demo", "run an end-to-end job (default: the main job, "
+                                     "`demo bottle`)")
     demo.add_argument("--out", default=str(DATA / "demo"), help="output folder")
-    demo.add_argument("--quick", action="store_true")
     demo.set_defaults(func=_main_job)
     c = dsub.add_parser("cells", help="cells allocated along trajectories + the quick index benchmark")
     c.add_argument("--out", default=str(DATA / "cells"))
@@ -37,9 +37,14 @@ def register_all(sub):
     _, lsub = _group(sub, "library", "inspect and rebuild knowledge libraries")
     library_cmds.register(lsub)
 
-    from .jobs import gym_eval
+    from .jobs import bottle_eval, gym_eval
     _, esub = _group(sub, "eval", "evaluate synthesized skills against baselines")
     gym_eval.register(esub)
+    bottle_eval.register_eval(esub)
+    bt = dsub.add_parser("bottle", help="the bottle puzzle end to end: crowd -> library -> "
+                                        "autonomous solves -> report (the main job)")
+    bottle_eval._args(bt)
+    bt.set_defaults(func=bottle_eval.run)
 
 
 def _lazy(module):
@@ -50,6 +55,10 @@ def _lazy(module):
 
 
 def _main_job(args):
-    from .jobs import cells_demo
-    args.out = str(DATA / "cells") if args.out == str(DATA / "demo") else args.out
-    return cells_demo.run(args)
+    """The main job: the bottle puzzle end to end on its small default."""
+    from .jobs import bottle_eval
+    import argparse
+    ns = argparse.Namespace(starts=None, full=False, rounds=None, json=None, seed=0,
+                            no_baselines=False,
+                            out=str(DATA / "bottle") if args.out == str(DATA / "demo") else args.out)
+    return bottle_eval.run(ns)
