@@ -80,3 +80,25 @@ def test_renders_a_frame():
     except Exception as e:  # no offscreen GL on this machine
         pytest.skip(f"offscreen rendering unavailable: {e}")
     assert img.shape == (160, 160, 3) and img.std() > 5
+
+
+def test_tool_frame_round_trip_and_symmetry():
+    from crowdskill.envs.bottle import control_to_tool, control_to_world, from_tool_frame, to_tool_frame
+    rng = np.random.default_rng(0)
+    s = rng.normal(0, 0.02, 12)
+    s[5] = 2.5
+    np.testing.assert_allclose(from_tool_frame(to_tool_frame(s)), s, atol=1e-12)
+    u = rng.normal(size=6)
+    np.testing.assert_allclose(control_to_world(control_to_tool(u, 1.1), 1.1), u, atol=1e-12)
+    # the same scene turned about the bottle's axis looks the same from the tool
+    a = 0.7
+    t = s.copy()
+    for i in (0, 3, 6, 9):
+        c, sn = np.cos(a), np.sin(a)
+        t[i:i + 2] = [c * s[i] - sn * s[i + 1], sn * s[i] + c * s[i + 1]]
+    t[5] = s[5] + a
+    np.testing.assert_allclose(np.delete(to_tool_frame(t), 5), np.delete(to_tool_frame(s), 5), atol=1e-12)
+    env = BottlePuzzleEnv(frame="tool")
+    env.reset(options={"state": from_tool_frame(to_tool_frame(s)) * 0 + np.r_[0, 0, 0.3, 0, 0, 1.0, 0.045, 0, 0.026, 0, 0, 0]})
+    obs, *_ = env.step(np.zeros(6))
+    assert abs(obs[5] - 1.0) < 0.05

@@ -30,12 +30,52 @@ STATE_NAMES = ["tool_x", "tool_y", "tool_z", "tool_rx", "tool_ry", "tool_rz",
 CONTROL_NAMES = ["fx", "fy", "fz", "mx", "my", "mz"]
 
 
-def state_space():
+def state_space(frame="world"):
+    """The 12-D state space. In the tool frame the yaw still is the sixth coordinate
+    but, the puzzle being symmetric about the bottle's axis, it gets a range so wide that
+    it does not count in distances."""
+    yaw = (-np.pi, np.pi) if frame == "world" else (-200.0, 200.0)
     return StateSpace(STATE_NAMES,
-                      [-0.12, -0.12, -0.02, -1.2, -1.2, -np.pi, -0.12, -0.12, 0.0, -2, -2, -2],
-                      [0.12, 0.12, 0.45, 1.2, 1.2, np.pi, 0.12, 0.12, 0.5, 2, 2, 2],
+                      [-0.12, -0.12, -0.02, -1.2, -1.2, yaw[0], -0.12, -0.12, 0.0, -2, -2, -2],
+                      [0.12, 0.12, 0.45, 1.2, 1.2, yaw[1], 0.12, 0.12, 0.5, 2, 2, 2],
                       units=["m"] * 3 + ["rad"] * 3 + ["m"] * 3 + ["m/s"] * 3,
-                      periodic=["tool_rz"], tolerance=0.02)
+                      periodic=["tool_rz"] if frame == "world" else [], tolerance=0.02)
+
+
+def _rot(xy, a):
+    c, s = np.cos(a), np.sin(a)
+    return np.array([c * xy[0] - s * xy[1], s * xy[0] + c * xy[1]])
+
+
+def to_tool_frame(s):
+    """A world state seen from the tool: horizontal vectors (tool position, tilt, ball
+    position and velocity) turned by minus the tool's yaw, so the foot points along +x.
+    The yaw itself is kept (unwrapped) as the sixth coordinate."""
+    s = np.array(s, np.float64)
+    a = -s[5]
+    for i in (0, 3, 6, 9):
+        s[i:i + 2] = _rot(s[i:i + 2], a)
+    return s
+
+
+def from_tool_frame(s):
+    s = np.array(s, np.float64)
+    a = s[5]
+    for i in (0, 3, 6, 9):
+        s[i:i + 2] = _rot(s[i:i + 2], a)
+    s[5] = (s[5] + np.pi) % (2 * np.pi) - np.pi
+    return s
+
+
+def control_to_world(u, yaw):
+    u = np.array(u, np.float64)
+    u[0:2] = _rot(u[0:2], yaw)
+    u[3:5] = _rot(u[3:5], yaw)
+    return u
+
+
+def control_to_tool(u, yaw):
+    return control_to_world(u, -yaw)
 
 
 def control_space(model=None):
@@ -44,12 +84,13 @@ def control_space(model=None):
     return StateSpace(CONTROL_NAMES, r[:, 0], r[:, 1], units=["N"] * 3 + ["N m"] * 3)
 
 
-def goal_region():
-    """Success: the ball out of the bottle, above the mouth (and, checked by the
-    environment, resting on the tool)."""
-    sp = state_space()
-    return Region(sp, {"ball_z": (NECK_TOP + BALL_R + 0.01, 0.5), "ball_x": (-0.05, 0.05),
-                       "ball_y": (-0.05, 0.05)}, name="ball above the mouth")
+def goal_region(frame="world"):
+    """Success: the ball out of the bottle, above the mouth (within 5 cm of the axis;
+    that it rests on the tool the environment checks)."""
+    sp = state_space(frame)
+    return Region(sp, {"ball_z": (NECK_TOP + BALL_R + 0.01, 0.5)},
+                  predicate=lambda S: np.hypot(S[:, 6], S[:, 7]) < 0.05,
+                  name="ball above the mouth")
 
 
 class BottlePuzzleEnv(gym.Env):
@@ -62,7 +103,10 @@ class BottlePuzzleEnv(gym.Env):
     metadata = {"render_modes": ["rgb_array"], "render_fps": 25}
 
     def __init__(self, control_hz=50, max_seconds=25.0, hold_seconds=0.5, render_mode=None,
-                 width=480, height=480):
+                 width=480, height=480, frame="world"):
+        if frame not in ("world", "tool"):
+            raise ValueError("frame must be 'world' or 'tool'")
+        self.frame = frame
         self.model = mujoco.MjModel.from_xml_path(str(XML))
         self.data = mujoco.MjData(self.model)
         self.n_sub = int(round(1.0 / (control_hz * self.model.opt.timestep)))
@@ -79,7 +123,7 @@ class BottlePuzzleEnv(gym.Env):
         self._vball = m.joint("ball").dofadr[0]
         self._ball_geom = m.geom("ball").id
         self._tool_geoms = {m.geom("rod").id, m.geom("foot").id}
-        self.space = state_space()
+        self.space = state_space(frame)
         self.controls = control_space(m)
         lo, hi = self.space.low.astype(np.float32), self.space.high.astype(np.float32)
         self.observation_space = spaces.Box(lo, hi, dtype=np.float32)
@@ -94,7 +138,14 @@ class BottlePuzzleEnv(gym.Env):
         return np.concatenate([q[self._qtool], q[self._qball:self._qball + 3],
                                d.qvel[self._vball:self._vball + 3]])
 
+    def observe(self):
+        """The state in this environment's frame (what observations and demonstrations
+        hold)."""
+        s = self.get_state()
+        return to_tool_frame(s) if self.frame == "tool" else s
+
     def set_state(self, s):
+        """Set the world state (12-D)."""
         s = np.asarray(s, np.float64)
         d = self.data
         mujoco.mj_resetData(self.model, d)
@@ -118,20 +169,27 @@ class BottlePuzzleEnv(gym.Env):
         return bool(goal_region().contains(s)[0] and self.ball_on_tool()
                     and np.linalg.norm(s[9:12]) < 0.1)
 
+    def to_frame(self, world_state):
+        return to_tool_frame(world_state) if self.frame == "tool" else np.asarray(world_state)
+
     # -- Gymnasium ---------------------------------------------------------------------
     def reset(self, *, seed=None, options=None):
         super().reset(seed=seed)
         options = options or {}
-        if "state" in options:
+        if "state" in options:  # given in the world frame
             self.set_state(options["state"])
         else:
             mujoco.mj_resetDataKeyframe(self.model, self.data, self.model.key("start").id)
             mujoco.mj_forward(self.model, self.data)
         self._steps = self._held = 0
-        return self.get_state().astype(np.float32), {}
+        return self.observe().astype(np.float32), {}
 
     def step(self, action):
-        a = np.clip(np.asarray(action, np.float64), self.controls.low, self.controls.high)
+        """``action``: forces and torques, in this environment's frame."""
+        a = np.asarray(action, np.float64)
+        if self.frame == "tool":
+            a = control_to_world(a, self.data.qpos[self._qtool[5]])
+        a = np.clip(a, self.controls.low, self.controls.high)
         self.data.ctrl[:] = a
         mujoco.mj_step(self.model, self.data, nstep=self.n_sub)
         self._steps += 1
@@ -141,7 +199,7 @@ class BottlePuzzleEnv(gym.Env):
         escaped = bool(s[8] < 0.0 or np.abs(s[6:8]).max() > 0.3)  # the ball left the scene
         reward = 1.0 if terminated else -0.01
         truncated = bool(self._steps >= self.max_steps or escaped)
-        return s.astype(np.float32), reward, terminated, truncated, {"solved": terminated}
+        return self.observe().astype(np.float32), reward, terminated, truncated, {"solved": terminated}
 
     def render(self):
         if self._renderer is None:

@@ -21,6 +21,7 @@ from .discretization import sobol_cells
 CELL_SIZE = 0.05
 SEGMENT_POINTS = 5
 LOOKAHEAD = 3
+FRAME = "tool"  # states seen from the tool: the puzzle is symmetric about the bottle's axis
 SOBOL_CELLS = 1 << 15  # the earlier method's budget that still fits this machine's time
 
 
@@ -60,7 +61,7 @@ def episode(env, policy, start, reset=None, record=False):
     frames, states, controls, spent = [], [], [], 0.0
     term = False
     for k in range(env.max_steps):
-        s = env.get_state()
+        s = env.observe()
         states.append(s)
         t0 = time.perf_counter()
         u = np.clip(policy(s, k * env.dt), env.controls.low, env.controls.high)
@@ -81,7 +82,7 @@ def run(args):
     out.mkdir(parents=True, exist_ok=True)
     n_starts = args.starts or (50 if args.full else 10)
     rounds = args.rounds if args.rounds is not None else (3 if args.full else 1)
-    env = BottlePuzzleEnv(render_mode="rgb_array", width=320, height=320)
+    env = BottlePuzzleEnv(render_mode="rgb_array", width=320, height=320, frame=FRAME)
     t0 = time.time()
     with progress.bar(total=50, desc="crowd demonstrations", unit="demo") as bar:
         demos = crowd_demonstrations(env, 50, seed=args.seed, progress=bar.update)
@@ -99,10 +100,10 @@ def run(args):
     print(f"library: {lib.n_cells} cells, {lib.stats()['segments']} segments -> {path}")
     rng = np.random.default_rng(1000 + args.seed)
     starts = [beneath_start(rng) for _ in range(n_starts)]
-    far = starts_far_from_successes(lib, demos, starts)
+    far = starts_far_from_successes(lib, demos, [env.to_frame(s) for s in starts])
     print(f"starts: {n_starts} with the ball beneath the tool; nearest successful-demonstration "
           f"state at {far.min():.1f} cell sizes or more")
-    goal = goal_region()
+    goal = goal_region(FRAME)
     ctrl = SkillController(lib, goal, replan_period=0.0, lookahead=LOOKAHEAD, seed=args.seed)
     policies = {"crowdskill": (ctrl, ctrl.reset)}
     if not args.no_baselines:

@@ -161,6 +161,7 @@ class BottleMentor:
         from collections import deque
 
         from ..demonstrations import Demonstration
+        from ..envs.bottle import control_to_tool
         env.reset(options={"state": start})
         expert = BottleExpert(**self.strategy)
         seen = deque(maxlen=self.delay + 1)
@@ -174,17 +175,20 @@ class BottleMentor:
             seen.append(obs)
             u = expert(seen[0], env.dt) + self.noise * limit * self.rng.normal(size=6)
             u = np.clip(u, env.controls.low, env.controls.high)
+            if env.frame == "tool":  # recorded, and applied, in the environment's frame
+                u = control_to_tool(u, s[5])
             ts.append(k * env.dt)
-            xs.append(s)
+            xs.append(env.to_frame(s))
             us.append(u)
             _, _, term, trunc, _ = env.step(u)
             if term or trunc:
                 break
-        xs.append(env.get_state())
+        xs.append(env.observe())
         us.append(np.zeros(6))
         ts.append(len(ts) * env.dt)
         X = np.clip(env.space.wrap(np.array(xs)), env.space.low, env.space.high)
-        return Demonstration(np.array(ts), X, np.array(us), mentor=self.name, task=task,
+        U = np.clip(np.array(us), env.controls.low, env.controls.high)
+        return Demonstration(np.array(ts), X, U, mentor=self.name, task=task,
                              source=source, outcome="success" if term else "failure",
                              meta={"start": np.asarray(start).tolist()})
 
