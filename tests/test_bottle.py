@@ -98,7 +98,9 @@ def test_tool_frame_round_trip_and_symmetry():
         t[i:i + 2] = [c * s[i] - sn * s[i + 1], sn * s[i] + c * s[i + 1]]
     t[5] = s[5] + a
     np.testing.assert_allclose(np.delete(to_tool_frame(t), 5), np.delete(to_tool_frame(s), 5), atol=1e-12)
+    # observations in the tool frame: the ball straight ahead of a tool turned by 1 rad
     env = BottlePuzzleEnv(frame="tool")
-    env.reset(options={"state": from_tool_frame(to_tool_frame(s)) * 0 + np.r_[0, 0, 0.3, 0, 0, 1.0, 0.045, 0, 0.026, 0, 0, 0]})
+    env.reset(options={"state": np.r_[0, 0, 0.3, 0, 0, 1.0,
+                                      0.045 * np.cos(1.0), 0.045 * np.sin(1.0), 0.026, 0, 0, 0]})
     obs, *_ = env.step(np.zeros(6))
-    assert abs(obs[5] - 1.0) < 0.05
+    assert abs(obs[5] - 1.0) < 0.05 and obs[6] > 0.044 and abs(obs[7]) < 1e-3
