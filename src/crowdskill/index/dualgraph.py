@@ -45,9 +45,12 @@ class DualGraphIndex(CellIndex):
         Pool size of the local DG search around a hint (the previous point's cell).
     max_degree : int
         R, the maximum DG out-degree (Alg. 3-4).
-    prune_alpha : float
+    prune_alpha : float, optional
         Relaxation of the diversification rule: candidate c is kept when
-        ``alpha * d(c, l) > d(c, p)`` for every kept l. 1.0 is the paper's rule.
+        ``alpha * d(c, l) > d(c, p)`` for every kept l. 1.0 is the paper's rule, the
+        default from 5 dimensions up; below, 1.3 (the rule leaves a low-dimensional
+        graph near-planar, ~4 neighbours per cell: measured in 2-D, wrong decisions fall
+        from 0.85 % to 0.22 % of cells for 35 % less throughput).
     upper_stride : int
         Every ``upper_stride``-th cell also joins upper layer 1, every stride**2-th
         layer 2, and so on; searches without a hint descend these layers first.
@@ -69,7 +72,7 @@ class DualGraphIndex(CellIndex):
     :class:`crowdskill.space.StateSpace` to normalise states first).
     """
 
-    def __init__(self, dim, cell_size, search_memory=32, hint_memory=8, max_degree=24, prune_alpha=1.0,
+    def __init__(self, dim, cell_size, search_memory=32, hint_memory=8, max_degree=24, prune_alpha=None,
                  upper_stride=64, upper_memory=8, global_check=True, idg_parent="idg",
                  reverse="kept", capacity=1024):
         super().__init__(dim, cell_size)
@@ -79,6 +82,8 @@ class DualGraphIndex(CellIndex):
             raise ValueError(f"hint_memory must be >= 1, got {hint_memory}")
         if int(max_degree) < 2:
             raise ValueError(f"max_degree must be >= 2, got {max_degree}")
+        if prune_alpha is None:
+            prune_alpha = 1.3 if int(dim) <= 4 else 1.0
         if not prune_alpha >= 1.0:
             raise ValueError(f"prune_alpha must be >= 1, got {prune_alpha}")
         if int(upper_stride) < 2:
