@@ -37,6 +37,9 @@ def register_all(sub):
     _, lsub = _group(sub, "library", "inspect and rebuild knowledge libraries")
     library_cmds.register(lsub)
 
+    from .service import cli as service_cli
+    service_cli.register(sub)
+
     from .jobs import bottle_eval, gym_eval
     _, esub = _group(sub, "eval", "evaluate synthesized skills against baselines")
     gym_eval.register(esub)

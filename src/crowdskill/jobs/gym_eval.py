@@ -16,8 +16,11 @@ from ..mentors.gym_crowds import crowd_demonstrations
 from ..synthesis import SkillController
 from .discretization import sobol_cells
 
-# cell size (normalised), points per segment and GP lookahead (points) for each task
+# cell size (normalised), points per segment and GP lookahead (points) for each task;
+# the cell size is then chosen among CELL_SIZES on validation starts (see select_cell_size)
 LIBRARY = {"Pendulum-v1": (0.03, 5, 3), "InvertedPendulum-v5": (0.05, 5, 3)}
+CELL_SIZES = (0.02, 0.025, 0.03, 0.04, 0.05)
+VALIDATION_STARTS = 10
 
 
 def register(sub):
@@ -33,10 +36,10 @@ def register(sub):
     p.set_defaults(func=run)
 
 
-def build_library(task, demos, preallocated=None):
+def build_library(task, demos, preallocated=None, cell_size=None):
     t, sp, _ = LIBRARY[task.env_id]
-    lib = KnowledgeLibrary(task.space, task.controls, cell_size=t, segment_points=sp,
-                           preallocated=preallocated)
+    lib = KnowledgeLibrary(task.space, task.controls, cell_size=cell_size or t,
+                           segment_points=sp, preallocated=preallocated)
     for d in demos:
         lib.add(d)
     return lib
@@ -80,9 +83,30 @@ def evaluate(task, policies, starts, seed=0, bar=None):
     return out
 
 
-def methods(task, demos, seed=0):
+def select_cell_size(task, demos, seed=0, log=print):
+    """The cell size with the most successes on validation starts drawn apart from the
+    evaluation starts (a different seed): model selection on the crowd's own task, never
+    on the evaluation starts."""
+    rng = np.random.default_rng(20_000 + seed)
+    val = [task.eval_start(rng) for _ in range(VALIDATION_STARTS)]
+    la = LIBRARY[task.env_id][2]
+    best, scores = None, {}
+    for t in CELL_SIZES:
+        lib = build_library(task, demos, cell_size=t)
+        if not lib._segments:
+            continue
+        c = SkillController(lib, task.goal, replan_period=0.0, lookahead=la, seed=seed)
+        scores[t] = evaluate(task, {"v": (c, lambda s: c.reset())}, val, seed + 77)["v"]["successes"]
+        if best is None or scores[t] > scores[best]:
+            best = t
+    log(f"cell size on {VALIDATION_STARTS} validation starts: "
+        + ", ".join(f"t={t}: {n}" for t, n in scores.items()) + f" -> t = {best}")
+    return best, scores
+
+
+def methods(task, demos, seed=0, cell_size=None):
     """The policies compared, each as (policy(state, t), reset(start) or None)."""
-    lib = build_library(task, demos)
+    lib = build_library(task, demos, cell_size=cell_size)
     la = LIBRARY[task.env_id][2]
     ours = SkillController(lib, task.goal, replan_period=0.0, lookahead=la, seed=seed)
     open_loop = SkillController(lib, task.goal, replan_period=None, hyper=ours.hyper,
@@ -116,7 +140,8 @@ def run(args):
     fails = sum(d.outcome != "success" for d in demos)
     print(f"{task.env_id}, {args.crowd} crowd: {len(demos)} demonstrations from 10 mentors, "
           f"{fails} failed ({fails / len(demos):.0%}); {n_starts} evaluation starts")
-    pol, lib, ours = methods(task, demos, args.seed)
+    t_sel, val_scores = select_cell_size(task, demos, args.seed)
+    pol, lib, ours = methods(task, demos, args.seed, cell_size=t_sel)
     print(f"library: {lib.n_cells} cells, {lib.stats()['segments']} segments")
     with progress.bar(total=len(pol) * n_starts, desc="episodes", unit="ep") as bar:
         res = evaluate(task, pol, starts, args.seed, bar)
@@ -124,11 +149,12 @@ def run(args):
     res["crowdskill"].update(resynth_p50_ms=ours_stats["resynth_p50_ms"],
                              resynth_p99_ms=ours_stats["resynth_p99_ms"])
     report = {"env": task.env_id, "crowd": args.crowd, "starts": n_starts, "demos": len(demos),
-              "demo_failures": fails, "cells": lib.n_cells, "methods": res}
+              "demo_failures": fails, "cells": lib.n_cells, "cell_size": t_sel,
+              "validation": {str(k): v for k, v in val_scores.items()}, "methods": res}
     sweep = {}
     if not args.quick:
         for n in (10, 20):
-            pol_n, _, _ = methods(task, demos[:n], args.seed)
+            pol_n, _, _ = methods(task, demos[:n], args.seed, cell_size=t_sel)
             keep = {k: pol_n[k] for k in ("crowdskill", "bc", "knn") if k in pol_n}
             sweep[n] = {k: v["successes"] for k, v in evaluate(task, keep, starts, args.seed).items()}
         sweep[len(demos)] = {k: res[k]["successes"] for k in ("crowdskill", "bc", "knn")}

@@ -1,0 +1,1 @@
+"""The crowd's front door: an HTTP API for demonstration upload and skill queries."""

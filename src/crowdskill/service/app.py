@@ -1,0 +1,209 @@
+"""The HTTP API (FastAPI). One process serves the libraries under a data folder; writes
+to each library go through one writer thread, so concurrent uploads never interleave a
+half-added demonstration, and an upload is answered 2xx only once committed."""
+from __future__ import annotations
+
+import json
+import queue
+import threading
+from concurrent.futures import Future
+from pathlib import Path
+
+import numpy as np
+from fastapi import Depends, FastAPI, Header, HTTPException, Request
+from fastapi.responses import JSONResponse
+
+from ..demonstrations import Demonstration, DemonstrationError
+from ..goals import Region
+from ..library import KnowledgeLibrary
+from ..routing import NoRoute
+from ..space import StateSpace
+from .auth import RateLimiter, Tokens
+
+MAX_BODY = 8 * 2 ** 20
+MAX_POINTS = 20_000
+RATE_PER_MINUTE = 600
+
+
+class Writer:
+    """The one thread that writes to a library; ``submit(fn)`` returns a Future."""
+
+    def __init__(self, lib):
+        self.lib = lib
+        self.q = queue.Queue()
+        self.t = threading.Thread(target=self._run, daemon=True)
+        self.t.start()
+
+    def _run(self):
+        while True:
+            fn, fut = self.q.get()
+            try:
+                fut.set_result(fn(self.lib))
+            except BaseException as e:  # delivered to the waiting request
+                fut.set_exception(e)
+
+    def submit(self, fn):
+        fut = Future()
+        self.q.put((fn, fut))
+        return fut
+
+
+class Libraries:
+    def __init__(self, root):
+        self.root = Path(root)
+        (self.root / "libraries").mkdir(parents=True, exist_ok=True)
+        self.open = {}
+        self.lock = threading.Lock()
+
+    def path(self, name):
+        if not name.replace("-", "").replace("_", "").isalnum() or len(name) > 64:
+            raise HTTPException(400, f"library name {name!r}: letters, digits, - and _ only")
+        return self.root / "libraries" / f"{name}.sqlite"
+
+    def get(self, name):
+        with self.lock:
+            if name not in self.open:
+                p = self.path(name)
+                if not p.exists():
+                    raise HTTPException(404, f"no library {name!r}")
+                self.open[name] = Writer(KnowledgeLibrary.open(p))
+            return self.open[name]
+
+    def create(self, name, params):
+        p = self.path(name)
+        with self.lock:
+            if p.exists():
+                raise HTTPException(409, f"library {name!r} exists")
+            lib = KnowledgeLibrary(path=p, **params)
+            self.open[name] = Writer(lib)
+            return lib
+
+
+def create_app(data_dir, rate_per_minute=RATE_PER_MINUTE, max_body=MAX_BODY,
+               max_points=MAX_POINTS):
+    data = Path(data_dir)
+    data.mkdir(parents=True, exist_ok=True)
+    tokens = Tokens(data / "auth.sqlite")
+    libs = Libraries(data)
+    limiter = RateLimiter(rate_per_minute)
+    app = FastAPI(title="crowdskill", version="1",
+                  description="Demonstration upload and skill synthesis for a crowd of mentors.")
+    app.state.tokens, app.state.libraries = tokens, libs
+
+    @app.middleware("http")
+    async def body_limit(request: Request, call_next):
+        n = request.headers.get("content-length")
+        if n is not None and n.isdigit() and int(n) > max_body:
+            return JSONResponse({"detail": f"body of {n} bytes exceeds {max_body}"}, 413)
+        return await call_next(request)
+
+    def mentor(authorization: str | None = Header(default=None)):
+        token = (authorization or "").removeprefix("Bearer ").strip()
+        who = tokens.lookup(token)
+        if who is None:
+            raise HTTPException(401, "missing or unknown API token (Authorization: Bearer ...)")
+        if not limiter.allow(token):
+            raise HTTPException(429, f"more than {rate_per_minute} requests per minute")
+        return who
+
+    def admin(who=Depends(mentor)):
+        if not who[1]:
+            raise HTTPException(403, "this needs an admin token")
+        return who
+
+    async def json_body(request: Request):
+        raw = await request.body()
+        if len(raw) > max_body:
+            raise HTTPException(413, f"body exceeds {max_body} bytes")
+        try:
+            return json.loads(raw)
+        except (json.JSONDecodeError, UnicodeDecodeError) as e:
+            raise HTTPException(400, f"body is not JSON: {e}") from None
+
+    @app.post("/v1/libraries", status_code=201)
+    async def create_library(request: Request, who=Depends(admin)):
+        body = await json_body(request)
+        try:
+            params = {"space": StateSpace.from_dict(body["space"]),
+                      "controls": StateSpace.from_dict(body["controls"]),
+                      **{k: body[k] for k in ("cell_size", "segment_points",
+                                              "max_segments_per_edge") if k in body}}
+            name = body["name"]
+        except (KeyError, TypeError, ValueError) as e:
+            raise HTTPException(422, f"library definition: {e}") from None
+        libs.create(name, params)
+        return {"name": name}
+
+    @app.post("/v1/demonstrations", status_code=201)
+    async def upload(request: Request, library: str, who=Depends(mentor),
+                     idempotency_key: str | None = Header(default=None)):
+        body = await json_body(request)
+        if not isinstance(body, dict):
+            raise HTTPException(422, "demonstration: must be a JSON object")
+        if body.get("mentor", who[0]) != who[0]:
+            raise HTTPException(403, f"mentor: this token belongs to {who[0]!r}")
+        body["mentor"] = who[0]
+        try:
+            demo = Demonstration.from_dict(body)
+        except DemonstrationError as e:
+            raise HTTPException(422, {"field": e.field, "row": e.row, "message": str(e)}) from None
+        except TypeError as e:
+            raise HTTPException(422, f"demonstration: {e}") from None
+        if len(demo) > max_points:
+            raise HTTPException(413, f"t: {len(demo)} points exceed the limit of {max_points}")
+        w = libs.get(library)
+        key = None if idempotency_key is None else f"{who[0]}:{idempotency_key}"[:200]
+        fut = w.submit(lambda lib: lib.add(demo, idempotency_key=key))
+        try:
+            import asyncio
+            r = await asyncio.wrap_future(fut)
+        except DemonstrationError as e:
+            raise HTTPException(422, {"field": e.field, "row": e.row, "message": str(e)}) from None
+        return {"id": r.demo_id, "new_cells": r.new_cells, "segments": r.segments,
+                "duplicate": r.duplicate}
+
+    @app.get("/v1/libraries/{name}")
+    async def stats(name: str, who=Depends(mentor)):
+        import asyncio
+        s = await asyncio.wrap_future(libs.get(name).submit(lambda lib: lib.stats()))
+        return s
+
+    @app.get("/v1/libraries/{name}/demonstrations")
+    async def mine(name: str, who=Depends(mentor)):
+        import asyncio
+        rows = await asyncio.wrap_future(
+            libs.get(name).submit(lambda lib: lib.demonstrations(mentor=who[0])))
+        return {"mentor": who[0], "demonstrations": rows,
+                "new_cells": sum(r["new_cells"] for r in rows)}
+
+    @app.delete("/v1/libraries/{name}/demonstrations/{demo_id}")
+    async def delete(name: str, demo_id: int, who=Depends(mentor)):
+        import asyncio
+
+        def run(lib):
+            own = {r["id"] for r in lib.demonstrations(mentor=who[0])}
+            if demo_id not in own:
+                raise HTTPException(404, f"no demonstration {demo_id} of {who[0]!r}")
+            lib.delete_demonstration(demo_id)
+        await asyncio.wrap_future(libs.get(name).submit(run))
+        return {"deleted": demo_id}
+
+    @app.post("/v1/libraries/{name}/route")
+    async def route(name: str, request: Request, who=Depends(mentor)):
+        body = await json_body(request)
+        import asyncio
+
+        def run(lib):
+            try:
+                start = np.asarray(body["start"], np.float64)
+                g = body["goal"]
+                goal = Region(lib.space, g["region"]) if isinstance(g, dict) else np.asarray(g, np.float64)
+                via = [np.asarray(v, np.float64) for v in body.get("via", [])]
+                return lib.route(start, goal, via).to_dict()
+            except NoRoute as e:
+                raise HTTPException(404, {"leg": e.leg, "message": str(e)}) from None
+            except (KeyError, TypeError, ValueError) as e:
+                raise HTTPException(422, f"route request: {e}") from None
+        return await asyncio.wrap_future(libs.get(name).submit(run))
+
+    return app

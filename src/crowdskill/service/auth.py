@@ -1,0 +1,61 @@
+"""Mentor tokens, stored hashed (SHA-256 of a random 32-byte token) in ``auth.sqlite``."""
+from __future__ import annotations
+
+import hashlib
+import secrets
+import sqlite3
+import threading
+import time
+
+
+def _hash(token):
+    return hashlib.sha256(token.encode()).hexdigest()
+
+
+class Tokens:
+    def __init__(self, path):
+        self.db = sqlite3.connect(str(path), isolation_level=None, check_same_thread=False)
+        self.db.execute("PRAGMA journal_mode=WAL")
+        self.db.execute("CREATE TABLE IF NOT EXISTS tokens (hash TEXT PRIMARY KEY, "
+                        "mentor TEXT NOT NULL, admin INTEGER NOT NULL, created REAL NOT NULL)")
+        self.lock = threading.Lock()
+
+    def add(self, mentor, admin=False):
+        """A new token for ``mentor``; only its hash is kept."""
+        if not mentor or not isinstance(mentor, str) or len(mentor) > 100:
+            raise ValueError("mentor must be a non-empty name of at most 100 characters")
+        token = secrets.token_urlsafe(32)
+        with self.lock:
+            self.db.execute("INSERT INTO tokens VALUES (?,?,?,?)",
+                            (_hash(token), mentor, int(admin), time.time()))
+        return token
+
+    def lookup(self, token):
+        """``(mentor, admin)`` of a token, or None."""
+        if not token:
+            return None
+        with self.lock:
+            row = self.db.execute("SELECT mentor, admin FROM tokens WHERE hash=?",
+                                  (_hash(token),)).fetchone()
+        return None if row is None else (row[0], bool(row[1]))
+
+
+class RateLimiter:
+    """Token bucket per key: ``per_minute`` requests, bursts up to the same."""
+
+    def __init__(self, per_minute):
+        self.rate = per_minute / 60.0
+        self.cap = float(per_minute)
+        self.state = {}
+        self.lock = threading.Lock()
+
+    def allow(self, key):
+        now = time.monotonic()
+        with self.lock:
+            tokens, last = self.state.get(key, (self.cap, now))
+            tokens = min(self.cap, tokens + (now - last) * self.rate)
+            if tokens < 1.0:
+                self.state[key] = (tokens, now)
+                return False
+            self.state[key] = (tokens - 1.0, now)
+            return True

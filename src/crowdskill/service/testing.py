@@ -1,0 +1,71 @@
+"""A real server in a subprocess, for tests and the service benchmark."""
+from __future__ import annotations
+
+import os
+import socket
+import subprocess
+import sys
+import time
+
+import httpx
+
+
+def free_port():
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class Server:
+    """``crowdskill serve`` on loopback; ``kill()`` sends SIGKILL, ``start()`` restarts."""
+
+    def __init__(self, data, port=None, libraries=("block",), rate_per_minute=100_000):
+        self.data, self.port = str(data), port or free_port()
+        self.libraries, self.rate = libraries, rate_per_minute
+        self.proc = None
+        self.url = f"http://127.0.0.1:{self.port}"
+
+    def start(self, timeout=60):
+        cmd = [sys.executable, "-m", "crowdskill.cli", "serve", "--data", self.data,
+               "--port", str(self.port), "--rate-per-minute", str(self.rate)]
+        for lib in self.libraries:
+            cmd += ["--library", lib]
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        self.proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL,
+                                     stderr=subprocess.PIPE)
+        deadline = time.time() + timeout
+        while time.time() < deadline:
+            if self.proc.poll() is not None:
+                raise RuntimeError(f"server exited: {self.proc.stderr.read().decode()[-2000:]}")
+            try:
+                if httpx.get(self.url + "/openapi.json", timeout=1).status_code == 200:
+                    return self
+            except httpx.HTTPError:
+                time.sleep(0.2)
+        raise TimeoutError("server did not start")
+
+    def kill(self):
+        self.proc.kill()
+        self.proc.wait()
+
+    def stop(self):
+        if self.proc and self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(10)
+            except subprocess.TimeoutExpired:
+                self.kill()
+
+    def __enter__(self):
+        return self.start()
+
+    def __exit__(self, *exc):
+        self.stop()
+
+
+def add_mentor(data, name, admin=False):
+    from pathlib import Path
+
+    from .auth import Tokens
+    Path(data).mkdir(parents=True, exist_ok=True)
+    return Tokens(Path(data) / "auth.sqlite").add(name, admin=admin)

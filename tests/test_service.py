@@ -1,0 +1,168 @@
+import json
+import math
+import threading
+
+import httpx
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from crowdskill.envs.block import BlockEnv
+from crowdskill.mentors.block import pd_mentor, record
+from crowdskill.service.testing import Server, add_mentor
+
+
+def demo_json(i, **over):
+    env = BlockEnv()
+    rng = np.random.default_rng(i)
+    a, b = rng.uniform(0.1, 0.9, 2)
+    d = record(env, pd_mentor(b, noise=0.2, rng=rng), [a, 0.0], 40, seed=i).to_dict()
+    d.pop("mentor")
+    d.update(over)
+    return d
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory):
+    data = tmp_path_factory.mktemp("svc")
+    tokens = {n: add_mentor(data, n) for n in ("ann", "bob")}
+    tokens["admin"] = add_mentor(data, "root", admin=True)
+    with Server(data) as s:
+        yield s, tokens
+
+
+def H(token, **extra):
+    return {"Authorization": f"Bearer {token}", **extra}
+
+
+def test_upload_stats_route_own_and_delete(server):
+    s, tok = server
+    c = httpx.Client(base_url=s.url, timeout=30)
+    r = c.post("/v1/demonstrations", params={"library": "block"}, json=demo_json(1),
+               headers=H(tok["ann"], **{"Idempotency-Key": "a1"}))
+    assert r.status_code == 201, r.text
+    first = r.json()
+    again = c.post("/v1/demonstrations", params={"library": "block"}, json=demo_json(1),
+                   headers=H(tok["ann"], **{"Idempotency-Key": "a1"}))
+    assert again.json()["id"] == first["id"] and again.json()["duplicate"]
+    c.post("/v1/demonstrations", params={"library": "block"}, json=demo_json(2), headers=H(tok["bob"]))
+    stats = c.get("/v1/libraries/block", headers=H(tok["ann"])).json()
+    assert stats["demonstrations"] >= 2 and stats["cells"] > 0
+    mine = c.get("/v1/libraries/block/demonstrations", headers=H(tok["ann"])).json()
+    assert {d["mentor"] for d in mine["demonstrations"]} == {"ann"}
+    assert mine["new_cells"] == sum(d["new_cells"] for d in mine["demonstrations"])
+    d = demo_json(1)
+    r = c.post("/v1/libraries/block/route", headers=H(tok["ann"]),
+               json={"start": d["states"][0], "goal": d["states"][-1]})
+    assert r.status_code == 200 and r.json()["cells"], r.text
+    r = c.post("/v1/libraries/block/route", headers=H(tok["ann"]),
+               json={"start": d["states"][0], "goal": {"region": {"x": [5, 6]}}})
+    assert r.status_code in (404, 422)
+    bobs = c.get("/v1/libraries/block/demonstrations", headers=H(tok["bob"])).json()["demonstrations"]
+    assert c.delete(f"/v1/libraries/block/demonstrations/{bobs[0]['id']}",
+                    headers=H(tok["ann"])).status_code == 404
+    assert c.delete(f"/v1/libraries/block/demonstrations/{first['id']}",
+                    headers=H(tok["ann"])).status_code == 200
+
+
+def test_bad_requests_are_4xx_and_change_nothing(server):
+    s, tok = server
+    c = httpx.Client(base_url=s.url, timeout=30)
+    before = c.get("/v1/libraries/block", headers=H(tok["ann"])).json()["demonstrations"]
+    bad = demo_json(3)
+    bad["states"][4][1] = float("nan")
+    cases = [
+        (dict(content=b"{not json", headers=H(tok["ann"])), 400),
+        (dict(content=json.dumps(bad), headers=H(tok["ann"])), 422),
+        (dict(json=demo_json(3, mentor="bob"), headers=H(tok["ann"])), 403),
+        (dict(json=demo_json(3), headers=H("wrong")), 401),
+        (dict(json=demo_json(3)), 401),
+        (dict(json=demo_json(3, states=[[0.1]] * 41), headers=H(tok["ann"])), 422),
+        (dict(content=b"x" * (9 * 2 ** 20), headers=H(tok["ann"])), 413),
+    ]
+    for kw, code in cases:
+        r = c.post("/v1/demonstrations", params={"library": "block"}, **kw)
+        assert r.status_code == code, (code, r.text[:300])
+    r = c.post("/v1/demonstrations", params={"library": "block"}, content=json.dumps(bad),
+               headers=H(tok["ann"]))
+    assert "states" in r.text and "row" in r.text
+    r = c.post("/v1/demonstrations", params={"library": "nope"}, json=demo_json(3), headers=H(tok["ann"]))
+    assert r.status_code == 404
+    after = c.get("/v1/libraries/block", headers=H(tok["ann"])).json()["demonstrations"]
+    assert after == before
+
+
+def test_rate_limit(tmp_path):
+    t = add_mentor(tmp_path, "eve")
+    with Server(tmp_path, rate_per_minute=5) as s:
+        codes = [httpx.get(s.url + "/v1/libraries/block", headers=H(t)).status_code
+                 for _ in range(8)]
+    assert codes[:5] == [200] * 5 and 429 in codes[5:]
+
+
+json_values = st.recursive(
+    st.none() | st.booleans() | st.floats(allow_nan=True) | st.text(max_size=5) | st.integers(),
+    lambda kids: st.lists(kids, max_size=4) | st.dictionaries(st.text(max_size=8), kids, max_size=4),
+    max_leaves=20)
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(body=st.dictionaries(st.sampled_from(["t", "states", "controls", "task", "source",
+                                             "outcome", "meta", "mentor", "extra"]),
+                            json_values, max_size=6))
+def test_fuzzed_uploads_never_crash_the_server(server, body):
+    s, tok = server
+    r = httpx.post(s.url + "/v1/demonstrations", params={"library": "block"},
+                   content=json.dumps(body), headers=H(tok["bob"]), timeout=30)
+    assert 400 <= r.status_code < 500, (r.status_code, r.text[:200])
+
+
+def test_sigkill_in_the_middle_loses_nothing_acknowledged(tmp_path):
+    toks = [add_mentor(tmp_path, f"m{i}") for i in range(8)]
+    srv = Server(tmp_path).start()
+    acked, lock = {}, threading.Lock()
+    stop = threading.Event()
+
+    def mentor(i):
+        c = httpx.Client(base_url=srv.url, timeout=10)
+        for k in range(40):
+            if stop.is_set():
+                return
+            key = f"{i}-{k}"
+            try:
+                r = c.post("/v1/demonstrations", params={"library": "block"},
+                           json=demo_json(100 * i + k), headers=H(toks[i], **{"Idempotency-Key": key}))
+            except httpx.HTTPError:
+                continue
+            if r.status_code == 201:
+                with lock:
+                    acked[key] = r.json()["id"]
+    threads = [threading.Thread(target=mentor, args=(i,)) for i in range(8)]
+    for t in threads:
+        t.start()
+    while len(acked) < 20:
+        threading.Event().wait(0.05)
+    srv.kill()
+    stop.set()
+    for t in threads:
+        t.join()
+    srv.start()
+    try:
+        c = httpx.Client(base_url=srv.url, timeout=30)
+        stored = {}
+        for i in range(8):
+            for d in c.get("/v1/libraries/block/demonstrations", headers=H(toks[i])).json()["demonstrations"]:
+                stored.setdefault(d["mentor"], []).append(d["id"])
+        ids = sorted(x for v in stored.values() for x in v)
+        assert set(acked.values()) <= set(ids)
+        assert len(ids) == len(set(ids))
+        # a retry with the same idempotency key lands once
+        key, did = next(iter(acked.items()))
+        i = int(key.split("-")[0])
+        r = c.post("/v1/demonstrations", params={"library": "block"},
+                   json=demo_json(100 * i + int(key.split("-")[1])),
+                   headers=H(toks[i], **{"Idempotency-Key": key}))
+        assert r.json()["id"] == did and r.json()["duplicate"]
+    finally:
+        srv.stop()
