@@ -14,7 +14,7 @@ def _group(sub, name, help_):
 
 
 def register_all(sub):
-    from .bench import control_cmd, index_cmd, library_cmd
+    from .bench import control_cmd, index_cmd, library_cmd, service_cmd
     from .jobs import library_cmds
 
     demo, dsub = _group(sub, "demo", "run an end-to-end job (default: the main job, "
@@ -33,6 +33,7 @@ def register_all(sub):
     index_cmd.register(bsub)
     library_cmd.register(bsub)
     control_cmd.register(bsub)
+    service_cmd.register(bsub)
 
     _, lsub = _group(sub, "library", "inspect and rebuild knowledge libraries")
     library_cmds.register(lsub)

@@ -1,0 +1,99 @@
+"""``crowdskill bench service``: concurrent mentors uploading over loopback, a SIGKILL of
+the server in the middle, a restart, and an audit of what was acknowledged."""
+from __future__ import annotations
+
+import json
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def register(sub):
+    p = sub.add_parser("service", help="32 mentors upload 1,000 demonstrations; the server is "
+                                       "killed and restarted in the middle")
+    p.add_argument("--quick", action="store_true", help="8 mentors, 200 uploads")
+    p.add_argument("--json", type=Path, default=None)
+    p.set_defaults(func=run)
+
+
+def run(args):
+    import httpx
+
+    from ..envs.block import BlockEnv
+    from ..mentors.block import pd_mentor, record
+    from ..service.testing import Server, add_mentor
+    n_mentors, n_uploads = (8, 200) if args.quick else (32, 1000)
+    env = BlockEnv()
+    rng = np.random.default_rng(0)
+    bodies = []
+    for i in range(n_uploads):
+        a, b = rng.uniform(0.1, 0.9, 2)
+        d = record(env, pd_mentor(b, noise=0.3, rng=rng), [a, 0.0], 60, seed=i).to_dict()
+        d.pop("mentor")
+        bodies.append(json.dumps(d))
+    with tempfile.TemporaryDirectory() as tmp:
+        toks = [add_mentor(tmp, f"mentor-{i}") for i in range(n_mentors)]
+        srv = Server(tmp).start()
+        acked, lat, lock = {}, [], threading.Lock()
+        restarts = [0]
+        done = threading.Event()
+        work = list(range(n_uploads))
+
+        def mentor(m):
+            c = httpx.Client(base_url=srv.url, timeout=30)
+            mine = work[m::n_mentors]
+            for k in mine:
+                key = f"u{k}"
+                for attempt in range(200):  # retry with the same key until acknowledged
+                    t0 = time.perf_counter()
+                    try:
+                        r = c.post("/v1/demonstrations", params={"library": "block"},
+                                   content=bodies[k], headers={"Authorization": f"Bearer {toks[m]}",
+                                                               "Idempotency-Key": key,
+                                                               "Content-Type": "application/json"})
+                    except httpx.HTTPError:
+                        time.sleep(0.1)
+                        continue
+                    if r.status_code == 201:
+                        with lock:
+                            acked[(m, key)] = r.json()["id"]
+                            lat.append(time.perf_counter() - t0)
+                        break
+                    time.sleep(0.05)
+
+        t_start = time.perf_counter()
+        threads = [threading.Thread(target=mentor, args=(m,)) for m in range(n_mentors)]
+        for t in threads:
+            t.start()
+        while len(acked) < n_uploads // 2:
+            time.sleep(0.02)
+        srv.kill()
+        srv.start()
+        restarts[0] += 1
+        for t in threads:
+            t.join()
+        elapsed = time.perf_counter() - t_start
+        c = httpx.Client(base_url=srv.url, timeout=60)
+        stored = []
+        for m in range(n_mentors):
+            rows = c.get("/v1/libraries/block/demonstrations",
+                         headers={"Authorization": f"Bearer {toks[m]}"}).json()["demonstrations"]
+            stored.extend(r["id"] for r in rows)
+        srv.stop()
+    ids = list(acked.values())
+    report = {"mentors": n_mentors, "uploads": n_uploads, "acknowledged": len(acked),
+              "stored": len(stored), "duplicates": len(stored) - len(set(stored)),
+              "lost": len(set(ids) - set(stored)),
+              "uploads_per_s": len(acked) / elapsed,
+              "p99_ms": float(np.percentile(np.array(lat) * 1e3, 99)),
+              "p50_ms": float(np.median(np.array(lat) * 1e3)), "restarts": restarts[0]}
+    for k, v in report.items():
+        print(f"  {k:<14} {v:.1f}" if isinstance(v, float) else f"  {k:<14} {v}")
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(report, indent=1))
+        print(f"wrote {args.json}")
+    return 0
