@@ -145,7 +145,7 @@ class SkillController:
                                    and t - self.t_plan >= self.replan_period - 1e-9)
         left = self.route is not None and cell not in self._route_cells
         if due or left:
-            self._resynthesize(cell, t)
+            self._resynthesize(cell, t, z)
             d.replanned = True
         d.mode = self._mode
         d.route_cells = list(self.route.cells) if self.route is not None else []
@@ -164,68 +164,53 @@ class SkillController:
             self._open_loop = (t, self.route)
         return np.clip(u, self.lib.controls.low, self.lib.controls.high)
 
-    def _resynthesize(self, cell, t):
+    def _resynthesize(self, cell, t, z=None):
         t0 = time.perf_counter()
         self.replans += 1
         self.t_plan = t
-        segs = []
-        try:
-            if cell in self.targets:
-                raise _AtGoal
-            self.route = self.lib.route_from_cell(cell, self.goal, self.via,
-                                                  targets=self._target_cells)
-            self._route_cells = set(self.route.cells)
+        route_segs, hold = [], None
+        self.route, self._route_cells, self.ref = None, set(), None
+        start = cell
+        if cell not in self.targets:
+            try:
+                self.route = self.lib.route_from_cell(cell, self.goal, self.via,
+                                                      targets=self._target_cells)
+            except NoRoute as e:
+                self.no_route = str(e)
+                # recover: join the route of a nearby cell from which the goal is reachable
+                start = self._reachable_neighbour(cell)
+                if start is not None and start not in self.targets:
+                    self.route = self.lib.route_from_cell(start, self.goal, self.via,
+                                                          targets=self._target_cells)
+        if self.route is not None:
             self._mode = "route"
+            self._route_cells = set(self.route.cells) | {cell}
             for sid in self.route.segments[:self.horizon]:
                 s = self.lib.segment(sid)
-                segs.extend(self.lib.segment(k) for k in self.lib._edges[(s.src, s.dst)])
+                route_segs.extend(self.lib.segment(k) for k in self.lib._edges[(s.src, s.dst)])
             self.ref = self.lib.space.encode(self.route.states)
             self.ref_i = 0
-        except _AtGoal:
-            self.route = None
-            self._route_cells = set()
-            segs = self._hold_segments(cell)
-            self._mode = "hold" if segs else "fallback"
-            self.ref = None
-        except NoRoute as e:
-            self.no_route = str(e)
-            near = self._reachable_neighbour(cell)
-            if near is None:
-                self.route = None
-                self._route_cells = set()
-                self._mode = "fallback"
-                self.ref = None
-            elif near in self.targets:
-                self.route = None
-                self._route_cells = set()
-                segs = self._hold_segments(near)
-                self._mode = "hold" if segs else "fallback"
-                self.ref = None
-            else:
-                # recover: join the route of a nearby cell from which the goal is reachable
-                self.route = self.lib.route_from_cell(near, self.goal, self.via,
-                                                      targets=self._target_cells)
-                self._route_cells = set(self.route.cells) | {cell}
-                self._mode = "route"
-                for sid in self.route.segments[:self.horizon]:
-                    s = self.lib.segment(sid)
-                    segs.extend(self.lib.segment(k) for k in self.lib._edges[(s.src, s.dst)])
-                self.ref = self.lib.space.encode(self.route.states)
-                self.ref_i = 0
-        if segs:
+        elif start is not None:
+            hold = self._hold_segments(start)
+            self._mode = "hold" if hold else "fallback"
+        else:
+            self._mode = "fallback"
+        if self._mode != "fallback":
+            # the GP learns from the segments the route chose (or that keep the goal),
+            # not from all data near the state: on the pendulum's partial crowd, all
+            # nearby data gave 0-5/20 successes against 18/20 (the mentors' controls
+            # given (state, change) differ with what they meant to do)
+            segs = route_segs or hold
             X, U = self.pairs(self.lib, segs, self.lookahead)
             if len(X) > self.max_points:
-                if self._mode == "hold":  # the points nearest to the state
-                    z = self.lib.index.centres[cell]
-                    keep = np.argsort(((X[:, :len(z)] - z) ** 2).sum(1))[:self.max_points]
-                else:
-                    keep = self.rng.choice(len(X), self.max_points, replace=False)
+                zc = self.lib.index.centres[cell] if z is None else z
+                keep = np.argsort(((X[:, :len(zc)] - zc) ** 2).sum(1))[:self.max_points]
                 X, U = X[keep], U[keep]
             self.gp.fit(X, U)
             self._train = X
             if self._mode == "hold":
-                self.ref = None
-                self._hold_ref = self._in_goal(X)
+                Xh, _ = self.pairs(self.lib, hold, self.lookahead)
+                self._hold_ref = self._in_goal(Xh)
         self.resynth_seconds.append(time.perf_counter() - t0)
 
     def cost_to_go(self):
@@ -373,7 +358,3 @@ class SkillController:
         return {"replans": self.replans,
                 "resynth_p50_ms": float(np.median(r)) if len(r) else None,
                 "resynth_p99_ms": float(np.percentile(r, 99)) if len(r) else None}
-
-
-class _AtGoal(Exception):
-    pass
