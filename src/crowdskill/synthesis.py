@@ -62,6 +62,12 @@ class SkillController:
         Route edges ahead whose archived segments train the local GP.
     max_points : int
         Most data points in the local GP.
+    history : bool
+        Also give the GP the last step (x - x_prev): where the state omits velocities
+        (the bottle's tool), the control that makes a given change depends on them.
+    global_prior : bool
+        Fit a linear inverse-dynamics model on all archived data as the GP's prior mean
+        (the route's few segments then only correct it).
     hyper : GPHyperparameters, optional
         Fitted on a sample of the library when not given (cached on the controller).
     fallback : {"nearest", "zero"}
@@ -74,7 +80,7 @@ class SkillController:
 
     def __init__(self, library, goal, via=(), replan_period=0.0, lookahead=3, horizon=4,
                  max_points=250, hyper=None, fallback="approach", fallback_distance=2.0,
-                 seed=0):
+                 history=False, global_prior=False, seed=0):
         if fallback not in ("approach", "nearest", "zero"):
             raise ValueError("fallback must be 'approach', 'nearest' or 'zero'")
         _single_thread_blas()
@@ -91,35 +97,57 @@ class SkillController:
         self.rng = np.random.default_rng(seed)
         self._target_cells = library.target_cells(goal)
         self.targets = set(self._target_cells.tolist())
-        self.hyper = hyper or self.fit_hyperparameters(library, lookahead, seed=seed)
-        self.gp = LocalGP(self.hyper)
+        self.history = bool(history)
+        self.hyper = hyper or self.fit_hyperparameters(library, lookahead, seed=seed,
+                                                       history=self.history)
+        self.prior = self.fit_prior(library, lookahead, self.history, seed) if global_prior else None
+        self.gp = LocalGP(self.hyper, prior=self.prior)
         self.replans = 0
         self.resynth_seconds = []
         self.reset()
 
     # -- training pairs ------------------------------------------------------------------
     @staticmethod
-    def pairs(lib, segments, lookahead):
-        """GP inputs [x, target - x] (normalised) and outputs u from segments' points;
-        the target of point i is point i + lookahead of the same segment."""
+    def pairs(lib, segments, lookahead, history=False):
+        """GP inputs [x, target - x] (normalised; with ``history`` also the last step
+        x - x_prev) and outputs u from segments' points; the target of point i is point
+        i + lookahead of the same segment."""
         X, U = [], []
+        E = lib.space.encoded_dim
         for s in segments:
             z = lib.space.encode(s.states)
             n = len(z)
             j = np.minimum(np.arange(n) + lookahead, n - 1)
             keep = np.arange(n - 1) if n > 1 else np.arange(n)
-            X.append(np.hstack([z[keep], z[j[keep]] - z[keep]]))
+            parts = [z[keep], z[j[keep]] - z[keep]]
+            if history:
+                dz = np.diff(z, axis=0, prepend=z[:1])
+                if n > 1:
+                    dz[0] = z[1] - z[0]
+                parts.append(dz[keep])
+            X.append(np.hstack(parts))
             U.append(s.controls[keep])
         if not X:
-            return np.zeros((0, 2 * lib.space.encoded_dim)), np.zeros((0, lib.controls.dim))
+            return (np.zeros((0, (3 if history else 2) * E)), np.zeros((0, lib.controls.dim)))
         return np.vstack(X), np.vstack(U)
 
     @classmethod
-    def fit_hyperparameters(cls, lib, lookahead=3, n_sample=400, seed=0):
+    def fit_prior(cls, lib, lookahead, history, seed=0, n_max=20_000):
+        """A linear map (state, change[, last step]) -> control fitted on all archived
+        data: the intent-free part of the inverse dynamics, the GP's prior mean."""
+        from .gp import LinearModel
+        X, U = cls.pairs(lib, list(lib._segments.values()), lookahead, history)
+        if len(X) > n_max:
+            keep = np.random.default_rng(seed).choice(len(X), n_max, replace=False)
+            X, U = X[keep], U[keep]
+        return LinearModel().fit(X, U)
+
+    @classmethod
+    def fit_hyperparameters(cls, lib, lookahead=3, n_sample=400, seed=0, history=False):
         ids = list(lib._segments)
         rng = np.random.default_rng(seed)
         pick = rng.choice(len(ids), min(len(ids), 300), replace=False)
-        X, U = cls.pairs(lib, [lib.segment(ids[i]) for i in pick], lookahead)
+        X, U = cls.pairs(lib, [lib.segment(ids[i]) for i in pick], lookahead, history)
         return GPHyperparameters.fit(X, U, n_sample=n_sample, seed=seed)
 
     # -- control -----------------------------------------------------------------------
@@ -132,6 +160,7 @@ class SkillController:
         self.decision = Decision()
         self._open_loop = None
         self._approach_cell = None
+        self._z_prev = None
 
     def __call__(self, state, t):
         x = np.asarray(state, np.float64)
@@ -156,13 +185,20 @@ class SkillController:
         else:
             target = self._target(z)
             d.target = target
-            u, var = self.gp.predict(np.concatenate([z, target - z]))
+            u, var = self.gp.predict(self._input(z, target))
             d.variance = float(var)
         self.cell = int(cell)
+        self._z_prev = z
         self.decision = d
         if self.replan_period is None and self._mode == "route":
             self._open_loop = (t, self.route)
         return np.clip(u, self.lib.controls.low, self.lib.controls.high)
+
+    def _input(self, z, target):
+        parts = [z, target - z]
+        if self.history:
+            parts.append(z - (self._z_prev if self._z_prev is not None else z))
+        return np.concatenate(parts)
 
     def _resynthesize(self, cell, t, z=None):
         t0 = time.perf_counter()
@@ -201,7 +237,7 @@ class SkillController:
             # nearby data gave 0-5/20 successes against 18/20 (the mentors' controls
             # given (state, change) differ with what they meant to do)
             segs = route_segs or hold
-            X, U = self.pairs(self.lib, segs, self.lookahead)
+            X, U = self.pairs(self.lib, segs, self.lookahead, self.history)
             if len(X) > self.max_points:
                 zc = self.lib.index.centres[cell] if z is None else z
                 keep = np.argsort(((X[:, :len(zc)] - zc) ** 2).sum(1))[:self.max_points]
@@ -322,18 +358,18 @@ class SkillController:
                 near = [cell] + self.lib.index.neighbours(cell).tolist()
                 segs = [self.lib.segment(s) for c in near for s in self.lib.segments_from(c)]
                 if segs:
-                    X, U = self.pairs(self.lib, segs, self.lookahead)
+                    X, U = self.pairs(self.lib, segs, self.lookahead, self.history)
                     if len(X) > self.max_points:
                         keep = self.rng.choice(len(X), self.max_points, replace=False)
                         X, U = X[keep], U[keep]
-                    self._approach_gp = LocalGP(self.hyper).fit(X, U)
+                    self._approach_gp = LocalGP(self.hyper, prior=self.prior).fit(X, U)
                 else:
                     self._approach_gp = None
                 self._approach_cell = cell
             if self._approach_gp is not None:
                 z = self.lib.space.encode(x)
                 target = self.lib.index.centres[cell].astype(np.float64)
-                return self._approach_gp.predict(np.concatenate([z, target - z]), False)
+                return self._approach_gp.predict(self._input(z, target), False)
         best, bd = None, np.inf
         z = self.lib.space.encode(x)
         for sid in self.lib.segments_from(cell):
