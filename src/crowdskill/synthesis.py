@@ -183,7 +183,7 @@ class SkillController:
             u = self._fallback(x)
             d.mode = "fallback"
         else:
-            target = self._target(z)
+            target = z + np.clip(self._target(z) - z, -self._dz_max, self._dz_max)
             d.target = target
             u, var = self.gp.predict(self._input(z, target))
             d.variance = float(var)
@@ -221,6 +221,9 @@ class SkillController:
         if self.route is not None:
             self._mode = "route"
             self._route_cells = set(self.route.cells) | {cell}
+            # the cell's own dwelling (its self-loops) comes before the way out: without
+            # it the plan runs ahead of what the mentors did in this cell
+            route_segs.extend(self.lib.segment(k) for k in self.lib._edges.get((cell, cell), ()))
             for sid in self.route.segments[:self.horizon]:
                 s = self.lib.segment(sid)
                 route_segs.extend(self.lib.segment(k) for k in self.lib._edges[(s.src, s.dst)])
@@ -244,6 +247,10 @@ class SkillController:
                 X, U = X[keep], U[keep]
             self.gp.fit(X, U)
             self._train = X
+            E = self.lib.space.encoded_dim
+            # ask only for changes the local data show: a target across a jump between
+            # stitched segments would otherwise demand forces nobody applied
+            self._dz_max = np.abs(X[:, E:2 * E]).max(0) + 1e-12
             if self._mode == "hold":
                 Xh, _ = self.pairs(self.lib, hold, self.lookahead)
                 self._hold_ref = self._in_goal(Xh)
@@ -329,9 +336,10 @@ class SkillController:
         return S
 
     def _target(self, z):
-        """The state ``lookahead`` points ahead of the nearest reference point: on the
-        route (progress only forward), or, when holding, among the local data points
-        that lie in the goal."""
+        """Where to go next: along the route, the future (``lookahead`` points on, in its
+        own segment) of the nearest archived point of the route's segments; when
+        holding, of the demonstrated motions from the nearest states the one that ends
+        closest to the goal's centre."""
         if self.ref is None:
             # of the demonstrated motions from the states nearest to this one, take the
             # one that ends closest to the goal's centre
@@ -343,11 +351,10 @@ class SkillController:
             c = self._goal_centre(z)
             i = near[int(np.argmin(((F - c) ** 2).sum(1)))]
             return H[i, :E] + H[i, E:]
-        lo = min(self.ref_i, len(self.ref) - 1)
-        hi = min(len(self.ref), lo + 4 * self.lookahead + 8)
-        i = lo + int(np.argmin(((self.ref[lo:hi] - z) ** 2).sum(1)))
-        self.ref_i = i
-        return self.ref[min(i + self.lookahead, len(self.ref) - 1)]
+        H = self._train
+        E = len(z)
+        i = int(np.argmin(((H[:, :E] - z) ** 2).sum(1)))
+        return H[i, :E] + H[i, E:2 * E]
 
     def _fallback(self, x):
         if self.fallback == "zero":

@@ -20,7 +20,8 @@ from .discretization import sobol_cells
 
 CELL_SIZE = 0.05
 SEGMENT_POINTS = 5
-LOOKAHEAD = 3
+LOOKAHEAD = 1
+HORIZON = 1      # the cell's own dwelling and the next edge only
 FRAME = "tool"  # states seen from the tool: the puzzle is symmetric about the bottle's axis
 SOBOL_CELLS = 1 << 15  # the earlier method's budget that still fits this machine's time
 
@@ -40,6 +41,14 @@ def _args(p):
     p.add_argument("--json", type=Path, default=None)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--no-baselines", action="store_true")
+
+
+def make_controller(lib, goal, replan_period=0.0, hyper=None, seed=0):
+    """The bottle's controller: the tool's state has no velocities, so the GP also gets
+    the last step, and a linear inverse-dynamics prior fitted on all the data."""
+    return SkillController(lib, goal, replan_period=replan_period, lookahead=LOOKAHEAD,
+                           horizon=HORIZON, history=True, global_prior=True, hyper=hyper,
+                           seed=seed)
 
 
 def starts_far_from_successes(lib, demos, starts):
@@ -104,20 +113,19 @@ def run(args):
     print(f"starts: {n_starts} with the ball beneath the tool; nearest successful-demonstration "
           f"state at {far.min():.1f} cell sizes or more")
     goal = goal_region(FRAME)
-    ctrl = SkillController(lib, goal, replan_period=0.0, lookahead=LOOKAHEAD, seed=args.seed)
+    ctrl = make_controller(lib, goal, seed=args.seed)
     policies = {"crowdskill": (ctrl, ctrl.reset)}
     if not args.no_baselines:
         succ = [d for d in demos if d.outcome == "success"]
         bc = BehaviourCloning(env.space, env.controls, seed=args.seed).fit(demos)
         knn = KNNRegression(env.space, env.controls).fit(demos)
-        ol = SkillController(lib, goal, replan_period=None, hyper=ctrl.hyper, lookahead=LOOKAHEAD)
+        ol = make_controller(lib, goal, replan_period=None, hyper=ctrl.hyper)
         sob_lib = KnowledgeLibrary(env.space, env.controls, cell_size=CELL_SIZE,
                                    segment_points=SEGMENT_POINTS,
                                    preallocated=sobol_cells(env.space, SOBOL_CELLS, args.seed))
         for d in demos:
             sob_lib.add(d)
-        sob = SkillController(sob_lib, goal, replan_period=0.0, hyper=ctrl.hyper,
-                              lookahead=LOOKAHEAD)
+        sob = make_controller(sob_lib, goal, hyper=ctrl.hyper)
         policies.update({"bc": (bc, None), "bc_success_only": (
             BehaviourCloning(env.space, env.controls, seed=args.seed).fit(succ), None),
             "knn": (knn, None), "open_loop": (ol, ol.reset), "sobol": (sob, sob.reset)})
@@ -146,7 +154,7 @@ def run(args):
                     for s in [beneath_start(prng) for _ in range(n_starts)]]
         for e in attempts:
             lib.add(_as_demo(e, env, ctrl))
-        ctrl = SkillController(lib, goal, replan_period=0.0, lookahead=LOOKAHEAD, hyper=ctrl.hyper)
+        ctrl = make_controller(lib, goal, hyper=ctrl.hyper)
         curve.append(sum(episode(env, ctrl, s, ctrl.reset)["success"] for s in starts))
         print(f"self-practice round {r + 1}: {curve[-1]}/{n_starts} ({lib.n_cells} cells)")
     report = {"starts": n_starts, "successes": results["crowdskill"]["successes"],
