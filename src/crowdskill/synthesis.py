@@ -221,12 +221,16 @@ class SkillController:
         if self.route is not None:
             self._mode = "route"
             self._route_cells = set(self.route.cells) | {cell}
-            # the cell's own dwelling (its self-loops) comes before the way out: without
-            # it the plan runs ahead of what the mentors did in this cell
-            route_segs.extend(self.lib.segment(k) for k in self.lib._edges.get((cell, cell), ()))
             for sid in self.route.segments[:self.horizon]:
                 s = self.lib.segment(sid)
                 route_segs.extend(self.lib.segment(k) for k in self.lib._edges[(s.src, s.dst)])
+            # the dwelling in this cell (its self-loops) of the mentors who took the way
+            # out comes first: without it the plan runs ahead of what they did here
+            if self.route.segments:
+                first = self.lib.segment(self.route.segments[0])
+                who = {self.lib.segment(k).demo_id for k in self.lib._edges[(first.src, first.dst)]}
+                route_segs = [self.lib.segment(k) for k in self.lib._edges.get((cell, cell), ())
+                              if self.lib.segment(k).demo_id in who] + route_segs
             self.ref = self.lib.space.encode(self.route.states)
             self.ref_i = 0
         elif start is not None:
