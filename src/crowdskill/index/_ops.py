@@ -111,9 +111,9 @@ def _search(X, idg, dg, up, tag, meta, fp, ip, q, hint, pool_id, pool_d, pool_ch
        relative-neighbourhood rule leaves such a cell hanging off the neighbour that
        pruned it, so j's two-hop neighbourhood is scanned.
     4. Otherwise, before a new cell is created (or "off-library" is answered), a full
-       beam (``search_memory``) in a pool of its own: from the upper layers when the
-       search was hinted, so cells of other trajectories that the hint cannot reach
-       are found, else from the small beam's pool.
+       beam (``search_memory``) from the upper layers in a pool of its own, so cells of
+       other trajectories that the hint cannot reach are found. Without a hint, step 2
+       is already the full beam.
     Any cell found closer than t/2 ends the search: it is provably q's cell while
     cells are more than t apart. ``pool[:pool_size]`` holds the candidates for
     linking a new cell (0 when the search ended early).
@@ -122,7 +122,7 @@ def _search(X, idg, dg, up, tag, meta, fp, ip, q, hint, pool_id, pool_d, pool_ch
     t2 = fp[FP_T2]
     evals = 0
     have_ent = False
-    seeds = np.empty(max(2, ip[IP_MHINT]), np.int32)
+    seeds = np.empty(2, np.int32)
     if hint >= 0:
         dk = sqdist(X, hint, q)
         evals += 1
@@ -141,24 +141,18 @@ def _search(X, idg, dg, up, tag, meta, fp, ip, q, hint, pool_id, pool_d, pool_ch
     seeds[0] = k
     seeds[1] = start
     epoch = _next_epoch(meta, tag)
-    mh = ip[IP_MHINT]
+    # hinted: a small local beam first; cold: the full beam at once
+    mh = ip[IP_MHINT] if hint >= 0 else ip[IP_M]
     size, ev = beam_search(X, dg, 0, 1, q, seeds, 2, mh, tag, epoch,
                            pool_id, pool_d, pool_chk, half2)
     evals += ev
-    if pool_d[0] > t2 and ip[IP_GLOBAL]:
+    if pool_d[0] > t2 and ip[IP_GLOBAL] and hint >= 0:
         m = ip[IP_M]
-        if hint >= 0:
-            start, ev = _descend(X, up, tag, meta, ip, q, ent)
-            have_ent = True
-            evals += ev
-            seeds[0] = start
-            nseeds = 1
-        else:
-            epoch = _next_epoch(meta, tag)
-            for s in range(size):
-                seeds[s] = pool_id[s]
-            nseeds = size
-        gsize, ev = beam_search(X, dg, 0, 1, q, seeds, nseeds, m, tag, epoch,
+        start, ev = _descend(X, up, tag, meta, ip, q, ent)
+        have_ent = True
+        evals += ev
+        seeds[0] = start
+        gsize, ev = beam_search(X, dg, 0, 1, q, seeds, 1, m, tag, epoch,
                                 pool_id[mh:], pool_d[mh:], pool_chk[mh:], half2)
         evals += ev
         size = _merge_pools(pool_id, pool_d, size, mh, gsize, m)
