@@ -10,8 +10,9 @@ from concurrent.futures import Future
 from pathlib import Path
 
 import numpy as np
-from fastapi import Depends, FastAPI, Header, HTTPException, Request
-from fastapi.responses import JSONResponse
+from fastapi import Depends, FastAPI, Header, HTTPException, Request, WebSocket
+from fastapi.responses import HTMLResponse, JSONResponse
+from starlette.websockets import WebSocketDisconnect
 
 from ..demonstrations import Demonstration, DemonstrationError
 from ..goals import Region
@@ -205,5 +206,79 @@ def create_app(data_dir, rate_per_minute=RATE_PER_MINUTE, max_body=MAX_BODY,
             except (KeyError, TypeError, ValueError) as e:
                 raise HTTPException(422, f"route request: {e}") from None
         return await asyncio.wrap_future(libs.get(name).submit(run))
+
+    @app.get("/teleop", response_class=HTMLResponse, include_in_schema=False)
+    async def teleop_page():
+        return (Path(__file__).with_name("static") / "teleop.html").read_text()
+
+    @app.websocket("/v1/teleop/{name}")
+    async def teleop(ws: WebSocket, name: str, token: str = ""):
+        """The block simulated here, streamed to the page at 50 Hz; the page answers each
+        frame with the mentor's force (-1..1 of the limit). The episode is recorded as a
+        demonstration of this mentor and lands in the library."""
+        import asyncio
+        from ..envs.block import BlockEnv
+        await ws.accept()
+        who = tokens.lookup(token)
+        if who is None:
+            await ws.send_json({"error": "unknown API token"})
+            await ws.close(code=4401)
+            return
+        try:
+            w = libs.get(name)
+        except HTTPException as e:
+            await ws.send_json({"error": e.detail})
+            await ws.close(code=4404)
+            return
+        env = BlockEnv(dt=0.02, max_steps=1500)
+        rng = np.random.default_rng()
+        start, goal = rng.uniform(0.1, 0.9, 2)
+        while abs(goal - start) < 0.3:
+            goal = rng.uniform(0.1, 0.9)
+        env.reset(options={"state": [start, 0.0], "goal": [goal, 0.0]})
+        ts, xs, us = [], [], []
+        reached = False
+        loop = asyncio.get_running_loop()
+        t0 = loop.time()
+        try:
+            for k in range(env.max_steps):
+                # real time: one frame every dt
+                await asyncio.sleep(max(0.0, t0 + k * env.dt - loop.time()))
+                x = env.state.copy()
+                await ws.send_json({"t": k * env.dt, "x": float(x[0]), "v": float(x[1]),
+                                    "goal": float(goal)})
+                msg = await asyncio.wait_for(ws.receive_json(), timeout=10)
+                f = float(np.clip(float(msg.get("force", 0.0)), -1, 1)) * env.max_force
+                ts.append(k * env.dt)
+                xs.append(x)
+                us.append([f])
+                _, _, term, trunc, _ = env.step([f])
+                if term:
+                    reached = True
+                    break
+                if trunc or msg.get("stop"):
+                    break
+        except (WebSocketDisconnect, asyncio.TimeoutError, ValueError, TypeError):
+            pass
+        if len(ts) < 2:
+            return
+        hz = len(ts) / max(loop.time() - t0, 1e-9)
+        ts.append(len(ts) * env.dt)
+        xs.append(env.state.copy())
+        us.append([0.0])
+        demo = Demonstration(np.array(ts), np.array(xs), np.array(us), mentor=who[0],
+                             task="block: reach and stop", source="human",
+                             outcome="success" if reached else "failure",
+                             meta={"goal": float(goal), "via": "web teleoperation"})
+        r = await asyncio.wrap_future(w.submit(lambda lib: lib.add(demo)))
+        total = await asyncio.wrap_future(w.submit(
+            lambda lib: sum(d["new_cells"] for d in lib.demonstrations(mentor=who[0]))))
+        try:
+            await ws.send_json({"done": True, "demo_id": r.demo_id, "new_cells": r.new_cells,
+                                "total_new_cells": total, "frames_per_s": hz,
+                                "outcome": "success" if reached else "failure"})
+            await ws.close()
+        except (WebSocketDisconnect, RuntimeError):
+            pass
 
     return app

@@ -1,0 +1,63 @@
+"""The web teleoperation page in a real headless Chromium (Debian's), driven by
+Playwright: log in with a token, drive the block to the goal with key presses, and find
+the demonstration in the library."""
+import shutil
+
+import httpx
+import pytest
+
+from crowdskill.service.testing import Server, add_mentor
+
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+pytestmark = pytest.mark.skipif(CHROMIUM is None, reason="Debian's chromium is not installed")
+
+
+def test_drive_the_block_to_the_goal_in_a_browser(tmp_path):
+    from playwright.sync_api import sync_playwright
+    token = add_mentor(tmp_path, "web-mentor")
+    with Server(tmp_path) as srv, sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=[
+            "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+            "--disable-background-networking", "--disable-component-update", "--disable-sync"])
+        page = browser.new_page()
+        page.goto(srv.url + "/teleop")
+        page.fill("#token", token)
+        page.click("#start")
+        page.wait_for_function("document.getElementById('state').dataset.x !== ''", timeout=20000)
+        held = None
+        for _ in range(3000):  # a person's simple strategy: push toward the mark, brake near it
+            status = page.text_content("#status")
+            if status.startswith(("reached", "ended", "error")):
+                break
+            d = page.eval_on_selector("#state", "e => [Number(e.dataset.x), Number(e.dataset.v), Number(e.dataset.goal)]")
+            x, v, g = d
+            want = None
+            err = g - x
+            if abs(err) > 0.02 or abs(v) > 0.04:
+                target_v = max(-0.5, min(0.5, 3.0 * err))
+                want = "ArrowRight" if target_v > v + 0.02 else ("ArrowLeft" if target_v < v - 0.02 else None)
+            if want != held:
+                if held:
+                    page.keyboard.up(held)
+                if want:
+                    page.keyboard.down(want)
+                held = want
+            page.wait_for_timeout(15)
+        if held:
+            page.keyboard.up(held)
+        page.wait_for_function("document.getElementById('status').textContent.startsWith('reached') || "
+                               "document.getElementById('status').textContent.startsWith('ended')",
+                               timeout=30000)
+        status = page.text_content("#status")
+        taught = page.text_content("#taught")
+        hz = float(page.get_attribute("#taught", "data-hz"))
+        browser.close()
+        assert hz >= 30, hz
+        assert status.startswith("reached"), status
+        assert "new states" in taught
+        r = httpx.get(srv.url + "/v1/libraries/block/demonstrations",
+                      headers={"Authorization": f"Bearer {token}"}).json()
+        demos = r["demonstrations"]
+        assert len(demos) == 1 and demos[0]["mentor"] == "web-mentor"
+        assert demos[0]["outcome"] == "success" and demos[0]["source"] == "human"
+        assert r["new_cells"] > 0
