@@ -68,6 +68,16 @@ class SkillController:
     global_prior : bool
         Fit a linear inverse-dynamics model on all archived data as the GP's prior mean
         (the route's few segments then only correct it).
+    relative : sequence of state names
+        Dimensions whose value the skill does not depend on (the bottle's tool-frame yaw:
+        the puzzle is symmetric about the bottle's axis). They are left out of the GP's
+        state input, and the target there is the state's own value plus the archived
+        change: mentors' absolute values differ there, and steering toward another
+        mentor's value would spin the tool.
+    follow_slack : float
+        How much farther (in cell sizes) than the nearest archived point the next point
+        of the motion followed so far may be and still be the target's origin (0: always
+        the nearest).
     hyper : GPHyperparameters, optional
         Fitted on a sample of the library when not given (cached on the controller).
     fallback : {"nearest", "zero"}
@@ -80,7 +90,7 @@ class SkillController:
 
     def __init__(self, library, goal, via=(), replan_period=0.0, lookahead=3, horizon=4,
                  max_points=250, hyper=None, fallback="approach", fallback_distance=2.0,
-                 history=False, global_prior=False, seed=0):
+                 history=False, global_prior=False, relative=(), follow_slack=0.0, seed=0):
         if fallback not in ("approach", "nearest", "zero"):
             raise ValueError("fallback must be 'approach', 'nearest' or 'zero'")
         _single_thread_blas()
@@ -94,13 +104,16 @@ class SkillController:
         self.fallback = fallback
         self.fallback_distance = float(fallback_distance)
         self.hold_candidates = 8
+        self.follow_slack = follow_slack * library.cell_size
         self.rng = np.random.default_rng(seed)
         self._target_cells = library.target_cells(goal)
         self.targets = set(self._target_cells.tolist())
         self.history = bool(history)
+        self.rel = self.relative_mask(library.space, relative)
         self.hyper = hyper or self.fit_hyperparameters(library, lookahead, seed=seed,
-                                                       history=self.history)
-        self.prior = self.fit_prior(library, lookahead, self.history, seed) if global_prior else None
+                                                       history=self.history, rel=self.rel)
+        self.prior = (self.fit_prior(library, lookahead, self.history, seed, rel=self.rel)
+                      if global_prior else None)
         self.gp = LocalGP(self.hyper, prior=self.prior)
         self.replans = 0
         self.resynth_seconds = []
@@ -108,10 +121,21 @@ class SkillController:
 
     # -- training pairs ------------------------------------------------------------------
     @staticmethod
-    def pairs(lib, segments, lookahead, history=False):
+    def relative_mask(space, names):
+        """Encoded columns of the ``relative`` state dimensions (non-periodic ones)."""
+        mask = np.zeros(space.encoded_dim, bool)
+        lin = [n for n, p in zip(space.names, space.periodic) if not p]
+        for n in names:
+            if n not in lin:
+                raise ValueError(f"relative dimension {n!r} is not a non-periodic state name")
+            mask[lin.index(n)] = True
+        return mask
+
+    @staticmethod
+    def pairs(lib, segments, lookahead, history=False, rel=None):
         """GP inputs [x, target - x] (normalised; with ``history`` also the last step
-        x - x_prev) and outputs u from segments' points; the target of point i is point
-        i + lookahead of the same segment."""
+        x - x_prev; the ``rel`` columns of x zeroed) and outputs u from segments'
+        points; the target of point i is point i + lookahead of the same segment."""
         X, U = [], []
         E = lib.space.encoded_dim
         for s in segments:
@@ -120,6 +144,9 @@ class SkillController:
             j = np.minimum(np.arange(n) + lookahead, n - 1)
             keep = np.arange(n - 1) if n > 1 else np.arange(n)
             parts = [z[keep], z[j[keep]] - z[keep]]
+            if rel is not None and rel.any():
+                parts[0] = parts[0].copy()
+                parts[0][:, rel] = 0.0
             if history:
                 dz = np.diff(z, axis=0, prepend=z[:1])
                 if n > 1:
@@ -132,22 +159,23 @@ class SkillController:
         return np.vstack(X), np.vstack(U)
 
     @classmethod
-    def fit_prior(cls, lib, lookahead, history, seed=0, n_max=20_000):
+    def fit_prior(cls, lib, lookahead, history, seed=0, n_max=20_000, rel=None):
         """A linear map (state, change[, last step]) -> control fitted on all archived
         data: the intent-free part of the inverse dynamics, the GP's prior mean."""
         from .gp import LinearModel
-        X, U = cls.pairs(lib, list(lib._segments.values()), lookahead, history)
+        X, U = cls.pairs(lib, list(lib._segments.values()), lookahead, history, rel)
         if len(X) > n_max:
             keep = np.random.default_rng(seed).choice(len(X), n_max, replace=False)
             X, U = X[keep], U[keep]
         return LinearModel().fit(X, U)
 
     @classmethod
-    def fit_hyperparameters(cls, lib, lookahead=3, n_sample=400, seed=0, history=False):
+    def fit_hyperparameters(cls, lib, lookahead=3, n_sample=400, seed=0, history=False,
+                            rel=None):
         ids = list(lib._segments)
         rng = np.random.default_rng(seed)
         pick = rng.choice(len(ids), min(len(ids), 300), replace=False)
-        X, U = cls.pairs(lib, [lib.segment(ids[i]) for i in pick], lookahead, history)
+        X, U = cls.pairs(lib, [lib.segment(ids[i]) for i in pick], lookahead, history, rel)
         return GPHyperparameters.fit(X, U, n_sample=n_sample, seed=seed)
 
     # -- control -----------------------------------------------------------------------
@@ -161,6 +189,7 @@ class SkillController:
         self._open_loop = None
         self._approach_cell = None
         self._z_prev = None
+        self._follow = None
 
     def __call__(self, state, t):
         x = np.asarray(state, np.float64)
@@ -195,7 +224,8 @@ class SkillController:
         return np.clip(u, self.lib.controls.low, self.lib.controls.high)
 
     def _input(self, z, target):
-        parts = [z, target - z]
+        zs = np.where(self.rel, 0.0, z)
+        parts = [zs, target - z]
         if self.history:
             parts.append(z - (self._z_prev if self._z_prev is not None else z))
         return np.concatenate(parts)
@@ -244,11 +274,17 @@ class SkillController:
             # nearby data gave 0-5/20 successes against 18/20 (the mentors' controls
             # given (state, change) differ with what they meant to do)
             segs = route_segs or hold
-            X, U = self.pairs(self.lib, segs, self.lookahead, self.history)
+            X, U = self.pairs(self.lib, segs, self.lookahead, self.history, self.rel)
+            keys = [(sg.demo_id, sg.start + i) for sg in segs
+                    for i in range(max(len(sg.t) - 1, 1))]
             if len(X) > self.max_points:
                 zc = self.lib.index.centres[cell] if z is None else z
+                zc = np.where(self.rel, 0.0, zc)
                 keep = np.argsort(((X[:, :len(zc)] - zc) ** 2).sum(1))[:self.max_points]
                 X, U = X[keep], U[keep]
+                keys = [keys[i] for i in keep]
+            self._rows = {k: r for r, k in enumerate(keys)}
+            self._keys = keys
             self.gp.fit(X, U)
             self._train = X
             E = self.lib.space.encoded_dim
@@ -256,7 +292,7 @@ class SkillController:
             # stitched segments would otherwise demand forces nobody applied
             self._dz_max = np.abs(X[:, E:2 * E]).max(0) + 1e-12
             if self._mode == "hold":
-                Xh, _ = self.pairs(self.lib, hold, self.lookahead)
+                Xh, _ = self.pairs(self.lib, hold, self.lookahead, rel=self.rel)
                 self._hold_ref = self._in_goal(Xh)
         self.resynth_seconds.append(time.perf_counter() - t0)
 
@@ -349,16 +385,26 @@ class SkillController:
             # one that ends closest to the goal's centre
             H = self._hold_ref
             E = len(z)
-            d = ((H[:, :E] - z) ** 2).sum(1)
+            zq = np.where(self.rel, 0.0, z)
+            d = ((H[:, :E] - zq) ** 2).sum(1)
             near = np.argsort(d)[:self.hold_candidates]
-            F = H[near, :E] + H[near, E:]
+            F = H[near, :E] + H[near, E:] + np.where(self.rel, z, 0.0)
             c = self._goal_centre(z)
-            i = near[int(np.argmin(((F - c) ** 2).sum(1)))]
-            return H[i, :E] + H[i, E:]
+            return F[int(np.argmin(((F - c) ** 2).sum(1)))]
         H = self._train
         E = len(z)
-        i = int(np.argmin(((H[:, :E] - z) ** 2).sum(1)))
-        return H[i, :E] + H[i, E:2 * E]
+        zq = np.where(self.rel, 0.0, z)
+        d = ((H[:, :E] - zq) ** 2).sum(1)
+        i = int(np.argmin(d))
+        # keep to the time course of the archived motion being followed while it stays
+        # about as near as the nearest point: hopping between mentors' points every
+        # period makes a jerky target out of smooth motions
+        if self._follow is not None:
+            j = self._rows.get((self._follow[0], self._follow[1] + 1))
+            if j is not None and np.sqrt(d[j]) <= np.sqrt(d[i]) + self.follow_slack:
+                i = j
+        self._follow = self._keys[i]
+        return H[i, :E] + H[i, E:2 * E] + np.where(self.rel, z, 0.0)
 
     def _fallback(self, x):
         if self.fallback == "zero":
@@ -369,7 +415,7 @@ class SkillController:
                 near = [cell] + self.lib.index.neighbours(cell).tolist()
                 segs = [self.lib.segment(s) for c in near for s in self.lib.segments_from(c)]
                 if segs:
-                    X, U = self.pairs(self.lib, segs, self.lookahead, self.history)
+                    X, U = self.pairs(self.lib, segs, self.lookahead, self.history, self.rel)
                     if len(X) > self.max_points:
                         keep = self.rng.choice(len(X), self.max_points, replace=False)
                         X, U = X[keep], U[keep]
@@ -379,7 +425,7 @@ class SkillController:
                 self._approach_cell = cell
             if self._approach_gp is not None:
                 z = self.lib.space.encode(x)
-                target = self.lib.index.centres[cell].astype(np.float64)
+                target = np.where(self.rel, z, self.lib.index.centres[cell])
                 return self._approach_gp.predict(self._input(z, target), False)
         best, bd = None, np.inf
         z = self.lib.space.encode(x)

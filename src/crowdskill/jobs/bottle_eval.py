@@ -20,8 +20,8 @@ from .discretization import sobol_cells
 
 CELL_SIZE = 0.05
 SEGMENT_POINTS = 5
-LOOKAHEAD = 1
-HORIZON = 1      # the cell's own dwelling and the next edge only
+LOOKAHEAD = 3
+HORIZON = 8      # edges ahead whose segments train the GP: enough points for its linear part
 FRAME = "tool"  # states seen from the tool: the puzzle is symmetric about the bottle's axis
 SOBOL_CELLS = 1 << 15  # the earlier method's budget that still fits this machine's time
 
@@ -43,12 +43,16 @@ def _args(p):
     p.add_argument("--no-baselines", action="store_true")
 
 
-def make_controller(lib, goal, replan_period=0.0, hyper=None, seed=0):
+def make_controller(lib, goal, replan_period=0.0, hyper=None, seed=0, **kw):
     """The bottle's controller: the tool's state has no velocities, so the GP also gets
-    the last step, and a linear inverse-dynamics prior fitted on all the data."""
-    return SkillController(lib, goal, replan_period=replan_period, lookahead=LOOKAHEAD,
-                           horizon=HORIZON, history=True, global_prior=True, hyper=hyper,
-                           seed=seed)
+    the last step. No global prior: fitted on all the data it averages the failing
+    mentors' balancing in (from mid-lift states of the successful demonstrations: 0/8
+    with it at horizon 8, lookahead 3; 6/8 without)."""
+    opts = dict(lookahead=LOOKAHEAD, horizon=HORIZON, history=True, global_prior=False,
+                relative=("tool_rz",) if FRAME == "tool" else ())
+    opts.update(kw)
+    return SkillController(lib, goal, replan_period=replan_period, hyper=hyper, seed=seed,
+                           **opts)
 
 
 def starts_far_from_successes(lib, demos, starts):
