@@ -82,3 +82,35 @@ def test_off_library_states_are_reported(block_library):
     u = ctrl(moving, 0.05)
     assert not ctrl.decision.off_library and ctrl.decision.mode == "route"
     assert ctrl.decision.route_cells and np.isfinite(ctrl.decision.variance)
+
+
+def test_relative_dimension_targets_the_archived_change_not_another_mentors_value():
+    """A dimension the skill does not depend on (the bottle's tool-frame yaw) differs
+    between mentors by an arbitrary offset; the target there must be the state's own
+    value plus the archived change, and the GP must not see its absolute value."""
+    from crowdskill.demonstrations import Demonstration
+    from crowdskill.space import StateSpace
+    env = BlockEnv()
+    base = env.state_space()
+    space = StateSpace(["x", "v", "heading"], [*base.low, -200.0], [*base.high, 200.0])
+    rng = np.random.default_rng(0)
+    lib = KnowledgeLibrary(space, env.control_space(), cell_size=0.05, segment_points=5)
+    for i in range(20):
+        d = record(env, pd_mentor(0.8, kp=5.0, kd=3.0, noise=0.2, rng=rng),
+                   [rng.uniform(0.1, 0.5), 0.0], 100, seed=i)
+        heading = rng.uniform(-3, 3) + 0.5 * d.t  # each mentor's own offset, same drift
+        lib.add(Demonstration(d.t, np.column_stack([d.states, heading]), d.controls))
+    goal = Region(space, {"x": (0.77, 0.83), "v": (-0.05, 0.05)})
+    state = np.array([0.3, 0.1, 9.0])  # a heading no mentor had (all were below 6)
+    z = space.encode(state)
+    rel = SkillController(lib, goal, relative=["heading"])
+    rel(state, 0.0)
+    step = (rel.decision.target - z)[2] * 400.0  # back to the heading's units
+    assert rel.decision.mode == "route"
+    assert 0.0 < step < 0.5 * env.dt * rel.lookahead * 2  # about the drift over lookahead steps
+    plain = SkillController(lib, goal, hyper=rel.hyper)
+    plain(state, 0.0)
+    # without it the target pulls toward the other mentors' headings, against the drift
+    assert (plain.decision.target - z)[2] < 0.0
+    with pytest.raises(ValueError, match="relative"):
+        SkillController(lib, goal, relative=["nope"])
