@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 import crowdskill.envs  # noqa: F401  (registers BottlePuzzle-v0)
-from crowdskill.envs.bottle import BottlePuzzleEnv, state_space
+from crowdskill.envs.bottle import NECK_TOP, BottlePuzzleEnv, state_space
 from crowdskill.mentors.bottle import BottleExpert
 
 
@@ -104,3 +104,43 @@ def test_tool_frame_round_trip_and_symmetry():
                                       0.045 * np.cos(1.0), 0.045 * np.sin(1.0), 0.026, 0, 0, 0]})
     obs, *_ = env.step(np.zeros(6))
     assert abs(obs[5] - 1.0) < 0.05 and obs[6] > 0.044 and abs(obs[7]) < 1e-3
+
+
+@pytest.fixture(scope="module")
+def crowd_library():
+    from crowdskill.jobs.bottle_eval import CELL_SIZE, FRAME, SEGMENT_POINTS
+    from crowdskill.library import KnowledgeLibrary
+    from crowdskill.mentors.bottle import crowd_demonstrations
+    env = BottlePuzzleEnv(frame=FRAME)
+    demos = crowd_demonstrations(env, 50, seed=0)
+    lib = KnowledgeLibrary(env.space, env.controls, cell_size=CELL_SIZE,
+                           segment_points=SEGMENT_POINTS)
+    for d in demos:
+        lib.add(d)
+    return env, demos, lib
+
+
+def test_the_crowd_mostly_fails_and_never_starts_beneath(crowd_library):
+    from crowdskill.mentors.bottle import beneath_start
+    from crowdskill.jobs.bottle_eval import starts_far_from_successes
+    env, demos, lib = crowd_library
+    assert sum(d.outcome == "failure" for d in demos) >= 40
+    assert len({d.mentor for d in demos}) == 10
+    for d in demos:  # every demonstration starts with the tool above the neck
+        assert d.states[0, 2] > NECK_TOP
+    rng = np.random.default_rng(1000)
+    starts = [env.to_frame(beneath_start(rng)) for _ in range(20)]
+    assert starts_far_from_successes(lib, demos, starts).min() > 1.0
+    assert lib.n_cells < 8000
+
+
+def test_the_controller_solves_some_ball_beneath_starts(crowd_library):
+    from crowdskill.envs.bottle import goal_region
+    from crowdskill.jobs.bottle_eval import FRAME, episode, make_controller
+    from crowdskill.mentors.bottle import beneath_start
+    env, _, lib = crowd_library
+    ctrl = make_controller(lib, goal_region(FRAME))
+    rng = np.random.default_rng(1000)
+    starts = [beneath_start(rng) for _ in range(10)]
+    solved = [episode(env, ctrl, s, ctrl.reset)["success"] for s in starts[:6]]
+    assert sum(solved) >= 1  # the 45 % of the 50-start evaluation, loosely
