@@ -66,6 +66,33 @@ def test_upload_stats_route_own_and_delete(server):
                     headers=H(tok["ann"])).status_code == 200
 
 
+def test_parquet_upload(server, tmp_path):
+    from crowdskill.demonstrations import Demonstration
+    from crowdskill.demonstrations.formats import write_parquet
+    s, tok = server
+    c = httpx.Client(base_url=s.url, timeout=30)
+    before = c.get("/v1/libraries/block", headers=H(tok["ann"])).json()["demonstrations"]
+    pq = {"Content-Type": "application/vnd.apache.parquet"}
+    write_parquet([Demonstration.from_dict(demo_json(7))], tmp_path / "one.parquet")
+    r = c.post("/v1/demonstrations", params={"library": "block"},
+               content=(tmp_path / "one.parquet").read_bytes(), headers=H(tok["ann"], **pq))
+    assert r.status_code == 201, r.text
+    mine = c.get("/v1/libraries/block/demonstrations", headers=H(tok["ann"])).json()
+    assert r.json()["id"] in {d["id"] for d in mine["demonstrations"]}
+    write_parquet([Demonstration.from_dict(demo_json(i)) for i in (8, 9)], tmp_path / "two.parquet")
+    bad = [(b"PAR1 not really", 400), ((tmp_path / "two.parquet").read_bytes(), 422)]
+    bob = Demonstration.from_dict(demo_json(10))
+    bob.mentor = "bob"
+    write_parquet([bob], tmp_path / "bob.parquet")
+    bad.append(((tmp_path / "bob.parquet").read_bytes(), 403))
+    for body, code in bad:
+        r = c.post("/v1/demonstrations", params={"library": "block"}, content=body,
+                   headers=H(tok["ann"], **pq))
+        assert r.status_code == code, r.text
+    after = c.get("/v1/libraries/block", headers=H(tok["ann"])).json()["demonstrations"]
+    assert after == before + 1
+
+
 def test_bad_requests_are_4xx_and_change_nothing(server):
     s, tok = server
     c = httpx.Client(base_url=s.url, timeout=30)

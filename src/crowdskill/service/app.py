@@ -15,6 +15,7 @@ from fastapi.responses import HTMLResponse, JSONResponse
 from starlette.websockets import WebSocketDisconnect
 
 from ..demonstrations import Demonstration, DemonstrationError
+from ..demonstrations.formats import read_parquet
 from ..goals import Region
 from ..library import KnowledgeLibrary
 from ..routing import NoRoute
@@ -24,6 +25,7 @@ from .auth import RateLimiter, Tokens
 MAX_BODY = 8 * 2 ** 20
 MAX_POINTS = 20_000
 RATE_PER_MINUTE = 600
+PARQUET_TYPES = ("application/vnd.apache.parquet", "application/x-parquet")
 
 
 class Writer:
@@ -135,17 +137,43 @@ def create_app(data_dir, rate_per_minute=RATE_PER_MINUTE, max_body=MAX_BODY,
         libs.create(name, params)
         return {"name": name}
 
-    @app.post("/v1/demonstrations", status_code=201)
-    async def upload(request: Request, library: str, who=Depends(mentor),
-                     idempotency_key: str | None = Header(default=None)):
+    async def parquet_demo(request: Request, who):
+        """A long demonstration as one LeRobot-style Parquet episode (the format of
+        ``crowdskill.demonstrations.write_parquet``)."""
+        import io
+
+        raw = await request.body()
+        if len(raw) > max_body:
+            raise HTTPException(413, f"body exceeds {max_body} bytes")
+        try:
+            demos = read_parquet(io.BytesIO(raw))
+        except DemonstrationError:
+            raise
+        except Exception as e:  # pyarrow's errors for bytes that are not Parquet
+            raise HTTPException(400, f"body is not Parquet: {e}") from None
+        if len(demos) != 1:
+            raise HTTPException(422, f"episode_index: one demonstration per upload, got {len(demos)}")
+        demo = demos[0]
+        if demo.mentor not in ("anonymous", who[0]):
+            raise HTTPException(403, f"mentor: this token belongs to {who[0]!r}")
+        demo.mentor = who[0]
+        return demo
+
+    async def json_demo(request: Request, who):
         body = await json_body(request)
         if not isinstance(body, dict):
             raise HTTPException(422, "demonstration: must be a JSON object")
         if body.get("mentor", who[0]) != who[0]:
             raise HTTPException(403, f"mentor: this token belongs to {who[0]!r}")
         body["mentor"] = who[0]
+        return Demonstration.from_dict(body)
+
+    @app.post("/v1/demonstrations", status_code=201)
+    async def upload(request: Request, library: str, who=Depends(mentor),
+                     idempotency_key: str | None = Header(default=None)):
+        ctype = request.headers.get("content-type", "").split(";")[0].strip().lower()
         try:
-            demo = Demonstration.from_dict(body)
+            demo = await (parquet_demo if ctype in PARQUET_TYPES else json_demo)(request, who)
         except DemonstrationError as e:
             raise HTTPException(422, {"field": e.field, "row": e.row, "message": str(e)}) from None
         except TypeError as e:
