@@ -90,7 +90,8 @@ class SkillController:
 
     def __init__(self, library, goal, via=(), replan_period=0.0, lookahead=3, horizon=4,
                  max_points=250, hyper=None, fallback="approach", fallback_distance=2.0,
-                 history=False, global_prior=False, relative=(), follow_slack=0.0, seed=0):
+                 history=False, global_prior=False, relative=(), follow_slack=0.0, idle_change=0.0,
+                 seed=0):
         if fallback not in ("approach", "nearest", "zero"):
             raise ValueError("fallback must be 'approach', 'nearest' or 'zero'")
         _single_thread_blas()
@@ -105,6 +106,7 @@ class SkillController:
         self.fallback_distance = float(fallback_distance)
         self.hold_candidates = 8
         self.follow_slack = follow_slack * library.cell_size
+        self.idle_change = float(idle_change)
         self.rng = np.random.default_rng(seed)
         self._target_cells = library.target_cells(goal)
         self.targets = set(self._target_cells.tolist())
@@ -395,6 +397,10 @@ class SkillController:
         E = len(z)
         zq = np.where(self.rel, 0.0, z)
         d = ((H[:, :E] - zq) ** 2).sum(1)
+        if self.idle_change > 0:
+            idle = np.sqrt((H[:, E:2 * E] ** 2).sum(1)) < self.idle_change * self.lib.cell_size
+            if not idle.all():
+                d = np.where(idle, np.inf, d)
         i = int(np.argmin(d))
         # keep to the time course of the archived motion being followed while it stays
         # about as near as the nearest point: hopping between mentors' points every

@@ -149,6 +149,8 @@ def run(args):
                 best = next((s for s, e in zip(starts, eps) if e["success"]),
                             starts[int(np.argmax([e["states"][:, 8].max() for e in eps]))])
     st = ctrl.stats()
+    crowd_cells = lib.n_cells
+    shown = episode(env, ctrl, best, ctrl.reset, record=True)  # the crowd-only controller
     resynth_hz = 1e3 / st["resynth_p50_ms"] if st["resynth_p50_ms"] else None
     curve = [results["crowdskill"]["successes"]]
     for r in range(rounds):
@@ -162,7 +164,8 @@ def run(args):
         curve.append(sum(episode(env, ctrl, s, ctrl.reset)["success"] for s in starts))
         print(f"self-practice round {r + 1}: {curve[-1]}/{n_starts} ({lib.n_cells} cells)")
     report = {"starts": n_starts, "successes": results["crowdskill"]["successes"],
-              "cells": lib.n_cells, "demos": 50, "demo_failures": fails,
+              "cells": crowd_cells, "cells_after_practice": lib.n_cells, "demos": 50,
+              "demo_failures": fails,
               "resynth_hz": resynth_hz, "resynth_p50_ms": st["resynth_p50_ms"],
               "resynth_p99_ms": st["resynth_p99_ms"], "replans": st["replans"],
               "time_to_solve_s": results["crowdskill"]["time_to_solve_s"],
@@ -174,7 +177,7 @@ def run(args):
         print(f"  {k:<16} {v['successes']:>6}/{n_starts:<3} {tts:>14} {v['control_hz']:>11.0f}")
     print(f"  re-synthesis: p50 {st['resynth_p50_ms']:.2f} ms, p99 {st['resynth_p99_ms']:.2f} ms "
           f"({resynth_hz:.0f} Hz at p50)")
-    _write_report(out, report, env, ctrl, best, curve)
+    _write_report(out, report, shown, curve)
     js = args.json or out / "eval.json"
     js.parent.mkdir(parents=True, exist_ok=True)
     js.write_text(json.dumps(report, indent=1))
@@ -192,7 +195,7 @@ def _as_demo(ep, env, ctrl):
                          outcome="success" if ep["success"] else "failure")
 
 
-def _write_report(out, report, env, ctrl, start, curve):
+def _write_report(out, report, ep, curve):
     from ..plots import _plt
     import imageio.v2 as imageio
     plt = _plt()
@@ -205,7 +208,6 @@ def _write_report(out, report, env, ctrl, start, curve):
     fig.tight_layout()
     fig.savefig(out / "success.png", dpi=110)
     plt.close(fig)
-    ep = episode(env, ctrl, start, ctrl.reset, record=True)
     frames = ep["frames"]
     if frames:
         idx = np.linspace(0, len(frames) - 1, 6).round().astype(int)
