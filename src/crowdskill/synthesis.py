@@ -74,10 +74,6 @@ class SkillController:
         state input, and the target there is the state's own value plus the archived
         change: mentors' absolute values differ there, and steering toward another
         mentor's value would spin the tool.
-    follow_slack : float
-        How much farther (in cell sizes) than the nearest archived point the next point
-        of the motion followed so far may be and still be the target's origin (0: always
-        the nearest).
     hyper : GPHyperparameters, optional
         Fitted on a sample of the library when not given (cached on the controller).
     fallback : {"nearest", "zero"}
@@ -90,8 +86,7 @@ class SkillController:
 
     def __init__(self, library, goal, via=(), replan_period=0.0, lookahead=3, horizon=4,
                  max_points=250, hyper=None, fallback="approach", fallback_distance=2.0,
-                 history=False, global_prior=False, relative=(), follow_slack=0.0, idle_change=0.0,
-                 seed=0):
+                 history=False, global_prior=False, relative=(), seed=0):
         if fallback not in ("approach", "nearest", "zero"):
             raise ValueError("fallback must be 'approach', 'nearest' or 'zero'")
         _single_thread_blas()
@@ -105,8 +100,6 @@ class SkillController:
         self.fallback = fallback
         self.fallback_distance = float(fallback_distance)
         self.hold_candidates = 8
-        self.follow_slack = follow_slack * library.cell_size
-        self.idle_change = float(idle_change)
         self.rng = np.random.default_rng(seed)
         self._target_cells = library.target_cells(goal)
         self.targets = set(self._target_cells.tolist())
@@ -191,7 +184,6 @@ class SkillController:
         self._open_loop = None
         self._approach_cell = None
         self._z_prev = None
-        self._follow = None
 
     def __call__(self, state, t):
         x = np.asarray(state, np.float64)
@@ -277,16 +269,11 @@ class SkillController:
             # given (state, change) differ with what they meant to do)
             segs = route_segs or hold
             X, U = self.pairs(self.lib, segs, self.lookahead, self.history, self.rel)
-            keys = [(sg.demo_id, sg.start + i) for sg in segs
-                    for i in range(max(len(sg.t) - 1, 1))]
             if len(X) > self.max_points:
                 zc = self.lib.index.centres[cell] if z is None else z
                 zc = np.where(self.rel, 0.0, zc)
                 keep = np.argsort(((X[:, :len(zc)] - zc) ** 2).sum(1))[:self.max_points]
                 X, U = X[keep], U[keep]
-                keys = [keys[i] for i in keep]
-            self._rows = {k: r for r, k in enumerate(keys)}
-            self._keys = keys
             self.gp.fit(X, U)
             self._train = X
             E = self.lib.space.encoded_dim
@@ -396,20 +383,7 @@ class SkillController:
         H = self._train
         E = len(z)
         zq = np.where(self.rel, 0.0, z)
-        d = ((H[:, :E] - zq) ** 2).sum(1)
-        if self.idle_change > 0:
-            idle = np.sqrt((H[:, E:2 * E] ** 2).sum(1)) < self.idle_change * self.lib.cell_size
-            if not idle.all():
-                d = np.where(idle, np.inf, d)
-        i = int(np.argmin(d))
-        # keep to the time course of the archived motion being followed while it stays
-        # about as near as the nearest point: hopping between mentors' points every
-        # period makes a jerky target out of smooth motions
-        if self._follow is not None:
-            j = self._rows.get((self._follow[0], self._follow[1] + 1))
-            if j is not None and np.sqrt(d[j]) <= np.sqrt(d[i]) + self.follow_slack:
-                i = j
-        self._follow = self._keys[i]
+        i = int(np.argmin(((H[:, :E] - zq) ** 2).sum(1)))
         return H[i, :E] + H[i, E:2 * E] + np.where(self.rel, z, 0.0)
 
     def _fallback(self, x):
