@@ -61,3 +61,39 @@ def test_drive_the_block_to_the_goal_in_a_browser(tmp_path):
         assert len(demos) == 1 and demos[0]["mentor"] == "web-mentor"
         assert demos[0]["outcome"] == "success" and demos[0]["source"] == "human"
         assert r["new_cells"] > 0
+
+
+def test_teleoperate_the_bottle_in_a_browser(tmp_path):
+    """The bottle puzzle on the server, the tool lowered toward the neck with the keys;
+    stopping with Esc saves the (failed) episode as the mentor's demonstration."""
+    from playwright.sync_api import sync_playwright
+    token = add_mentor(tmp_path, "bottle-mentor")
+    with Server(tmp_path, libraries=("bottle",)) as srv, sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=[
+            "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+            "--disable-background-networking", "--disable-component-update", "--disable-sync"])
+        page = browser.new_page()
+        page.goto(srv.url + "/teleop")
+        page.fill("#token", token)
+        page.fill("#library", "bottle")
+        page.click("#start")
+        page.wait_for_function("document.getElementById('state').dataset.kind === 'bottle'",
+                               timeout=20000)
+        z0 = page.eval_on_selector("#state", "e => JSON.parse(e.dataset.corner)[2]")
+        page.keyboard.down("s")
+        page.wait_for_timeout(1500)
+        page.keyboard.up("s")
+        z1 = page.eval_on_selector("#state", "e => JSON.parse(e.dataset.corner)[2]")
+        page.keyboard.down("Escape")
+        page.wait_for_function("document.getElementById('status').textContent.startsWith('ended')",
+                               timeout=30000)
+        hz = float(page.get_attribute("#taught", "data-hz"))
+        browser.close()
+        assert z1 < z0 - 0.02, (z0, z1)  # the tool went down
+        assert hz >= 30, hz
+        r = httpx.get(srv.url + "/v1/libraries/bottle/demonstrations",
+                      headers={"Authorization": f"Bearer {token}"}).json()
+        demos = r["demonstrations"]
+        assert len(demos) == 1 and demos[0]["mentor"] == "bottle-mentor"
+        assert demos[0]["source"] == "human" and demos[0]["outcome"] == "failure"
+        assert r["new_cells"] > 0

@@ -241,11 +241,13 @@ def create_app(data_dir, rate_per_minute=RATE_PER_MINUTE, max_body=MAX_BODY,
 
     @app.websocket("/v1/teleop/{name}")
     async def teleop(ws: WebSocket, name: str, token: str = ""):
-        """The block simulated here, streamed to the page at 50 Hz; the page answers each
-        frame with the mentor's force (-1..1 of the limit). The episode is recorded as a
-        demonstration of this mentor and lands in the library."""
+        """The library's task (the block or the bottle puzzle) simulated here, one frame
+        per control period in real time; the page answers each frame with the mentor's
+        command (``{"command": [...]}``, each -1..1; the block also takes ``"force"``).
+        The episode lands in the library as this mentor's demonstration."""
         import asyncio
-        from ..envs.block import BlockEnv
+
+        from .teleop import record, session_for
         await ws.accept()
         who = tokens.lookup(token)
         if who is None:
@@ -258,29 +260,32 @@ def create_app(data_dir, rate_per_minute=RATE_PER_MINUTE, max_body=MAX_BODY,
             await ws.send_json({"error": e.detail})
             await ws.close(code=4404)
             return
-        env = BlockEnv(dt=0.02, max_steps=1500)
-        rng = np.random.default_rng()
-        start, goal = rng.uniform(0.1, 0.9, 2)
-        while abs(goal - start) < 0.3:
-            goal = rng.uniform(0.1, 0.9)
-        env.reset(options={"state": [start, 0.0], "goal": [goal, 0.0]})
+        space = await asyncio.wrap_future(w.submit(lambda lib: lib.space))
+        sess = session_for(space, np.random.default_rng())
+        if sess is None:
+            await ws.send_json({"error": f"no teleoperation for library {name!r}: its "
+                                         "states are neither the block's nor the bottle's"})
+            await ws.close(code=4422)
+            return
         ts, xs, us = [], [], []
         reached = False
         loop = asyncio.get_running_loop()
         t0 = loop.time()
         try:
-            for k in range(env.max_steps):
-                # real time: one frame every dt
-                await asyncio.sleep(max(0.0, t0 + k * env.dt - loop.time()))
-                x = env.state.copy()
-                await ws.send_json({"t": k * env.dt, "x": float(x[0]), "v": float(x[1]),
-                                    "goal": float(goal)})
+            for k in range(sess.max_steps):
+                await asyncio.sleep(max(0.0, t0 + k * sess.dt - loop.time()))
+                x = sess.state()
+                await ws.send_json({"t": k * sess.dt, **sess.frame()})
                 msg = await asyncio.wait_for(ws.receive_json(), timeout=10)
-                f = float(np.clip(float(msg.get("force", 0.0)), -1, 1)) * env.max_force
-                ts.append(k * env.dt)
+                cmd = msg.get("command", [msg.get("force", 0.0)])
+                cmd = [float(c) for c in (cmd if isinstance(cmd, list) else [cmd])][:sess.axes]
+                cmd += [0.0] * (sess.axes - len(cmd))
+                if not all(np.isfinite(cmd)):
+                    raise ValueError("command must be finite")
+                u, term, trunc = sess.step(cmd)
+                ts.append(k * sess.dt)
                 xs.append(x)
-                us.append([f])
-                _, _, term, trunc, _ = env.step([f])
+                us.append(u)
                 if term:
                     reached = True
                     break
@@ -291,13 +296,7 @@ def create_app(data_dir, rate_per_minute=RATE_PER_MINUTE, max_body=MAX_BODY,
         if len(ts) < 2:
             return
         hz = len(ts) / max(loop.time() - t0, 1e-9)
-        ts.append(len(ts) * env.dt)
-        xs.append(env.state.copy())
-        us.append([0.0])
-        demo = Demonstration(np.array(ts), np.array(xs), np.array(us), mentor=who[0],
-                             task="block: reach and stop", source="human",
-                             outcome="success" if reached else "failure",
-                             meta={"goal": float(goal), "via": "web teleoperation"})
+        demo = record(sess, space, who[0], ts, xs, us, reached)
         r = await asyncio.wrap_future(w.submit(lambda lib: lib.add(demo)))
         total = await asyncio.wrap_future(w.submit(
             lambda lib: sum(d["new_cells"] for d in lib.demonstrations(mentor=who[0]))))
