@@ -114,3 +114,23 @@ def test_relative_dimension_targets_the_archived_change_not_another_mentors_valu
     assert (plain.decision.target - z)[2] < 0.0
     with pytest.raises(ValueError, match="relative"):
         SkillController(lib, goal, relative=["nope"])
+
+
+def test_a_stalled_route_gives_way_to_another(block_library):
+    """A robot that does not move (it cannot reproduce the archived motion) makes the
+    route's first arc dearer after ``stall_seconds``, and the plan turns elsewhere."""
+    env, lib = block_library
+    goal = Region(lib.space, {"x": (0.77, 0.83), "v": (-0.05, 0.05)})
+    ctrl = SkillController(lib, goal, stall_seconds=0.2)
+    state = np.array([0.3, 0.0])
+    firsts, costs = [], []
+    for k in range(40):
+        ctrl(state, k * 0.05)
+        firsts.append(tuple(ctrl.decision.route_cells[:2]))
+        costs.append(ctrl.decision.route_cost)
+    assert len(set(firsts)) > 1
+    assert max(costs) > costs[0]
+    moving = SkillController(lib, goal, hyper=ctrl.hyper)  # off by default
+    for k in range(40):
+        moving(state, k * 0.05)
+    assert moving.decision.route_cells[:2] == list(firsts[0])

@@ -485,8 +485,10 @@ class KnowledgeLibrary:
         s_cell, s_dist = self.locate(start)
         return self.route_from_cell(s_cell, goal, via, start_distance=s_dist)
 
-    def route_from_cell(self, cell, goal, via=(), start_distance=0.0, targets=None) -> Route:
-        """:meth:`route` from a cell; ``targets`` may give the goal's cells, precomputed."""
+    def route_from_cell(self, cell, goal, via=(), start_distance=0.0, targets=None,
+                        weights=None) -> Route:
+        """:meth:`route` from a cell; ``targets`` may give the goal's cells, precomputed;
+        ``weights`` replaces the routing graph's arc costs (see :meth:`graph`)."""
         g = self.graph()
         stops = [np.array([self.locate(v)[0]]) for v in via] + [
             self.target_cells(goal) if targets is None else np.asarray(targets)]
@@ -498,7 +500,7 @@ class KnowledgeLibrary:
             if cells[-1] in set(targets.tolist()):
                 legs.append([len(cells) - 1, len(cells) - 1])
                 continue
-            found = g.shortest([cells[-1]], targets)
+            found = g.shortest([cells[-1]], targets, weights)
             if found is None:
                 what = "the goal" if leg == len(stops) - 1 else f"key state {leg + 1}"
                 raise NoRoute(leg, f"leg {leg}: no archived segments lead from cell "

@@ -118,14 +118,16 @@ class RoutingGraph:
     def n_edges(self):
         return len(self.indices)
 
-    def shortest(self, sources, targets):
+    def shortest(self, sources, targets, weights=None):
         """Cheapest path from any source cell to any target cell: ``(cells, arcs, cost)``
-        where arcs index this graph's arcs (``self.segment[arcs]`` are the segments)."""
+        where arcs index this graph's arcs (``self.segment[arcs]`` are the segments).
+        ``weights`` (n_edges,) replaces the arcs' costs for this search."""
         is_target = np.zeros(self.n, np.bool_)
         t = np.asarray(targets, np.int64)
         is_target[t[(t >= 0) & (t < self.n)]] = True
         s = np.asarray(sources, np.int64)
-        hit = dijkstra(self.indptr, self.indices, self.weights, s, is_target,
+        w = self.weights if weights is None else np.asarray(weights, np.float64)
+        hit = dijkstra(self.indptr, self.indices, w, s, is_target,
                        self._dist, self._pred)
         if hit < 0:
             return None

@@ -74,6 +74,11 @@ class SkillController:
         state input, and the target there is the state's own value plus the archived
         change: mentors' absolute values differ there, and steering toward another
         mentor's value would spin the tool.
+    stall_seconds : float, optional
+        When the route's cost to the goal has not fallen for this long, the route's first
+        arc is made ten times dearer for the rest of the episode and the route is planned
+        anew: an archived motion the robot cannot reproduce (a mentor's lucky plunge) is
+        otherwise chosen again at every period. None: off.
     hyper : GPHyperparameters, optional
         Fitted on a sample of the library when not given (cached on the controller).
     fallback : {"nearest", "zero"}
@@ -86,7 +91,7 @@ class SkillController:
 
     def __init__(self, library, goal, via=(), replan_period=0.0, lookahead=3, horizon=4,
                  max_points=250, hyper=None, fallback="approach", fallback_distance=2.0,
-                 history=False, global_prior=False, relative=(), seed=0):
+                 history=False, global_prior=False, relative=(), stall_seconds=None, seed=0):
         if fallback not in ("approach", "nearest", "zero"):
             raise ValueError("fallback must be 'approach', 'nearest' or 'zero'")
         _single_thread_blas()
@@ -100,6 +105,7 @@ class SkillController:
         self.fallback = fallback
         self.fallback_distance = float(fallback_distance)
         self.hold_candidates = 8
+        self.stall_seconds = stall_seconds
         self.rng = np.random.default_rng(seed)
         self._target_cells = library.target_cells(goal)
         self.targets = set(self._target_cells.tolist())
@@ -184,6 +190,10 @@ class SkillController:
         self._open_loop = None
         self._approach_cell = None
         self._z_prev = None
+        self._penalty = {}       # arc (a, b) -> cost factor, for this episode
+        self._weights = None
+        self._best_cost, self._t_best = np.inf, None
+        self._replan_now = False
 
     def __call__(self, state, t):
         x = np.asarray(state, np.float64)
@@ -193,12 +203,14 @@ class SkillController:
         z = self.lib.space.encode(x)
         if self.replan_period is None and self._open_loop is not None:
             return self._play_open_loop(t, d)
-        due = self.ref is None or (self.replan_period is not None
+        due = self.ref is None or self._replan_now or (self.replan_period is not None
                                    and t - self.t_plan >= self.replan_period - 1e-9)
         left = self.route is not None and cell not in self._route_cells
         if due or left:
             self._resynthesize(cell, t, z)
             d.replanned = True
+        if self.stall_seconds is not None and self._mode == "route":
+            self._check_stall(t)
         d.mode = self._mode
         d.route_cells = list(self.route.cells) if self.route is not None else []
         d.route_cost = self.route.cost if self.route is not None else float("nan")
@@ -217,6 +229,29 @@ class SkillController:
             self._open_loop = (t, self.route)
         return np.clip(u, self.lib.controls.low, self.lib.controls.high)
 
+    def _check_stall(self, t):
+        cost = self.route.cost
+        if cost < self._best_cost - 1e-9:
+            self._best_cost, self._t_best = cost, t
+        elif t - self._t_best > self.stall_seconds and len(self.route.cells) > 1:
+            arc = (self.route.cells[0], self.route.cells[1])
+            self._penalty[arc] = self._penalty.get(arc, 1.0) * 10.0
+            self._weights = None
+            self._best_cost, self._t_best = np.inf, t
+            self._replan_now = True
+
+    def _route_weights(self):
+        """The routing graph's arc costs with this episode's stall penalties."""
+        if not self._penalty:
+            return None
+        g = self.lib.graph()
+        if self._weights is None or self._weights[0] is not g:
+            w = g.weights.copy()
+            for (a, b), f in self._penalty.items():
+                w[g._arc(a, b)] *= f
+            self._weights = (g, w)
+        return self._weights[1]
+
     def _input(self, z, target):
         zs = np.where(self.rel, 0.0, z)
         parts = [zs, target - z]
@@ -226,6 +261,7 @@ class SkillController:
 
     def _resynthesize(self, cell, t, z=None):
         t0 = time.perf_counter()
+        self._replan_now = False
         self.replans += 1
         self.t_plan = t
         route_segs, hold = [], None
@@ -234,14 +270,16 @@ class SkillController:
         if cell not in self.targets:
             try:
                 self.route = self.lib.route_from_cell(cell, self.goal, self.via,
-                                                      targets=self._target_cells)
+                                                      targets=self._target_cells,
+                                                      weights=self._route_weights())
             except NoRoute as e:
                 self.no_route = str(e)
                 # recover: join the route of a nearby cell from which the goal is reachable
                 start = self._reachable_neighbour(cell)
                 if start is not None and start not in self.targets:
                     self.route = self.lib.route_from_cell(start, self.goal, self.via,
-                                                          targets=self._target_cells)
+                                                          targets=self._target_cells,
+                                                          weights=self._route_weights())
         if self.route is not None:
             self._mode = "route"
             self._route_cells = set(self.route.cells) | {cell}

@@ -22,6 +22,7 @@ CELL_SIZE = 0.05
 SEGMENT_POINTS = 5
 LOOKAHEAD = 3
 HORIZON = 8      # edges ahead whose segments train the GP: enough points for its linear part
+STALL = 1.0      # s without progress before the route's first arc is made dearer
 FRAME = "tool"  # states seen from the tool: the puzzle is symmetric about the bottle's axis
 SOBOL_CELLS = 1 << 15  # the earlier method's budget that still fits this machine's time
 
@@ -49,7 +50,7 @@ def make_controller(lib, goal, replan_period=0.0, hyper=None, seed=0, **kw):
     mentors' balancing in (from mid-lift states of the successful demonstrations: 0/8
     with it at horizon 8, lookahead 3; 6/8 without)."""
     opts = dict(lookahead=LOOKAHEAD, horizon=HORIZON, history=True, global_prior=False,
-                relative=("tool_rz",) if FRAME == "tool" else ())
+                relative=("tool_rz",) if FRAME == "tool" else (), stall_seconds=STALL)
     opts.update(kw)
     return SkillController(lib, goal, replan_period=replan_period, hyper=hyper, seed=seed,
                            **opts)
