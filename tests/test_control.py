@@ -134,3 +134,20 @@ def test_a_stalled_route_gives_way_to_another(block_library):
     for k in range(40):
         moving(state, k * 0.05)
     assert moving.decision.route_cells[:2] == list(firsts[0])
+
+
+def test_the_same_start_gives_the_same_episode(block_library):
+    env, lib = block_library
+    goal = Region(lib.space, {"x": (0.77, 0.83), "v": (-0.05, 0.05)})
+    # the fallback subsamples its data at random: reset() must restart that too
+    ctrl = SkillController(lib, goal, fallback_distance=0.0, max_points=20)
+    runs = []
+    for _ in range(2):
+        env.reset(seed=1, options={"state": [0.5, 0.9], "goal": [0.8, 0.0]})
+        ctrl.reset()
+        us = []
+        for k in range(30):
+            us.append(ctrl(env.state, k * env.dt))
+            env.step(us[-1])
+        runs.append(np.array(us))
+    assert np.array_equal(runs[0], runs[1])

@@ -106,7 +106,7 @@ class SkillController:
         self.fallback_distance = float(fallback_distance)
         self.hold_candidates = 8
         self.stall_seconds = stall_seconds
-        self.rng = np.random.default_rng(seed)
+        self.seed = seed
         self._target_cells = library.target_cells(goal)
         self.targets = set(self._target_cells.tolist())
         self.history = bool(history)
@@ -181,6 +181,8 @@ class SkillController:
 
     # -- control -----------------------------------------------------------------------
     def reset(self):
+        """Start an episode; the same start then gives the same episode."""
+        self.rng = np.random.default_rng(self.seed)
         self.route = None
         self.t_plan = -np.inf
         self.cell = -1
