@@ -321,8 +321,7 @@ class SkillController:
             # stitched segments would otherwise demand forces nobody applied
             self._dz_max = np.abs(X[:, E:2 * E]).max(0) + 1e-12
             if self._mode == "hold":
-                Xh, _ = self.pairs(self.lib, hold, self.lookahead, rel=self.rel)
-                self._hold_ref = self._in_goal(Xh)
+                self._hold_ref = self._in_goal(X[:, :2 * E])  # [z, dz]: the GP's own data
         self.resynth_seconds.append(time.perf_counter() - t0)
 
     def cost_to_go(self):
@@ -367,7 +366,8 @@ class SkillController:
         for c in near:
             out.extend(self.lib.segment(s) for s in self.lib.segments_from(c))
         if isinstance(self.goal, Region):
-            stay = [s for s in out if s.src in self.targets and self.goal.contains(s.states[-1])[0]]
+            ends = self.goal.contains(np.array([s.states[-1] for s in out])) if out else []
+            stay = [s for s, e in zip(out, ends) if e and s.src in self.targets]
         else:
             stay = [s for s in out if s.dst in self.targets and s.src in self.targets]
         return stay or out
