@@ -82,6 +82,12 @@ class GPHyperparameters:
                 "noise_var": self.noise_var}
 
 
+def _inverse_sd(X):
+    """1 / the columns' standard deviations, 0 for constant columns."""
+    sd = X.std(0)
+    return np.where(sd > 1e-9, 1.0 / np.maximum(sd, 1e-12), 0.0)
+
+
 class LinearModel:
     """Ridge regression on standardised inputs: ``fit(X (n, d), Y (n, c))``,
     ``__call__(x (d,) or (m, d))``. Used as the GP's prior mean."""
@@ -93,8 +99,7 @@ class LinearModel:
         X = np.asarray(X, np.float64)
         Y = np.asarray(Y, np.float64).reshape(len(X), -1)
         self.xm, self.ym = X.mean(0), Y.mean(0)
-        sd = X.std(0)
-        self.inv = np.where(sd > 1e-9, 1.0 / np.maximum(sd, 1e-12), 0.0)
+        self.inv = _inverse_sd(X)
         A = (X - self.xm) * self.inv
         R = self.ridge * len(X) * np.eye(A.shape[1])
         self.B = np.linalg.solve(A.T @ A + R, A.T @ (Y - self.ym))
@@ -140,8 +145,7 @@ class LocalGP:
         self.xm = X.mean(0)
         # the linear part in standardised inputs: the kernel's length scales say how far
         # similarity reaches, not how strongly a input moves the control
-        sd = X.std(0)
-        self.x_inv_sd = np.where(sd > 1e-9, 1.0 / np.maximum(sd, 1e-12), 0.0)
+        self.x_inv_sd = _inverse_sd(X)
         if self.ridge is not None and len(X) > X.shape[1] + 1:
             A = self._linear(X)
             R = self.ridge * len(X) * np.eye(A.shape[1])

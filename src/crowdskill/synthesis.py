@@ -186,8 +186,6 @@ class SkillController:
         self.route = None
         self.t_plan = -np.inf
         self.cell = -1
-        self.ref = None          # reference states (normalised) of the current plan
-        self.ref_i = 0
         self.decision = Decision()
         self._open_loop = None
         self._approach_cell = None
@@ -205,7 +203,7 @@ class SkillController:
         z = self.lib.space.encode(x)
         if self.replan_period is None and self._open_loop is not None:
             return self._play_open_loop(t, d)
-        due = self.ref is None or self._replan_now or (self.replan_period is not None
+        due = self.route is None or self._replan_now or (self.replan_period is not None
                                    and t - self.t_plan >= self.replan_period - 1e-9)
         left = self.route is not None and cell not in self._route_cells
         if due or left:
@@ -267,7 +265,7 @@ class SkillController:
         self.replans += 1
         self.t_plan = t
         route_segs, hold = [], None
-        self.route, self._route_cells, self.ref = None, set(), None
+        self.route, self._route_cells = None, set()
         start = cell
         if cell not in self.targets:
             try:
@@ -295,8 +293,6 @@ class SkillController:
                 who = {self.lib.segment(k).demo_id for k in self.lib._edges[(first.src, first.dst)]}
                 route_segs = [self.lib.segment(k) for k in self.lib._edges.get((cell, cell), ())
                               if self.lib.segment(k).demo_id in who] + route_segs
-            self.ref = self.lib.space.encode(self.route.states)
-            self.ref_i = 0
         elif start is not None:
             hold = self._hold_segments(start)
             self._mode = "hold" if hold else "fallback"
@@ -409,22 +405,18 @@ class SkillController:
         own segment) of the nearest archived point of the route's segments; when
         holding, of the demonstrated motions from the nearest states the one that ends
         closest to the goal's centre."""
-        if self.ref is None:
-            # of the demonstrated motions from the states nearest to this one, take the
-            # one that ends closest to the goal's centre
+        E = len(z)
+        zq = np.where(self.rel, 0.0, z)      # how the GP's data hold the state
+        own = np.where(self.rel, z, 0.0)     # the relative dimensions' own values
+        if self.route is None:  # holding
             H = self._hold_ref
-            E = len(z)
-            zq = np.where(self.rel, 0.0, z)
-            d = ((H[:, :E] - zq) ** 2).sum(1)
-            near = np.argsort(d)[:self.hold_candidates]
-            F = H[near, :E] + H[near, E:] + np.where(self.rel, z, 0.0)
+            near = np.argsort(((H[:, :E] - zq) ** 2).sum(1))[:self.hold_candidates]
+            F = H[near, :E] + H[near, E:] + own
             c = self._goal_centre(z)
             return F[int(np.argmin(((F - c) ** 2).sum(1)))]
         H = self._train
-        E = len(z)
-        zq = np.where(self.rel, 0.0, z)
         i = int(np.argmin(((H[:, :E] - zq) ** 2).sum(1)))
-        return H[i, :E] + H[i, E:2 * E] + np.where(self.rel, z, 0.0)
+        return H[i, :E] + H[i, E:2 * E] + own
 
     def _fallback(self, x):
         if self.fallback == "zero":
