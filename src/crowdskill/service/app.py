@@ -28,6 +28,11 @@ RATE_PER_MINUTE = 600
 PARQUET_TYPES = ("application/vnd.apache.parquet", "application/x-parquet")
 
 
+def rejected(e: DemonstrationError):
+    """A demonstration that fails validation: 422 naming the field and row."""
+    return HTTPException(422, {"field": e.field, "row": e.row, "message": str(e)})
+
+
 class Writer:
     """The one thread that writes to a library; ``submit(fn)`` returns a Future."""
 
@@ -114,10 +119,14 @@ def create_app(data_dir, rate_per_minute=RATE_PER_MINUTE, max_body=MAX_BODY,
             raise HTTPException(403, "this needs an admin token")
         return who
 
-    async def json_body(request: Request):
+    async def raw_body(request: Request):
         raw = await request.body()
         if len(raw) > max_body:
             raise HTTPException(413, f"body exceeds {max_body} bytes")
+        return raw
+
+    async def json_body(request: Request):
+        raw = await raw_body(request)
         try:
             return json.loads(raw)
         except (json.JSONDecodeError, UnicodeDecodeError) as e:
@@ -142,9 +151,7 @@ def create_app(data_dir, rate_per_minute=RATE_PER_MINUTE, max_body=MAX_BODY,
         ``crowdskill.demonstrations.write_parquet``)."""
         import io
 
-        raw = await request.body()
-        if len(raw) > max_body:
-            raise HTTPException(413, f"body exceeds {max_body} bytes")
+        raw = await raw_body(request)
         try:
             demos = read_parquet(io.BytesIO(raw))
         except DemonstrationError:
@@ -175,7 +182,7 @@ def create_app(data_dir, rate_per_minute=RATE_PER_MINUTE, max_body=MAX_BODY,
         try:
             demo = await (parquet_demo if ctype in PARQUET_TYPES else json_demo)(request, who)
         except DemonstrationError as e:
-            raise HTTPException(422, {"field": e.field, "row": e.row, "message": str(e)}) from None
+            raise rejected(e) from None
         except TypeError as e:
             raise HTTPException(422, f"demonstration: {e}") from None
         if len(demo) > max_points:
@@ -187,7 +194,7 @@ def create_app(data_dir, rate_per_minute=RATE_PER_MINUTE, max_body=MAX_BODY,
             import asyncio
             r = await asyncio.wrap_future(fut)
         except DemonstrationError as e:
-            raise HTTPException(422, {"field": e.field, "row": e.row, "message": str(e)}) from None
+            raise rejected(e) from None
         return {"id": r.demo_id, "new_cells": r.new_cells, "segments": r.segments,
                 "duplicate": r.duplicate}
 
@@ -260,7 +267,7 @@ def create_app(data_dir, rate_per_minute=RATE_PER_MINUTE, max_body=MAX_BODY,
             await ws.send_json({"error": e.detail})
             await ws.close(code=4404)
             return
-        space = await asyncio.wrap_future(w.submit(lambda lib: lib.space))
+        space = w.lib.space  # fixed for a library's life: no need to queue behind writes
         sess = session_for(space, np.random.default_rng())
         if sess is None:
             await ws.send_json({"error": f"no teleoperation for library {name!r}: its "

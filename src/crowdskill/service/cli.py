@@ -37,8 +37,9 @@ def builtin_library(root, name):
                                segment_points=5, path=p)
     else:
         from ..envs.bottle import control_space, state_space
-        lib = KnowledgeLibrary(state_space("tool"), control_space(), cell_size=0.05,
-                               segment_points=5, path=p)
+        from ..jobs.bottle_eval import CELL_SIZE, FRAME, SEGMENT_POINTS
+        lib = KnowledgeLibrary(state_space(FRAME), control_space(), cell_size=CELL_SIZE,
+                               segment_points=SEGMENT_POINTS, path=p)
     lib.close()
     return p
 
