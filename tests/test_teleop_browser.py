@@ -1,6 +1,6 @@
 """The web teleoperation page in a real headless Chromium (Debian's), driven by
-Playwright: log in with a token, drive the block to the goal with key presses, and find
-the demonstration in the library."""
+Playwright: log in with a token, drive the block to the goal (or lower the bottle's tool)
+with key presses, and find the demonstration in the library."""
 import shutil
 
 import httpx
@@ -12,17 +12,29 @@ CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 pytestmark = pytest.mark.skipif(CHROMIUM is None, reason="Debian's chromium is not installed")
 
 
+def _open_teleop(p, srv, token, library):
+    """Debian's Chromium on the teleoperation page, logged in, the episode started."""
+    browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=[
+        "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+        "--disable-background-networking", "--disable-component-update", "--disable-sync"])
+    page = browser.new_page()
+    page.goto(srv.url + "/teleop")
+    page.fill("#token", token)
+    page.fill("#library", library)
+    page.click("#start")
+    return browser, page
+
+
+def _own_demonstrations(srv, token, library):
+    return httpx.get(srv.url + f"/v1/libraries/{library}/demonstrations",
+                     headers={"Authorization": f"Bearer {token}"}).json()
+
+
 def test_drive_the_block_to_the_goal_in_a_browser(tmp_path):
     from playwright.sync_api import sync_playwright
     token = add_mentor(tmp_path, "web-mentor")
     with Server(tmp_path) as srv, sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=[
-            "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-            "--disable-background-networking", "--disable-component-update", "--disable-sync"])
-        page = browser.new_page()
-        page.goto(srv.url + "/teleop")
-        page.fill("#token", token)
-        page.click("#start")
+        browser, page = _open_teleop(p, srv, token, "block")
         page.wait_for_function("document.getElementById('state').dataset.x !== ''", timeout=20000)
         held = None
         for _ in range(3000):  # a person's simple strategy: push toward the mark, brake near it
@@ -55,8 +67,7 @@ def test_drive_the_block_to_the_goal_in_a_browser(tmp_path):
         assert hz >= 30, hz
         assert status.startswith("reached"), status
         assert "new states" in taught
-        r = httpx.get(srv.url + "/v1/libraries/block/demonstrations",
-                      headers={"Authorization": f"Bearer {token}"}).json()
+        r = _own_demonstrations(srv, token, "block")
         demos = r["demonstrations"]
         assert len(demos) == 1 and demos[0]["mentor"] == "web-mentor"
         assert demos[0]["outcome"] == "success" and demos[0]["source"] == "human"
@@ -69,14 +80,7 @@ def test_teleoperate_the_bottle_in_a_browser(tmp_path):
     from playwright.sync_api import sync_playwright
     token = add_mentor(tmp_path, "bottle-mentor")
     with Server(tmp_path, libraries=("bottle",)) as srv, sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=[
-            "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-            "--disable-background-networking", "--disable-component-update", "--disable-sync"])
-        page = browser.new_page()
-        page.goto(srv.url + "/teleop")
-        page.fill("#token", token)
-        page.fill("#library", "bottle")
-        page.click("#start")
+        browser, page = _open_teleop(p, srv, token, "bottle")
         page.wait_for_function("document.getElementById('state').dataset.kind === 'bottle'",
                                timeout=20000)
         z0 = page.eval_on_selector("#state", "e => JSON.parse(e.dataset.corner)[2]")
@@ -91,8 +95,7 @@ def test_teleoperate_the_bottle_in_a_browser(tmp_path):
         browser.close()
         assert z1 < z0 - 0.02, (z0, z1)  # the tool went down
         assert hz >= 30, hz
-        r = httpx.get(srv.url + "/v1/libraries/bottle/demonstrations",
-                      headers={"Authorization": f"Bearer {token}"}).json()
+        r = _own_demonstrations(srv, token, "bottle")
         demos = r["demonstrations"]
         assert len(demos) == 1 and demos[0]["mentor"] == "bottle-mentor"
         assert demos[0]["source"] == "human" and demos[0]["outcome"] == "failure"
