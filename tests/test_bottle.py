@@ -128,6 +128,8 @@ def test_the_crowd_mostly_fails_and_never_starts_beneath(crowd_library):
     assert len({d.mentor for d in demos}) == 10
     for d in demos:  # every demonstration starts with the tool above the neck
         assert d.states[0, 2] > NECK_TOP
+        # ... and the mentors who lag steer gently instead of swinging between the limits
+        assert np.abs(d.controls[:, :3]).mean() < 0.1 * env.controls.high[0]
     rng = np.random.default_rng(1000)
     starts = [env.to_frame(beneath_start(rng)) for _ in range(20)]
     assert starts_far_from_successes(lib, demos, starts).min() > 1.0
@@ -143,4 +145,4 @@ def test_the_controller_solves_some_ball_beneath_starts(crowd_library):
     rng = np.random.default_rng(1000)
     starts = [beneath_start(rng) for _ in range(10)]
     solved = [episode(env, ctrl, s, ctrl.reset)["success"] for s in starts[:6]]
-    assert sum(solved) >= 1  # the 45 % of the 50-start evaluation, loosely
+    assert sum(solved) >= 2  # the 50 % of the 50-start evaluation, loosely

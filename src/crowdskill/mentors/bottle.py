@@ -45,7 +45,8 @@ class BottleExpert:
     """
 
     def __init__(self, tilt=0.10, tilt_carry=0.02, lift_speed=0.05, balance=(6.0, 1.2),
-                 push=0.006, wedge_seconds=0.8):
+                 push=0.006, wedge_seconds=0.8, gain=1.0):
+        self.kp = KP * gain
         self.tilt, self.tilt_carry = tilt, tilt_carry
         self.lift_speed, self.push = lift_speed, push
         self.kb, self.kbd = balance
@@ -134,7 +135,7 @@ class BottleExpert:
         self.setpoint = self.setpoint + np.clip(step, -v * dt, v * dt)
         err = self.setpoint - tool
         err[5] = _wrap(err[5])
-        return KP * err
+        return self.kp * err
 
     def _next(self, phase):
         self.phase = phase
@@ -163,7 +164,7 @@ class BottleMentor:
         from ..demonstrations import Demonstration
         from ..envs.bottle import control_to_tool
         env.reset(options={"state": start})
-        expert = BottleExpert(**self.strategy)
+        expert = BottleExpert(**{"gain": 1.0 / (1.0 + 2.0 * self.delay), **self.strategy})
         seen = deque(maxlen=self.delay + 1)
         ts, xs, us = [], [], []
         limit = env.controls.high
