@@ -140,6 +140,18 @@ def test_bounded_growth_on_a_stationary_crowd():
     assert all(len(lib.segments_from(c)) <= lib.max_segments_per_cell for c in range(lib.n_cells))
 
 
+def test_the_robots_failures_do_not_displace_what_people_showed():
+    import dataclasses
+    lib = new_library(max_segments_per_edge=1)
+    shown = block_demos(1, seed=2)[0]
+    lib.add(dataclasses.replace(shown, outcome="failure"))
+    kept = set(lib._segments)
+    lib.add(dataclasses.replace(shown, source="self-practice", outcome="failure"))
+    assert set(lib._segments) == kept  # the same motions, the person's copy stays
+    lib.add(dataclasses.replace(shown, source="self-practice", outcome="success"))
+    assert all(s.source == "self-practice" for s in lib._segments.values())
+
+
 def test_persistence_round_trip(tmp_path):
     p = tmp_path / "lib.sqlite"
     lib = new_library(p)

@@ -372,14 +372,16 @@ class KnowledgeLibrary:
         """Make room among the segments ``ids`` (which include the new segment ``new``):
         the new one competes with its nearest archived segment (states resampled at 4
         points, normalised) and the lower-ranked of the two is dropped; rank: from a
-        successful demonstration, then faster, then newer. Returns the dropped id."""
+        successful demonstration, then a person's rather than the robot's own practice
+        (its failed attempts must not displace what people showed), then faster, then
+        newer. Returns the dropped id."""
         others = [i for i in ids if i != new.id]
         F = np.array([self._shape(self._segments[i]) for i in others])
         d = ((F - self._shape(new)) ** 2).sum(axis=1)
         near = self._segments[others[int(np.argmin(d))]]
 
         def rank(s):
-            return (s.outcome == "success", -round(s.duration, 9), s.id)
+            return (s.outcome == "success", s.source != "self-practice", -round(s.duration, 9), s.id)
         victim = near if rank(near) < rank(new) else new
         key = (victim.src, victim.dst)
         self._edges[key].remove(victim.id)
