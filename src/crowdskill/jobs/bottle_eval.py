@@ -198,6 +198,10 @@ def _as_demo(ep, env, ctrl):
                          outcome="success" if ep["success"] else "failure")
 
 
+def _seconds(s):
+    return "-" if s is None else f"{s:.1f} s"
+
+
 def _write_report(out, report, ep, curve):
     from ..plots import _plt
     import imageio.v2 as imageio
@@ -222,9 +226,9 @@ def _write_report(out, report, ep, curve):
              f"Library: {report['cells']} cells.", "",
              "| method | successes | time to solve |", "|---|---|---|",
              f"| crowdskill (re-synthesis every control period) | {report['successes']}/{report['starts']} | "
-             f"{report['time_to_solve_s'] or '-'} |"]
+             f"{_seconds(report['time_to_solve_s'])} |"]
     for k, v in report["baselines"].items():
-        lines.append(f"| {k} | {v['successes']}/{report['starts']} | {v['time_to_solve_s'] or '-'} |")
+        lines.append(f"| {k} | {v['successes']}/{report['starts']} | {_seconds(v['time_to_solve_s'])} |")
     lines += ["", f"Re-synthesis: p50 {report['resynth_p50_ms']:.2f} ms, p99 "
               f"{report['resynth_p99_ms']:.2f} ms.", "",
               f"Self-practice (successes per round): {curve}", "",
