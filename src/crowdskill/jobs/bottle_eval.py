@@ -47,10 +47,10 @@ def _args(p):
 def make_controller(lib, goal, replan_period=0.0, hyper=None, seed=0, **kw):
     """The bottle's controller. No last step in the GP's input: the tool's state has no
     velocities, but the mentors' last step follows from their control rather than
-    causing it, and a GP that leans on it keeps a hovering tool hovering (from 50
-    ball-beneath starts 13 of 20 against 6 of 20 with it). No global prior: fitted on all
-    the data it averages the failing mentors' balancing in (from mid-lift states of the
-    successful demonstrations: 0/8 with it at horizon 8, lookahead 3; 6/8 without)."""
+    causing it, and a GP that leans on it keeps a hovering tool hovering (from 20
+    ball-beneath starts: 13 solved against 6 with it). No global prior: fitted on all the
+    data it averages the failing mentors' motions in (9 against 13 of 20). See
+    docs/design.md for the measurements."""
     opts = dict(lookahead=LOOKAHEAD, horizon=HORIZON, history=False, global_prior=False,
                 relative=("tool_rz",) if FRAME == "tool" else (), stall_seconds=STALL)
     opts.update(kw)

@@ -41,7 +41,8 @@ class BottleExpert:
 
     Parameters shape the strategy: ``tilt`` (rad) of the tip during the scoop,
     ``lift_speed`` (m/s), ``balance`` gains (rad per m of lateral ball offset, and per
-    m/s), ``push`` (how far past the ball's contact point the tip is pushed, m).
+    m/s), ``push`` (how far past the ball's contact point the tip is pushed, m);
+    ``gain`` scales the proportional gains.
     """
 
     def __init__(self, tilt=0.10, tilt_carry=0.02, lift_speed=0.05, balance=(6.0, 1.2),
