@@ -252,6 +252,10 @@ class SkillController:
             self._weights = (g, w)
         return self._weights[1]
 
+    def _route_from(self, cell):
+        return self.lib.route_from_cell(cell, self.goal, self.via, targets=self._target_cells,
+                                        weights=self._route_weights())
+
     def _input(self, z, target):
         zs = np.where(self.rel, 0.0, z)
         parts = [zs, target - z]
@@ -269,17 +273,13 @@ class SkillController:
         start = cell
         if cell not in self.targets:
             try:
-                self.route = self.lib.route_from_cell(cell, self.goal, self.via,
-                                                      targets=self._target_cells,
-                                                      weights=self._route_weights())
+                self.route = self._route_from(cell)
             except NoRoute as e:
                 self.no_route = str(e)
                 # recover: join the route of a nearby cell from which the goal is reachable
                 start = self._reachable_neighbour(cell)
                 if start is not None and start not in self.targets:
-                    self.route = self.lib.route_from_cell(start, self.goal, self.via,
-                                                          targets=self._target_cells,
-                                                          weights=self._route_weights())
+                    self.route = self._route_from(start)
         if self.route is not None:
             self._mode = "route"
             self._route_cells = set(self.route.cells) | {cell}
