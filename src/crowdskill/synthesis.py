@@ -74,6 +74,11 @@ class SkillController:
         state input, and the target there is the state's own value plus the archived
         change: mentors' absolute values differ there, and steering toward another
         mentor's value would spin the tool.
+    min_step : float
+        Targets come only from archived points that move at least this far (normalised
+        state, over ``lookahead`` points): the nearest point is often in a mentor's
+        pause, and steering toward its future asks for no motion, so a tool at rest
+        stays at rest. 0: any point.
     stall_seconds : float, optional
         When the route's cost to the goal has not fallen for this long, the route's first
         arc is made ten times dearer for the rest of the episode and the route is planned
@@ -91,7 +96,8 @@ class SkillController:
 
     def __init__(self, library, goal, via=(), replan_period=0.0, lookahead=3, horizon=4,
                  max_points=250, hyper=None, fallback="approach", fallback_distance=2.0,
-                 history=False, global_prior=False, relative=(), stall_seconds=None, seed=0):
+                 history=False, global_prior=False, relative=(), min_step=0.0,
+                 stall_seconds=None, seed=0):
         if fallback not in ("approach", "nearest", "zero"):
             raise ValueError("fallback must be 'approach', 'nearest' or 'zero'")
         _single_thread_blas()
@@ -106,6 +112,7 @@ class SkillController:
         self.fallback_distance = float(fallback_distance)
         self.hold_candidates = 8
         self.stall_seconds = stall_seconds
+        self.min_step = float(min_step)
         self.seed = seed
         self._target_cells = library.target_cells(goal)
         self.targets = set(self._target_cells.tolist())
@@ -316,6 +323,8 @@ class SkillController:
             # ask only for changes the local data show: a target across a jump between
             # stitched segments would otherwise demand forces nobody applied
             self._dz_max = np.abs(X[:, E:2 * E]).max(0) + 1e-12
+            moving = np.sqrt((X[:, E:2 * E] ** 2).sum(1)) >= self.min_step
+            self._sources = np.flatnonzero(moving) if moving.any() else np.arange(len(X))
             if self._mode == "hold":
                 self._hold_ref = self._in_goal(X[:, :2 * E])  # [z, dz]: the GP's own data
         self.resynth_seconds.append(time.perf_counter() - t0)
@@ -402,7 +411,8 @@ class SkillController:
 
     def _target(self, z):
         """Where to go next: along the route, the future (``lookahead`` points on, in its
-        own segment) of the nearest archived point of the route's segments; when
+        own segment) of the nearest archived point of the route's segments that moves
+        (``min_step``); when
         holding, of the demonstrated motions from the nearest states the one that ends
         closest to the goal's centre."""
         E = len(z)
@@ -414,7 +424,7 @@ class SkillController:
             F = H[near, :E] + H[near, E:] + own
             c = self._goal_centre(z)
             return F[int(np.argmin(((F - c) ** 2).sum(1)))]
-        H = self._train
+        H = self._train[self._sources]
         i = int(np.argmin(((H[:, :E] - zq) ** 2).sum(1)))
         return H[i, :E] + H[i, E:2 * E] + own
 

@@ -20,7 +20,8 @@ from .discretization import sobol_cells
 
 CELL_SIZE = 0.05
 SEGMENT_POINTS = 5
-LOOKAHEAD = 3
+LOOKAHEAD = 5
+MIN_STEP = 0.01  # targets only from archived points that move (mentors pause a lot)
 HORIZON = 8      # edges ahead whose segments train the GP: enough points for its linear part
 STALL = 1.0      # s without progress before the route's first arc is made dearer
 FRAME = "tool"  # states seen from the tool: the puzzle is symmetric about the bottle's axis
@@ -49,10 +50,13 @@ def make_controller(lib, goal, replan_period=0.0, hyper=None, seed=0, **kw):
     velocities, but the mentors' last step follows from their control rather than
     causing it, and a GP that leans on it keeps a hovering tool hovering (from 20
     ball-beneath starts: 13 solved against 6 with it). No global prior: fitted on all the
-    data it averages the failing mentors' motions in (9 against 13 of 20). See
+    data it averages the failing mentors' motions in (9 against 13 of 20). Targets only
+    from archived points that move, five points on: from 50 ball-beneath starts, 25
+    solved against 14 with any point three on (and 25 against 13 from 50 others). See
     docs/design.md for the measurements."""
     opts = dict(lookahead=LOOKAHEAD, horizon=HORIZON, history=False, global_prior=False,
-                relative=("tool_rz",) if FRAME == "tool" else (), stall_seconds=STALL)
+                relative=("tool_rz",) if FRAME == "tool" else (), min_step=MIN_STEP,
+                stall_seconds=STALL)
     opts.update(kw)
     return SkillController(lib, goal, replan_period=replan_period, hyper=hyper, seed=seed,
                            **opts)

@@ -6,7 +6,7 @@
   <option timestep="0.002" integrator="implicitfast" solver="Newton" cone="elliptic"
           iterations="50" tolerance="1e-8" gravity="0 0 -9.81"/>
   <default>
-    <geom solref="0.004 1" solimp="0.95 0.99 0.001" friction="0.6 0.005 0.0001"/>
+    <geom solref="0.004 1" solimp="0.95 0.99 0.001" friction="0.6 0.0001 0.0001"/>
     <default class="bottle">
       <geom rgba="0.55 0.75 0.95 0.35" group="1"/>
     </default>
@@ -125,10 +125,14 @@
     <geom name="neck29" type="box" class="bottle" size="0.0050 0.0036 0.0250" pos="0.02744 -0.01833 0.2050" euler="0 0 5.69414"/>
     <geom name="neck30" type="box" class="bottle" size="0.0050 0.0036 0.0250" pos="0.03049 -0.01263 0.2050" euler="0 0 5.89049"/>
     <geom name="neck31" type="box" class="bottle" size="0.0050 0.0036 0.0250" pos="0.03237 -0.00644 0.2050" euler="0 0 6.08684"/>
+    <!-- condim 6: the ball's contacts resist rolling and spinning (with the default 3
+         they do not, and a ball the tool nudges circles the floor for tens of seconds);
+         0.1 mm for both, a hard ball on hard plastic (5 mm of torsion jams it on the
+         foot) -->
     <body name="ball" pos="0.045 0 0.026">
       <freejoint name="ball"/>
-      <geom name="ball" type="sphere" size="0.015" mass="0.014" friction="0.3 0.005 0.0001"
-            rgba="0.9 0.3 0.2 1"/>
+      <geom name="ball" type="sphere" size="0.015" mass="0.014" condim="6"
+            friction="0.3 0.0001 0.0001" rgba="0.9 0.3 0.2 1"/>
     </body>
     <!-- the tool: reference point at the corner of the L; rod up, foot along +x -->
     <body name="tool" pos="0 0 0" gravcomp="1">
