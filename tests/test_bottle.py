@@ -1,4 +1,3 @@
-import os
 
 import gymnasium as gym
 import numpy as np
@@ -72,7 +71,6 @@ def test_state_round_trip():
 
 
 def test_renders_a_frame():
-    os.environ.setdefault("MUJOCO_GL", "egl")
     env = BottlePuzzleEnv(render_mode="rgb_array", width=160, height=160)
     env.reset()
     try:

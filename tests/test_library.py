@@ -124,6 +124,12 @@ def test_route_stitches_segments_of_different_demonstrations():
     assert len(via.legs) == 2
     with pytest.raises(NoRoute) as e:
         lib.route([0.2, 0.0], Region(lib.space, {"x": (-5, -4)}))
+    g = lib.graph()
+    for a, b in zip(route.cells[:-1], route.cells[1:]):
+        k = g.arc(a, b)
+        assert (g.src[k], g.dst[k]) == (a, b)
+    with pytest.raises(KeyError):
+        g.arc(route.cells[-1], route.cells[0])
 
 
 def test_bounded_growth_on_a_stationary_crowd():

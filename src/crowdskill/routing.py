@@ -135,10 +135,13 @@ class RoutingGraph:
         while self._pred[cells[-1]] >= 0:
             cells.append(int(self._pred[cells[-1]]))
         cells.reverse()
-        arcs = [self._arc(a, b) for a, b in zip(cells[:-1], cells[1:])]
+        arcs = [self.arc(a, b) for a, b in zip(cells[:-1], cells[1:])]
         return cells, arcs, float(self._dist[hit])
 
-    def _arc(self, a, b):
+    def arc(self, a, b):
+        """Index of the arc from cell a to cell b (KeyError when there is none)."""
         lo, hi = self.indptr[a], self.indptr[a + 1]
-        k = lo + int(np.flatnonzero(self.indices[lo:hi] == b)[0])
-        return k
+        hit = np.flatnonzero(self.indices[lo:hi] == b)
+        if not len(hit):
+            raise KeyError((a, b))
+        return int(lo + hit[0])

@@ -255,7 +255,7 @@ class SkillController:
         if self._weights is None or self._weights[0] is not g:
             w = g.weights.copy()
             for (a, b), f in self._penalty.items():
-                w[g._arc(a, b)] *= f
+                w[g.arc(a, b)] *= f
             self._weights = (g, w)
         return self._weights[1]
 

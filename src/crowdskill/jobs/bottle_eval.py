@@ -166,7 +166,7 @@ def run(args):
         attempts = [episode(env, ctrl, s, ctrl.reset)
                     for s in [beneath_start(prng) for _ in range(n_starts)]]
         for e in attempts:
-            lib.add(_as_demo(e, env, ctrl))
+            lib.add(_as_demo(e, env))
         ctrl = make_controller(lib, goal, hyper=ctrl.hyper)
         curve.append(sum(episode(env, ctrl, s, ctrl.reset)["success"] for s in starts))
         print(f"self-practice round {r + 1}: {curve[-1]}/{n_starts} ({lib.n_cells} cells)")
@@ -193,7 +193,7 @@ def run(args):
     return 0
 
 
-def _as_demo(ep, env, ctrl):
+def _as_demo(ep, env):
     """A self-practice attempt as a demonstration of the robot's own."""
     from ..demonstrations import Demonstration
     X = np.clip(env.space.wrap(ep["states"]), env.space.low, env.space.high)
