@@ -205,6 +205,8 @@ def crowd(seed=0):
                     "balance": (float(rng.uniform(3.0, 9.0)), float(rng.uniform(0.6, 1.6))),
                     "push": float(rng.uniform(0.003, 0.009))}
         out.append(BottleMentor(f"mentor-{i}", noise=float(rng.uniform(0.002, 0.012)),
+                                # up to 2 mm: with up to 1 mm, 12 of 50 succeed (the
+                                # paper's crowd: 7)
                                 sensing=float(rng.uniform(0.0, 0.002)),
                                 delay=int(rng.integers(0, 3)),
                                 patience=float(rng.uniform(8.0, 25.0)), strategy=strategy,
