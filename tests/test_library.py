@@ -146,14 +146,24 @@ def test_bounded_growth_on_a_stationary_crowd():
     assert all(len(lib.segments_from(c)) <= lib.max_segments_per_cell for c in range(lib.n_cells))
 
 
-def test_the_robots_failures_do_not_displace_what_people_showed():
+def test_the_robots_failures_are_logged_not_routed():
     import dataclasses
     lib = new_library(max_segments_per_edge=1)
     shown = block_demos(1, seed=2)[0]
     lib.add(dataclasses.replace(shown, outcome="failure"))
-    kept = set(lib._segments)
-    lib.add(dataclasses.replace(shown, source="self-practice", outcome="failure"))
-    assert set(lib._segments) == kept  # the same motions, the person's copy stays
+    kept, cells = set(lib._segments), lib.n_cells
+    tried = dataclasses.replace(shown.validated(lib.space, lib.controls),
+                                states=shown.states + 0.2, source="self-practice",
+                                outcome="failure")
+    r = lib.add(tried)
+    assert (r.new_cells, r.segments) == (0, 0)
+    assert set(lib._segments) == kept and lib.n_cells == cells
+    assert lib.demonstration(r.demo_id).source == "self-practice"
+    np.testing.assert_allclose(lib.demonstration(r.demo_id).states, tried.states)
+    assert lib.rebuild().n_cells == cells
+    # the robot's successes are routed like anyone's
+    r = lib.add(dataclasses.replace(tried, outcome="success"))
+    assert r.new_cells > 0 and r.segments > 0
     lib.add(dataclasses.replace(shown, source="self-practice", outcome="success"))
     assert all(s.source == "self-practice" for s in lib._segments.values())
 

@@ -119,6 +119,9 @@ class KnowledgeLibrary:
         The earlier method (paper ref. [23]) instead of cells from the data: these fixed
         cell centres (states, e.g. a grid or a Sobol sequence over the box), located by
         exact search; every boundary state joins its nearest cell.
+
+    Every demonstration is kept in the raw log; a failed attempt of the robot's own
+    (``source="self-practice"``) registers no cells or segments: it is logged, not routed.
     """
 
     def __init__(self, space, controls, cell_size=0.05, segment_points=10,
@@ -298,22 +301,15 @@ class KnowledgeLibrary:
             raise
 
     def _add(self, demo, idempotency_key, n_before):
-        bounds, cells, created = self._alloc.allocate(demo.states)
-        new_ids = np.flatnonzero(created)
-        segs = []
-        for k in range(len(bounds) - 1):
-            a, b = bounds[k], bounds[k + 1]
-            segs.append(Segment(0, 0, int(cells[k]), int(cells[k + 1]), int(a),
-                                demo.t[a:b + 1] - demo.t[a], demo.states[a:b + 1],
-                                demo.controls[a:b + 1], demo.outcome, demo.mentor,
-                                demo.source))
-        # shape features for the bound's competition, in one vectorised pass
-        n = bounds[1:] - bounds[:-1]
-        idx = np.stack([bounds[:-1], bounds[:-1] + n // 3, bounds[:-1] + (2 * n) // 3,
-                        bounds[1:]], axis=1)
-        F = self.space.encode(demo.states[idx.ravel()]).reshape(len(segs), -1)
-        for sg, f in zip(segs, F):
-            sg._shape = f
+        if demo.source == "self-practice" and demo.outcome == "failure":
+            # logged, not routed: the robot's failed attempt only replays what the
+            # library already made it do, and routing through it teaches the failure
+            # (bottle, one round of 50 attempts: 25 -> 16 solved with them, 27 without)
+            bounds, new_ids, segs = np.zeros(1, np.int64), np.zeros(0, np.int64), []
+        else:
+            bounds, cells, created = self._alloc.allocate(demo.states)
+            new_ids = np.flatnonzero(created)
+            segs = self._cut(demo, bounds, cells)
         db = self._store.db
         with self._store.transaction():
             cur = db.execute(
@@ -361,6 +357,23 @@ class KnowledgeLibrary:
         self._graph = None
         return AddResult(demo_id, int(len(new_ids)), len(kept), len(dropped))
 
+    def _cut(self, demo, bounds, cells):
+        segs = []
+        for k in range(len(bounds) - 1):
+            a, b = bounds[k], bounds[k + 1]
+            segs.append(Segment(0, 0, int(cells[k]), int(cells[k + 1]), int(a),
+                                demo.t[a:b + 1] - demo.t[a], demo.states[a:b + 1],
+                                demo.controls[a:b + 1], demo.outcome, demo.mentor,
+                                demo.source))
+        # shape features for the bound's competition, in one vectorised pass
+        n = bounds[1:] - bounds[:-1]
+        idx = np.stack([bounds[:-1], bounds[:-1] + n // 3, bounds[:-1] + (2 * n) // 3,
+                        bounds[1:]], axis=1)
+        F = self.space.encode(demo.states[idx.ravel()]).reshape(len(segs), -1)
+        for sg, f in zip(segs, F):
+            sg._shape = f
+        return segs
+
     def _archive(self, s):
         key = (s.src, s.dst)
         self._segments[s.id] = s
@@ -372,9 +385,8 @@ class KnowledgeLibrary:
         """Make room among the segments ``ids`` (which include the new segment ``new``):
         the new one competes with its nearest archived segment (states resampled at 4
         points, normalised) and the lower-ranked of the two is dropped; rank: from a
-        successful demonstration, then a person's rather than the robot's own practice
-        (its failed attempts must not displace what people showed), then faster, then
-        newer. Returns the dropped id."""
+        successful demonstration, then a person's rather than the robot's own practice,
+        then faster, then newer. Returns the dropped id."""
         others = [i for i in ids if i != new.id]
         F = np.array([self._shape(self._segments[i]) for i in others])
         d = ((F - self._shape(new)) ** 2).sum(axis=1)
