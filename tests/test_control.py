@@ -151,3 +151,30 @@ def test_the_same_start_gives_the_same_episode(block_library):
             env.step(us[-1])
         runs.append(np.array(us))
     assert np.array_equal(runs[0], runs[1])
+
+
+def test_targets_skip_a_mentors_pause():
+    """Mentors who wait before they push leave archived points whose future is where
+    they are; with ``min_step`` the target comes from a point that moves."""
+    from crowdskill.demonstrations import Demonstration
+    env = BlockEnv()
+    rng = np.random.default_rng(0)
+    lib = KnowledgeLibrary(env.state_space(), env.control_space(), cell_size=0.05,
+                           segment_points=5)
+    n = 30
+    for i in range(20):
+        d = record(env, pd_mentor(0.8, kp=5.0, kd=3.0, noise=0.2, rng=rng), [0.3, 0.0], 100,
+                   seed=i)
+        lib.add(Demonstration(np.concatenate([np.arange(n) * env.dt, d.t + n * env.dt]),
+                              np.vstack([np.repeat(d.states[:1], n, 0), d.states]),
+                              np.vstack([np.zeros((n, d.controls.shape[1])), d.controls])))
+    goal = Region(lib.space, {"x": (0.77, 0.83), "v": (-0.05, 0.05)})
+    state = np.array([0.3, 0.0])
+    z = lib.space.encode(state)
+    still = SkillController(lib, goal)
+    still(state, 0.0)
+    moving = SkillController(lib, goal, min_step=0.01, hyper=still.hyper)
+    moving(state, 0.0)
+    assert still.decision.mode == moving.decision.mode == "route"
+    assert np.linalg.norm(still.decision.target - z) < 1e-6
+    assert np.linalg.norm(moving.decision.target - z) >= 0.01
