@@ -318,13 +318,13 @@ class SkillController:
                 keep = np.argsort(((X[:, :len(zc)] - zc) ** 2).sum(1))[:self.max_points]
                 X, U = X[keep], U[keep]
             self.gp.fit(X, U)
-            self._train = X
             E = self.lib.space.encoded_dim
             # ask only for changes the local data show: a target across a jump between
             # stitched segments would otherwise demand forces nobody applied
             self._dz_max = np.abs(X[:, E:2 * E]).max(0) + 1e-12
+            # the points a target may come from (see min_step), chosen once per fit
             moving = np.sqrt((X[:, E:2 * E] ** 2).sum(1)) >= self.min_step
-            self._sources = np.flatnonzero(moving) if moving.any() else np.arange(len(X))
+            self._route_ref = X[moving] if moving.any() else X
             if self._mode == "hold":
                 self._hold_ref = self._in_goal(X[:, :2 * E])  # [z, dz]: the GP's own data
         self.resynth_seconds.append(time.perf_counter() - t0)
@@ -424,7 +424,7 @@ class SkillController:
             F = H[near, :E] + H[near, E:] + own
             c = self._goal_centre(z)
             return F[int(np.argmin(((F - c) ** 2).sum(1)))]
-        H = self._train[self._sources]
+        H = self._route_ref
         i = int(np.argmin(((H[:, :E] - zq) ** 2).sum(1)))
         return H[i, :E] + H[i, E:2 * E] + own
 
