@@ -125,6 +125,7 @@ class SkillController:
         self.gp = LocalGP(self.hyper, prior=self.prior)
         self.replans = 0
         self.resynth_seconds = []
+        self._ctg, self._reachable = None, {}   # per controller: the library is fixed
         self.reset()
 
     # -- training pairs ------------------------------------------------------------------
@@ -332,7 +333,7 @@ class SkillController:
     def cost_to_go(self):
         """Route cost from every cell to the goal (inf where unreachable), by Dijkstra on
         the reversed routing graph from the goal's cells; computed once."""
-        if getattr(self, "_ctg", None) is None:
+        if self._ctg is None:
             from scipy.sparse import csr_matrix
             from scipy.sparse.csgraph import dijkstra
             g = self.lib.graph()
@@ -347,7 +348,12 @@ class SkillController:
 
     def _reachable_neighbour(self, cell):
         """The cell nearest to ``cell`` among its dual-graph neighbours (two hops) from
-        which the goal is reachable, or None."""
+        which the goal is reachable, or None; fixed per controller, like the cost-to-go."""
+        if cell not in self._reachable:
+            self._reachable[cell] = self._nearest_reachable(cell)
+        return self._reachable[cell]
+
+    def _nearest_reachable(self, cell):
         ctg = self.cost_to_go()
         nb = self.lib.index.neighbours
         first = nb(cell)

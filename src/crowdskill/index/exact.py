@@ -113,7 +113,10 @@ class ExactIndex(CellIndex):
         d = ((self._X[:self._n] - self._X[cell]) ** 2).sum(1)
         d[cell] = np.inf
         k = min(k, self._n - 1)
-        return np.argsort(d)[:k] if k > 0 else np.zeros(0, np.int64)
+        if k <= 0:
+            return np.zeros(0, np.int64)
+        part = np.argpartition(d, k - 1)[:k]  # O(n): the Sobol baseline asks at every step
+        return part[np.argsort(d[part])]
 
     def insert_batch(self, X):
         Q = check_batch(X, self.dim)
