@@ -18,11 +18,11 @@ from ..mentors.bottle import beneath_start, crowd_demonstrations
 from ..synthesis import SkillController
 from .discretization import sobol_cells
 
-CELL_SIZE = 0.05
+CELL_SIZE = 0.0525  # chosen on two other crowds (see docs/design.md): results swing with it
 SEGMENT_POINTS = 5
 LOOKAHEAD = 5
 MIN_STEP = 0.01  # targets only from archived points that move (mentors pause a lot)
-HORIZON = 8      # edges ahead whose segments train the GP: enough points for its linear part
+HORIZON = 12     # edges ahead whose segments train the GP: enough points for its linear part
 STALL = 1.0      # s without progress before the route's first arc is made dearer
 FRAME = "tool"  # states seen from the tool: the puzzle is symmetric about the bottle's axis
 SOBOL_CELLS = 1 << 15  # the earlier method's budget that still fits this machine's time
