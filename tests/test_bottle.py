@@ -142,4 +142,23 @@ def test_the_controller_solves_some_ball_beneath_starts(crowd_library):
     rng = np.random.default_rng(1000)
     starts = [beneath_start(rng) for _ in range(10)]
     solved = [episode(env, ctrl, s, ctrl.reset)["success"] for s in starts[:6]]
-    assert sum(solved) >= 2  # the 50 % of the 50-start evaluation, loosely
+    assert sum(solved) >= 2  # the 82 % of the 50-start evaluation, loosely
+
+
+def test_eval_writes_the_report_and_the_json_other_tools_read(tmp_path):
+    import json
+
+    from crowdskill.cli import main
+    out, js = tmp_path / "out", tmp_path / "eval.json"
+    assert main(["eval", "bottle", "--starts", "1", "--rounds", "1", "--out", str(out),
+                 "--json", str(js)]) == 0
+    r = json.loads(js.read_text())
+    for k in ("starts", "successes", "cells", "demos", "demo_failures", "resynth_hz", "baselines"):
+        assert k in r, k
+    assert r["starts"] == 1 and r["demos"] == 50 and r["demo_failures"] >= 40
+    assert 0 < r["cells"] < 8000 and r["resynth_hz"] > 0
+    assert set(r["baselines"]) == {"bc", "bc_success_only", "knn", "open_loop", "sobol"}
+    assert all(0 <= b["successes"] <= b["starts"] == 1 for b in r["baselines"].values())
+    assert len(r["self_practice"]) == 2
+    assert (out / "report.md").read_text().startswith("# Bottle puzzle")
+    assert (out / "success.png").stat().st_size > 0

@@ -148,7 +148,7 @@ def run(args):
                 eps.append(episode(env, pol, s, reset))
                 bar.update(1)
             ok = [e for e in eps if e["success"]]
-            results[name] = {"successes": len(ok),
+            results[name] = {"successes": len(ok), "starts": len(eps),
                              "time_to_solve_s": float(np.mean([e["seconds"] for e in ok])) if ok else None,
                              "control_hz": float(sum(e["steps"] for e in eps)
                                                  / max(sum(e["policy_seconds"] for e in eps), 1e-9))}
