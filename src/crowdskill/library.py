@@ -305,7 +305,8 @@ class KnowledgeLibrary:
             # logged, not routed: the robot's failed attempt only replays what the
             # library already made it do, and routing through it teaches the failure
             # (bottle, one round of 50 attempts: 25 -> 16 solved with them, 27 without)
-            bounds, new_ids, segs = np.zeros(1, np.int64), np.zeros(0, np.int64), []
+            bounds = cells = new_ids = np.zeros(0, np.int64)
+            segs = []
         else:
             bounds, cells, created = self._alloc.allocate(demo.states)
             new_ids = np.flatnonzero(created)
