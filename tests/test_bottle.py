@@ -70,13 +70,32 @@ def test_state_round_trip():
 
 
 def test_renders_a_frame():
+    # CI installs the EGL libraries (.ci/run): a machine that cannot render fails here
     env = BottlePuzzleEnv(render_mode="rgb_array", width=160, height=160)
     env.reset()
-    try:
-        img = env.render()
-    except Exception as e:  # no offscreen GL on this machine
-        pytest.skip(f"offscreen rendering unavailable: {e}")
+    img = env.render()
     assert img.shape == (160, 160, 3) and img.std() > 5
+
+
+def test_losing_the_ball_terminates_as_a_failure():
+    """Terminated is a terminal state, truncated a time limit; info says which end."""
+    env = BottlePuzzleEnv(max_seconds=0.1)
+    s = np.zeros(12)
+    s[2] = 0.35
+    s[6:9] = [0.15, 0.0, 0.1]  # outside the bottle, thrown away from it
+    s[9:12] = [3.0, 0.0, 0.0]
+    env.reset(options={"state": s})
+    env.max_steps = 200
+    for _ in range(200):
+        _, _, term, trunc, info = env.step(np.zeros(6))
+        if term or trunc:
+            break
+    assert term and not trunc and not info["success"] and info["lost"]
+    env = BottlePuzzleEnv(max_seconds=0.1)
+    env.reset()
+    for _ in range(env.max_steps):
+        _, _, term, trunc, info = env.step(np.zeros(6))
+    assert trunc and not term and not info["success"]
 
 
 def test_tool_frame_round_trip_and_symmetry():
@@ -105,44 +124,47 @@ def test_tool_frame_round_trip_and_symmetry():
 
 @pytest.fixture(scope="module")
 def crowd_library():
-    from crowdskill.jobs.bottle_eval import CELL_SIZE, FRAME, SEGMENT_POINTS
-    from crowdskill.library import KnowledgeLibrary
+    from crowdskill.jobs.bottle_methods import FRAME, PARAMS, build_library, cell_size
     from crowdskill.mentors.bottle import crowd_demonstrations
     env = BottlePuzzleEnv(frame=FRAME)
     demos = crowd_demonstrations(env, 50, seed=0)
-    lib = KnowledgeLibrary(env.space, env.controls, cell_size=CELL_SIZE,
-                           segment_points=SEGMENT_POINTS)
-    for d in demos:
-        lib.add(d)
-    return env, demos, lib
+    params = {**PARAMS["crowdskill"], "cell_size": cell_size(env.space, demos, PARAMS["crowdskill"])}
+    return env, demos, build_library(env.space, env.controls, demos, params), params
 
 
 def test_the_crowd_mostly_fails_and_never_starts_beneath(crowd_library):
-    from crowdskill.mentors.bottle import beneath_start
-    from crowdskill.jobs.bottle_eval import starts_far_from_successes
-    env, demos, lib = crowd_library
-    assert sum(d.outcome == "failure" for d in demos) >= 40
+    from crowdskill.evaluation import starts_for
+    from crowdskill.jobs.bottle_methods import nearest_demo
+    from crowdskill.mentors.bottle import DELAYS, beneath_start, crowd, turned_start
+    env, demos, lib, params = crowd_library
+    assert sum(d.outcome == "failure" for d in demos) >= 40  # >= 80 %, as the paper's 43
     assert len({d.mentor for d in demos}) == 10
+    assert sorted(m.delay for m in crowd(12345)) == sorted(DELAYS)
     for d in demos:  # every demonstration starts with the tool above the neck
         assert d.states[0, 2] > NECK_TOP
         # ... and the mentors who lag steer gently instead of swinging between the limits
         assert np.abs(d.controls[:, :3]).mean() < 0.1 * env.controls.high[0]
-    rng = np.random.default_rng(1000)
-    starts = [env.to_frame(beneath_start(rng)) for _ in range(20)]
-    assert starts_far_from_successes(lib, demos, starts).min() > 1.0
+    near = {}
+    for k, f in enumerate((beneath_start, turned_start)):
+        starts = [env.to_frame(s) for s in starts_for("tuning", 0, 20, f, k)]
+        near[k], gaps = nearest_demo(env.space, demos, starts, lib.cell_size)
+        assert near[k].min() > 1.0 and gaps.shape == (20, 11)
+    # the second family lies farther from every demonstration than the first
+    assert np.median(near[1]) > np.median(near[0])
     assert lib.n_cells < 8000
 
 
 def test_the_controller_solves_some_ball_beneath_starts(crowd_library):
-    from crowdskill.envs.bottle import goal_region
-    from crowdskill.jobs.bottle_eval import FRAME, episode, make_controller
+    from crowdskill.envs.bottle import BottleTask
+    from crowdskill.evaluation import evaluate, starts_for
+    from crowdskill.jobs.bottle_methods import FRAME, make_controller
     from crowdskill.mentors.bottle import beneath_start
-    env, _, lib = crowd_library
-    ctrl = make_controller(lib, goal_region(FRAME))
-    rng = np.random.default_rng(1000)
-    starts = [beneath_start(rng) for _ in range(10)]
-    solved = [episode(env, ctrl, s, ctrl.reset)["success"] for s in starts[:6]]
-    assert sum(solved) >= 2  # the 82 % of the 50-start evaluation, loosely
+    env, _, lib, params = crowd_library
+    task = BottleTask(FRAME)
+    ctrl = make_controller(lib, task.goal, params)
+    r = evaluate(task, {"c": ctrl}, starts_for("tuning", 0, 6, beneath_start), env=env)["c"]
+    assert r.successes >= 2 and r.successes == sum(r.solved)
+    assert r.modes["route"] > 0 and sum(r.modes.values()) > 6
 
 
 def test_eval_writes_the_report_and_the_json_other_tools_read(tmp_path):
@@ -150,15 +172,30 @@ def test_eval_writes_the_report_and_the_json_other_tools_read(tmp_path):
 
     from crowdskill.cli import main
     out, js = tmp_path / "out", tmp_path / "eval.json"
-    assert main(["eval", "bottle", "--starts", "1", "--rounds", "1", "--out", str(out),
+    assert main(["eval", "bottle", "--quick", "--starts", "1", "--out", str(out),
                  "--json", str(js)]) == 0
     r = json.loads(js.read_text())
-    for k in ("starts", "successes", "cells", "demos", "demo_failures", "resynth_hz", "baselines"):
+    assert {"commit", "dirty", "argv", "versions", "seeds", "wall_s"} <= set(r["provenance"])
+    assert r["provenance"]["seeds"]["crowds"] == [0] and r["provenance"]["wall_s"] > 0
+    for k in ("crowds", "median_successes", "min_successes", "sweep"):
         assert k in r, k
-    assert r["starts"] == 1 and r["demos"] == 50 and r["demo_failures"] >= 40
-    assert 0 < r["cells"] < 8000 and r["resynth_hz"] > 0
-    assert set(r["baselines"]) == {"bc", "bc_success_only", "knn", "open_loop", "sobol"}
-    assert all(0 <= b["successes"] <= b["starts"] == 1 for b in r["baselines"].values())
-    assert len(r["self_practice"]) == 2
+    c = r["crowds"][0]
+    for k in ("seed", "demos", "demo_failures", "cells", "starts", "successes", "modes",
+              "self_practice", "nearest_demo_cells", "start_families", "baselines"):
+        assert k in c, k
+    assert c["seed"] == 0 and c["starts"] == 1 and c["demos"] == 50 and c["demo_failures"] >= 40
+    assert [f["name"] for f in c["start_families"]] == ["beneath", "turned"]
+    for f in c["start_families"]:
+        assert {"name", "starts", "successes", "nearest_demo_cells_min",
+                "nearest_demo_cells_median"} <= set(f)
+        assert f["successes"] == sum(f["solved"]) and f["nearest_demo_cells_min"] > 1.0
+    assert sum(c["modes"].values()) >= 1 and set(c["modes"]) <= {"route", "hold", "approach",
+                                                                  "fallback"}
+    assert set(c["baselines"]) == {"bc", "knn"}
+    assert all(set(b["modes"]) == {"direct"} for b in c["baselines"].values())
+    assert len(c["self_practice"]) == 2 and c["self_practice"][0] == c["successes"]
+    # the keys of the one-crowd evaluation stay
+    for k in ("starts", "successes", "cells", "demos", "demo_failures", "resynth_hz", "baselines"):
+        assert r[k] == c.get(k, r[k]), k
     assert (out / "report.md").read_text().startswith("# Bottle puzzle")
-    assert (out / "success.png").stat().st_size > 0
+    assert (out / "success.png").stat().st_size > 0 and (out / "crowds.png").stat().st_size > 0

@@ -76,8 +76,13 @@ def test_off_library_states_are_reported(block_library):
     ctrl = SkillController(lib, goal, replan_period=0.0)
     u = ctrl(np.array([0.5, 0.99]), 0.0)  # fast: no demonstration moved at 1 m/s
     d = ctrl.decision
-    assert d.off_library and d.distance > 1.0
-    assert np.all(np.abs(u) <= 2.0)
+    assert d.off_library and d.distance > ctrl.fallback_distance
+    # farther than fallback_distance: not controlled along a route but steered toward
+    # the nearest cell, which is slower (every demonstration's speed is below 0.99), so
+    # the block must be decelerated
+    assert d.mode == "approach" and d.target is None, d.mode
+    assert lib.cell_states[d.cell][1] < 0.9
+    assert u.shape == (1,) and u[0] < -0.5, u
     moving = lib.cell_states[np.argmax(np.abs(lib.cell_states[:, 1]) > 0.2)]
     u = ctrl(moving, 0.05)
     assert not ctrl.decision.off_library and ctrl.decision.mode == "route"

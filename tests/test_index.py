@@ -1,5 +1,6 @@
 import numpy as np
 import pytest
+from scipy.spatial import cKDTree
 
 from crowdskill.bench.streams import crowd_trajectories, uniform
 from crowdskill.bench.verify import exact_nearest, score_decisions
@@ -28,9 +29,16 @@ def test_trajectory_stream_agrees_with_exact(dim):
     fn, fm = score_decisions(dgi.centres, Q, ids, created, t)
     assert fn + fm <= 0.005 * len(dgi), (fn, fm, len(dgi))
     assert abs(len(dgi) - len(ex)) <= 0.005 * len(ex) + 1
-    # cells are more than t apart when no decision was wrong
-    d, j = exact_nearest(dgi.centres, dgi.centres)
     assert len(dgi) == int(created.sum())
+    # cells are more than t apart when no decision was wrong: a cell can lie within t of
+    # an earlier one only if creating it was a false "new", so at most fn cells do
+    C = np.asarray(dgi.centres, np.float64)
+    close = cKDTree(C).query_pairs(t * (1 - 1e-5), output_type="ndarray")
+    late = np.unique(close.max(axis=1)) if len(close) else np.zeros(0, int)
+    assert len(late) <= fn, (len(late), fn, fm)
+    if fn == 0:  # nearest other cell of every cell (column 0 is the cell itself)
+        d2, _ = cKDTree(C).query(C, k=2)
+        assert d2[:, 1].min() > t * (1 - 1e-5), d2[:, 1].min()
 
 
 def test_uniform_stream_agrees_with_exact():
@@ -73,19 +81,44 @@ def test_idg_search_is_monotonic_and_preserves_paths():
     dgi = DualGraphIndex(3, 0.05, upper_stride=10**6)
     dgi.propose_batch(X)
     C, idg = dgi.centres, dgi._idg
-    for g in range(len(dgi)):
+    n = len(dgi)
+    assert n > 100
+    # the IDG is a tree rooted at cell 0: every other cell sits in exactly one list, and
+    # each list's last-child pointer is the end of its sibling chain
+    parent = np.full(n, -1)
+    for p in range(n):
+        c, last = idg[0, p], -1
+        while c != -1:
+            assert parent[c] == -1 and c > p, (p, c)
+            parent[c], last, c = p, c, idg[1, c]
+        assert idg[2, p] == last
+    assert parent[0] == -1 and np.all(parent[1:] >= 0)
+    for g in range(n):
         q = C[g]
-        k, dk = 0, float(((C[0] - q) ** 2).sum())
-        c = idg[0, k]
-        while c != -1:  # Alg. 1, written out: distances strictly decrease
+        # the cell's insertion path: its chain of ancestors, from the root down to g
+        path = [g]
+        while path[-1] != 0:
+            path.append(int(parent[path[-1]]))
+        path = path[::-1]
+        d_path = [float(((C[a] - q) ** 2).sum()) for a in path]
+        # Alg. 1 moved along this path for q, so distances to q strictly decrease on it
+        assert all(b < a for a, b in zip(d_path, d_path[1:])), (g, path, d_path)
+        assert d_path[-1] == 0.0
+        # Alg. 1, written out: record the nodes the walk moves to; a search for g's own
+        # centre must retrace exactly that path (lists are append-only)
+        k, dk = 0, d_path[0]
+        walk, c = [0], idg[0, 0]
+        while c != -1:
             dc = float(((C[c] - q) ** 2).sum())
             if dc < dk:
-                assert dc < dk
-                k, dk, c = c, dc, idg[0, c]
+                k, dk, c = int(c), dc, idg[0, c]
+                walk.append(k)
             else:
                 c = idg[1, c]
-        assert k == g
-        assert idg_search(dgi._X, idg, q, 0, float(((C[0] - q) ** 2).sum()))[0] == g
+        assert walk == path, (g, walk, path)
+        assert k == g and dk == 0.0
+        kk, dd, evals = idg_search(dgi._X, idg, q, 0, d_path[0])
+        assert kk == g and dd == 0.0 and evals >= len(path) - 1
 
 
 def test_diversification_rule_fig3():

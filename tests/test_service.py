@@ -183,7 +183,10 @@ def test_sigkill_in_the_middle_loses_nothing_acknowledged(tmp_path):
                 stored.setdefault(d["mentor"], []).append(d["id"])
         ids = sorted(x for v in stored.values() for x in v)
         assert set(acked.values()) <= set(ids)
-        assert len(ids) == len(set(ids))
+        # no upload stored twice (ids are keys, so count by mentor + key and by content)
+        from crowdskill.bench.service_cmd import count_duplicates, stored_uploads
+        rows = stored_uploads(tmp_path / "libraries" / "block.sqlite")
+        assert len(rows) == len(ids) and count_duplicates(rows) == 0
         # a retry with the same idempotency key lands once
         key, did = next(iter(acked.items()))
         i = int(key.split("-")[0])
@@ -193,3 +196,32 @@ def test_sigkill_in_the_middle_loses_nothing_acknowledged(tmp_path):
         assert r.json()["id"] == did and r.json()["duplicate"]
     finally:
         srv.stop()
+
+
+def test_service_benchmark_counts_an_upload_stored_twice(tmp_path):
+    """The benchmark's "duplicates": rows repeating an upload (same mentor and key, or
+    the same content), read from the library file; ids alone are always distinct."""
+    from crowdskill.bench.service_cmd import count_duplicates, stored_uploads
+    from crowdskill.demonstrations import Demonstration
+    from crowdskill.library import KnowledgeLibrary
+    env = BlockEnv()
+    p = tmp_path / "block.sqlite"
+    lib = KnowledgeLibrary(env.state_space(), env.control_space(), cell_size=0.05,
+                           segment_points=5, path=p)
+    demos = [Demonstration.from_dict(dict(demo_json(i), mentor="ann")) for i in range(3)]
+    for i, d in enumerate(demos):
+        lib.add(d, idempotency_key=f"ann:u{i}")
+    lib.close()
+    rows = stored_uploads(p)
+    assert len(rows) == 3 and count_duplicates(rows) == 0
+    lib = KnowledgeLibrary.open(p)
+    assert lib.add(demos[0], idempotency_key="ann:u0").duplicate  # the key holds
+    lib.add(demos[0], idempotency_key="ann:u0-retry")  # the same upload under a new key
+    lib.add(demos[1])                                  # and with none
+    lib.close()
+    rows = stored_uploads(p)
+    assert len(rows) == 5 and len({r[2] for r in rows}) == 3
+    assert count_duplicates(rows) == 2
+    # a key repeated by one mentor is a duplicate whatever the content; by two, not
+    assert count_duplicates([("ann", "k", "a"), ("ann", "k", "b")]) == 1
+    assert count_duplicates([("ann", "k", "a"), ("bob", "k", "b"), ("bob", None, "c")]) == 0

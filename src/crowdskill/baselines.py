@@ -1,99 +1,113 @@
 """Baselines trained on the same demonstrations: behaviour cloning (an MLP), k-nearest
-neighbour action regression (VINN-style) and replay of the nearest demonstration."""
+neighbour action regression (VINN-style) and replay of the nearest demonstration.
+
+Each sees the same features as crowdskill: the encoded state with the ``ignore``
+dimensions left out (crowdskill's ``relative`` dimensions, e.g. the bottle's tool-frame
+yaw). Their hyperparameters are constructor arguments, chosen by
+:func:`crowdskill.evaluation.grid_search` on validation episodes like ours.
+"""
 from __future__ import annotations
 
 import numpy as np
 
 
-def _features(space, states):
-    return space.encode(np.atleast_2d(states))
+class Features:
+    """Encoded states without the ``ignore`` dimensions (names of non-periodic
+    dimensions): ``__call__(states (N, D)) -> (N, F)``."""
+
+    def __init__(self, space, ignore=()):
+        self.space = space
+        lin = [n for n, p in zip(space.names, space.periodic) if not p]
+        for n in ignore:
+            if n not in lin:
+                raise ValueError(f"ignored dimension {n!r} is not a non-periodic state name")
+        self.keep = np.array([i for i in range(space.encoded_dim)
+                              if i >= len(lin) or lin[i] not in ignore], int)
+
+    def __call__(self, states):
+        return self.space.encode(np.atleast_2d(states))[:, self.keep]
 
 
 class BehaviourCloning:
-    """MLPRegressor (2 x 64, early stopping) from encoded states (and optionally goal
-    states) to controls; the weight decay is picked on held-out demonstrations."""
+    """An MLP (scikit-learn's ``MLPRegressor``, early stopping) from features to controls.
 
-    def __init__(self, space, controls, alphas=(1e-4, 1e-3, 1e-2), seed=0, goal_dims=0):
-        self.space, self.controls, self.alphas, self.seed = space, controls, alphas, seed
-        self.model = None
+    ``hidden``: layer widths; ``alpha``: L2 weight decay; ``max_iter``: epochs at most.
+    """
 
-    def fit(self, demos, goals=None):
+    def __init__(self, space, controls, hidden=(64, 64), alpha=1e-3, max_iter=400,
+                 ignore=(), seed=0):
+        self.space, self.controls = space, controls
+        self.hidden, self.alpha, self.max_iter = tuple(hidden), float(alpha), int(max_iter)
+        self.ignore, self.seed = tuple(ignore), seed
+        self.model_ = None
+
+    def fit(self, demos):
         from sklearn.neural_network import MLPRegressor
         from sklearn.preprocessing import StandardScaler
+        self.features_ = Features(self.space, self.ignore)
         if not demos:
             return self
-        rng = np.random.default_rng(self.seed)
-        idx = rng.permutation(len(demos))
-        n_val = max(1, len(demos) // 5) if len(demos) >= 5 else 0
-        val, tr = idx[:n_val], idx[n_val:]
-
-        def xy(ids):
-            X = [self._x(demos[i].states, None if goals is None else goals[i]) for i in ids]
-            return np.vstack(X), np.vstack([demos[i].controls for i in ids])
-        Xtr, Ytr = xy(tr)
-        self.scaler = StandardScaler().fit(Xtr)
-        best = None
-        for a in self.alphas:
-            m = MLPRegressor(hidden_layer_sizes=(64, 64), alpha=a, early_stopping=len(Xtr) >= 20,
-                             max_iter=400, random_state=self.seed)
-            m.fit(self.scaler.transform(Xtr), Ytr.ravel() if Ytr.shape[1] == 1 else Ytr)
-            if n_val:
-                Xv, Yv = xy(val)
-                err = np.mean((m.predict(self.scaler.transform(Xv)).reshape(len(Xv), -1) - Yv) ** 2)
-            else:
-                err = 0.0
-            if best is None or err < best[0]:
-                best = (err, m)
-        self.model = best[1]
+        X = np.vstack([self.features_(d.states) for d in demos])
+        Y = np.vstack([d.controls for d in demos])
+        self.scaler_ = StandardScaler().fit(X)
+        m = MLPRegressor(hidden_layer_sizes=self.hidden, alpha=self.alpha,
+                         early_stopping=len(X) >= 20, max_iter=self.max_iter,
+                         random_state=self.seed)
+        self.model_ = m.fit(self.scaler_.transform(X), Y.ravel() if Y.shape[1] == 1 else Y)
         return self
 
-    def _x(self, states, goal):
-        f = _features(self.space, states)
-        if goal is None:
-            return f
-        g = np.broadcast_to(self.space.encode(goal), (len(f), self.space.encoded_dim))
-        return np.hstack([f, g])
+    def reset(self, start=None):
+        pass
 
-    def __call__(self, state, t=0.0, goal=None):
-        if self.model is None:
+    def __call__(self, state, t=0.0):
+        if self.model_ is None:
             return np.zeros(self.controls.dim)
-        u = self.model.predict(self.scaler.transform(self._x(state, goal))).reshape(-1)
+        u = self.model_.predict(self.scaler_.transform(self.features_(state))).reshape(-1)
         return np.clip(u, self.controls.low, self.controls.high)
 
 
 class KNNRegression:
-    """k-nearest-neighbour action regression on standardised encoded states (VINN-style:
-    distance-weighted mean of the neighbours' controls)."""
+    """k-nearest-neighbour action regression (VINN-style: distance-weighted mean of the
+    neighbours' controls). ``scale``: "standard" (features standardised) or "none"
+    (the space's own normalisation, the one crowdskill's cells use)."""
 
-    def __init__(self, space, controls, k=5):
-        self.space, self.controls, self.k = space, controls, k
-        self.model = None
+    def __init__(self, space, controls, k=5, scale="standard", ignore=()):
+        if scale not in ("standard", "none"):
+            raise ValueError("scale must be 'standard' or 'none'")
+        self.space, self.controls, self.k, self.scale = space, controls, int(k), scale
+        self.ignore = tuple(ignore)
+        self.model_ = None
 
     def fit(self, demos):
         from sklearn.neighbors import KNeighborsRegressor
         from sklearn.preprocessing import StandardScaler
-        X = np.vstack([_features(self.space, d.states) for d in demos])
+        self.features_ = Features(self.space, self.ignore)
+        X = np.vstack([self.features_(d.states) for d in demos])
         Y = np.vstack([d.controls for d in demos])
-        self.scaler = StandardScaler().fit(X)
-        self.model = KNeighborsRegressor(min(self.k, len(X)), weights="distance").fit(
-            self.scaler.transform(X), Y)
+        self.scaler_ = StandardScaler(with_mean=False, with_std=self.scale == "standard").fit(X)
+        self.model_ = KNeighborsRegressor(min(self.k, len(X)), weights="distance").fit(
+            self.scaler_.transform(X), Y)
         return self
 
+    def reset(self, start=None):
+        pass
+
     def __call__(self, state, t=0.0):
-        u = self.model.predict(self.scaler.transform(_features(self.space, state))).reshape(-1)
+        u = self.model_.predict(self.scaler_.transform(self.features_(state))).reshape(-1)
         return np.clip(u, self.controls.low, self.controls.high)
 
 
 class NearestReplay:
     """Open-loop replay of the controls of the demonstration whose start is nearest."""
 
-    def __init__(self, space, controls, demos):
+    def __init__(self, space, controls, demos, ignore=()):
         self.space, self.controls, self.demos = space, controls, demos
-        self.starts = np.array([space.encode(d.states[0]) for d in demos])
+        self.features_ = Features(space, ignore)
+        self.starts_ = np.vstack([self.features_(d.states[0]) for d in demos])
         self.current = None
 
     def reset(self, start):
-        i = int(np.argmin(((self.starts - self.space.encode(start)) ** 2).sum(1)))
+        i = int(np.argmin(((self.starts_ - self.features_(start)) ** 2).sum(1)))
         self.current = self.demos[i]
 
     def __call__(self, state, t=0.0):

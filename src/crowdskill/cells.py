@@ -76,3 +76,40 @@ class CellAllocator:
             order.insert(0, order.pop(first))
         new = [int(self.allocate(demonstrations[i])[2].sum()) for i in order]
         return new, order
+
+
+CELL_SIZE_FACTORS = (1.0, 2 ** 0.5, 2.0, 2 ** 1.5)
+
+
+def data_scale(space, demonstrations, segment_points, quantile=0.9):
+    """How far apart the mentors are: over every segment boundary of every
+    demonstration (state arrays), the distance (normalised) to the nearest boundary of
+    another demonstration; its ``quantile``. Cells must be about this large for the
+    demonstrations of different mentors to share cells, which is what lets routes
+    stitch them."""
+    from scipy.spatial import cKDTree
+    Z = [space.encode(np.asarray(s)[segment_bounds(len(s), segment_points)])
+         for s in demonstrations]
+    if len(Z) < 2:
+        raise ValueError("the data scale needs at least two demonstrations")
+    owner = np.concatenate([np.full(len(z), i) for i, z in enumerate(Z)])
+    A = np.vstack(Z)
+    tree = cKDTree(A)
+    k = min(len(A), 64)
+    d, j = tree.query(A, k=k)
+    other = owner[j] != owner[:, None]
+    first = np.where(other.any(1), np.argmax(other, axis=1), -1)
+    near = np.where(first >= 0, d[np.arange(len(A)), np.maximum(first, 0)], np.nan)
+    if np.isnan(near).any():  # more than k points of one demonstration in the way
+        miss = np.flatnonzero(np.isnan(near))
+        for i in miss:
+            rest = owner != owner[i]
+            near[i] = np.sqrt(((A[rest] - A[i]) ** 2).sum(1).min())
+    return float(np.quantile(near, quantile))
+
+
+def suggest_cell_sizes(space, demonstrations, segment_points, factors=CELL_SIZE_FACTORS):
+    """The candidate cell sizes of the documented rule: the :func:`data_scale` times
+    ``factors`` (1, sqrt 2, 2, 2 sqrt 2). Tuning rollouts choose among them."""
+    s = data_scale(space, demonstrations, segment_points)
+    return [round(s * f, 5) for f in factors]

@@ -45,6 +45,10 @@ def register_all(sub):
     _, esub = _group(sub, "eval", "evaluate synthesized skills against baselines")
     gym_eval.register(esub)
     bottle_eval.register_eval(esub)
+    from .jobs import bottle_tune
+    _, tsub = _group(sub, "tune", "choose a task's parameters on its tuning split "
+                                  "(the same budget of validation episodes for every method)")
+    bottle_tune.register(tsub)
     bt = dsub.add_parser("bottle", help="the bottle puzzle end to end: crowd -> library -> "
                                         "autonomous solves -> report (the main job)")
     bottle_eval._args(bt)
@@ -63,6 +67,7 @@ def _main_job(args):
     from .jobs import bottle_eval
     import argparse
     ns = argparse.Namespace(starts=None, full=False, rounds=None, json=None, seed=0,
-                            no_baselines=False,
+                            no_baselines=False, crowds=None, crowd_seeds=None,
+                            start_seed=None, cell_size_sweep=False, resume=False, quick=False,
                             out=str(DATA / "bottle") if args.out == str(DATA / "demo") else args.out)
     return bottle_eval.run(ns)

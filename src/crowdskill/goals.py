@@ -37,6 +37,18 @@ class Region:
             ok &= np.asarray(self.predicate(S), bool)
         return ok
 
+    def distance(self, states):
+        """Distance (N,) of each state to the region's box, in normalised units of the
+        space (the predicate is not measured: 0 inside the box)."""
+        S = np.atleast_2d(np.asarray(states, np.float64))
+        d2 = np.zeros(len(S))
+        for k, (lo, hi) in self.bounds.items():
+            i = self.space.names.index(k)
+            c = S[:, i]
+            gap = np.maximum(lo - c, 0.0) + np.maximum(c - hi, 0.0)
+            d2 += (gap / self.space.span[i]) ** 2
+        return np.sqrt(d2)
+
     def to_dict(self):
         if self.predicate is not None:
             raise ValueError("a region with a predicate cannot be serialised")

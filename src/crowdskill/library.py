@@ -444,6 +444,14 @@ class KnowledgeLibrary:
     def segment(self, sid) -> Segment:
         return self._segments[sid]
 
+    def segment_ids(self):
+        """Ids of every archived segment."""
+        return list(self._segments)
+
+    def edge_segments(self, src, dst):
+        """Ids of the segments archived on the edge ``src -> dst`` (empty if none)."""
+        return list(self._edges.get((src, dst), ()))
+
     def segments_from(self, cell):
         """Ids of the archived segments that start in ``cell``."""
         return [sid for key in self._from_cell.get(cell, ()) for sid in self._edges.get(key, ())]

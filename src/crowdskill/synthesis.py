@@ -12,6 +12,7 @@ open-loop-unstable skills work.
 from __future__ import annotations
 
 import time
+import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -39,7 +40,9 @@ class Decision:
     off_library: bool = False      # farther than t from every cell
     route_cells: list = field(default_factory=list)
     route_cost: float = float("nan")
-    mode: str = "idle"             # "route", "hold" (at the goal), "fallback"
+    mode: str = "idle"             # "route", "hold" (at the goal), "approach" (off the
+    #                                library: toward the nearest cell), "fallback" (no route)
+    reason: str | None = None      # why a fallback: "no route", "goal has no cell"
     variance: float = float("nan")  # GP predictive variance, as a fraction of the prior
     replanned: bool = False
     target: np.ndarray | None = None
@@ -97,7 +100,8 @@ class SkillController:
     def __init__(self, library, goal, via=(), replan_period=0.0, lookahead=3, horizon=4,
                  max_points=250, hyper=None, fallback="approach", fallback_distance=2.0,
                  history=False, global_prior=False, relative=(), min_step=0.0,
-                 stall_seconds=None, seed=0):
+                 stall_seconds=None, seed=0, arc_cost=None, support_beta=1.0, anchors=1,
+                 approach="centre"):
         if fallback not in ("approach", "nearest", "zero"):
             raise ValueError("fallback must be 'approach', 'nearest' or 'zero'")
         _single_thread_blas()
@@ -114,8 +118,15 @@ class SkillController:
         self.stall_seconds = stall_seconds
         self.min_step = float(min_step)
         self.seed = seed
+        self.arc_cost, self.support_beta, self.anchors = arc_cost, float(support_beta), int(anchors)
+        self.approach = approach
         self._target_cells = library.target_cells(goal)
         self.targets = set(self._target_cells.tolist())
+        self.no_route = None
+        self._fallback_reason = None
+        if not len(self._target_cells):
+            self.no_route = self._no_goal_message(library, goal)
+            warnings.warn(self.no_route, stacklevel=2)
         self.history = bool(history)
         self.rel = self.relative_mask(library.space, relative)
         self.hyper = hyper or self.fit_hyperparameters(library, lookahead, seed=seed,
@@ -127,6 +138,17 @@ class SkillController:
         self.resynth_seconds = []
         self._ctg, self._reachable = None, {}   # per controller: the library is fixed
         self.reset()
+
+    @staticmethod
+    def _no_goal_message(lib, goal):
+        """Why no cell accepts the goal, with how far the nearest archived state is."""
+        msg = "no demonstration reaches the goal region"
+        pts = [s.states for s in (lib.segment(i) for i in lib.segment_ids())]
+        if pts and isinstance(goal, Region):
+            d = goal.distance(np.vstack(pts))
+            msg += (f"; nearest archived state is {d.min():.3g} away (normalised units; "
+                    f"{d.min() / lib.cell_size:.1f} cell sizes)")
+        return msg
 
     # -- training pairs ------------------------------------------------------------------
     @staticmethod
@@ -172,7 +194,7 @@ class SkillController:
         """A linear map (state, change[, last step]) -> control fitted on all archived
         data: the intent-free part of the inverse dynamics, the GP's prior mean."""
         from .gp import LinearModel
-        X, U = cls.pairs(lib, list(lib._segments.values()), lookahead, history, rel)
+        X, U = cls.pairs(lib, [lib.segment(i) for i in lib.segment_ids()], lookahead, history, rel)
         if len(X) > n_max:
             keep = np.random.default_rng(seed).choice(len(X), n_max, replace=False)
             X, U = X[keep], U[keep]
@@ -181,15 +203,16 @@ class SkillController:
     @classmethod
     def fit_hyperparameters(cls, lib, lookahead=3, n_sample=400, seed=0, history=False,
                             rel=None):
-        ids = list(lib._segments)
+        ids = lib.segment_ids()
         rng = np.random.default_rng(seed)
         pick = rng.choice(len(ids), min(len(ids), 300), replace=False)
         X, U = cls.pairs(lib, [lib.segment(ids[i]) for i in pick], lookahead, history, rel)
         return GPHyperparameters.fit(X, U, n_sample=n_sample, seed=seed)
 
     # -- control -----------------------------------------------------------------------
-    def reset(self):
-        """Start an episode; the same start then gives the same episode."""
+    def reset(self, start=None):
+        """Start an episode (from ``start``, which this controller does not need); the
+        same start then gives the same episode."""
         self.rng = np.random.default_rng(self.seed)
         self.route = None
         self.t_plan = -np.inf
@@ -224,7 +247,10 @@ class SkillController:
         d.route_cost = self.route.cost if self.route is not None else float("nan")
         if self._mode == "fallback" or d.distance > self.fallback_distance:
             u = self._fallback(x)
-            d.mode = "fallback"
+            if self._mode == "fallback":
+                d.reason = self._fallback_reason
+            else:
+                d.mode = "approach"
         else:
             target = z + np.clip(self._target(z) - z, -self._dz_max, self._dz_max)
             d.target = target
@@ -248,13 +274,30 @@ class SkillController:
             self._best_cost, self._t_best = np.inf, t
             self._replan_now = True
 
+    def _base_weights(self, g):
+        """Arc costs before this episode's penalties (EXPERIMENT: arc_cost)."""
+        if self.arc_cost is None:
+            return g.weights
+        if getattr(self, "_bw", None) is None or self._bw[0] is not g:
+            w = np.empty(g.n_edges)
+            for e, (a, b) in enumerate(zip(g.src, g.dst)):
+                segs = [self.lib.segment(k) for k in self.lib.edge_segments(int(a), int(b))]
+                dur = np.array([x.duration for x in segs])
+                n = len({x.demo_id for x in segs})
+                if self.arc_cost == "support":
+                    w[e] = np.median(dur) * (1.0 + self.support_beta / n)
+                elif self.arc_cost == "median":
+                    w[e] = np.median(dur)
+            self._bw = (g, w)
+        return self._bw[1]
+
     def _route_weights(self):
         """The routing graph's arc costs with this episode's stall penalties."""
-        if not self._penalty:
-            return None
         g = self.lib.graph()
+        if not self._penalty:
+            return None if self.arc_cost is None else self._base_weights(g)
         if self._weights is None or self._weights[0] is not g:
-            w = g.weights.copy()
+            w = self._base_weights(g).copy()
             for (a, b), f in self._penalty.items():
                 w[g.arc(a, b)] *= f
             self._weights = (g, w)
@@ -279,6 +322,8 @@ class SkillController:
         route_segs, hold = [], None
         self.route, self._route_cells = None, set()
         start = cell
+        if self.anchors > 1 and cell not in self.targets and z is not None:
+            cell = start = self._anchor(cell, z)
         if cell not in self.targets:
             try:
                 self.route = self._route_from(cell)
@@ -293,19 +338,22 @@ class SkillController:
             self._route_cells = set(self.route.cells) | {cell}
             for sid in self.route.segments[:self.horizon]:
                 s = self.lib.segment(sid)
-                route_segs.extend(self.lib.segment(k) for k in self.lib._edges[(s.src, s.dst)])
+                route_segs.extend(self.lib.segment(k) for k in self.lib.edge_segments(s.src, s.dst))
             # the dwelling in this cell (its self-loops) of the mentors who took the way
             # out comes first: without it the plan runs ahead of what they did here
             if self.route.segments:
                 first = self.lib.segment(self.route.segments[0])
-                who = {self.lib.segment(k).demo_id for k in self.lib._edges[(first.src, first.dst)]}
-                route_segs = [self.lib.segment(k) for k in self.lib._edges.get((cell, cell), ())
+                who = {self.lib.segment(k).demo_id for k in self.lib.edge_segments(first.src, first.dst)}
+                route_segs = [self.lib.segment(k) for k in self.lib.edge_segments(cell, cell)
                               if self.lib.segment(k).demo_id in who] + route_segs
         elif start is not None:
             hold = self._hold_segments(start)
             self._mode = "hold" if hold else "fallback"
+            self._fallback_reason = "no data at the goal"
         else:
             self._mode = "fallback"
+            self._fallback_reason = ("goal has no cell" if not len(self._target_cells)
+                                     else "no route")
         if self._mode != "fallback":
             # the GP learns from the segments the route chose (or that keep the goal),
             # not from all data near the state: on the pendulum's partial crowd, all
@@ -338,13 +386,27 @@ class SkillController:
             from scipy.sparse.csgraph import dijkstra
             g = self.lib.graph()
             n = g.n
-            A = csr_matrix((g.weights + 1e-12, (g.dst, g.src)), shape=(n, n))
+            A = csr_matrix((self._base_weights(g) + 1e-12, (g.dst, g.src)), shape=(n, n))
             if len(self._target_cells):
                 d = dijkstra(A, directed=True, indices=self._target_cells, min_only=True)
             else:
                 d = np.full(n, np.inf)
             self._ctg = d
         return self._ctg
+
+    def _anchor(self, cell, z):
+        """EXPERIMENT: among the nearest cells (this one and its dual-graph neighbours
+        at most half a cell size farther than it), the one closest to the goal."""
+        C = self.lib.index.centres
+        cand = np.array([cell] + self.lib.index.neighbours(cell).tolist())
+        d = np.sqrt(((C[cand] - z) ** 2).sum(1)) / self.lib.cell_size
+        ok = d <= d[0] + 0.5
+        cand, d = cand[ok], d[ok]
+        cand = cand[np.argsort(d)][:self.anchors]
+        ctg = self.cost_to_go()[cand]
+        if not np.isfinite(ctg).any():
+            return cell
+        return int(cand[int(np.argmin(ctg))])
 
     def _reachable_neighbour(self, cell):
         """The cell nearest to ``cell`` among its dual-graph neighbours (two hops) from
@@ -448,12 +510,23 @@ class SkillController:
                         keep = self.rng.choice(len(X), self.max_points, replace=False)
                         X, U = X[keep], U[keep]
                     self._approach_gp = LocalGP(self.hyper, prior=self.prior).fit(X, U)
+                    E = self.lib.space.encoded_dim
+                    self._approach_X = X
+                    self._approach_dz = np.abs(X[:, E:2 * E]).max(0) + 1e-12
                 else:
                     self._approach_gp = None
                 self._approach_cell = cell
             if self._approach_gp is not None:
                 z = self.lib.space.encode(x)
                 target = np.where(self.rel, z, self.lib.index.centres[cell])
+                if self.approach == "nearest":  # EXPERIMENT
+                    E = len(z)
+                    H = self._approach_X
+                    zq = np.where(self.rel, 0.0, z)
+                    i = int(np.argmin(((H[:, :E] - zq) ** 2).sum(1)))
+                    target = H[i, :E] + H[i, E:2 * E] + np.where(self.rel, z, 0.0)
+                if self.approach in ("clip", "nearest"):  # EXPERIMENT
+                    target = z + np.clip(target - z, -self._approach_dz, self._approach_dz)
                 return self._approach_gp.predict(self._input(z, target), False)
         best, bd = None, np.inf
         z = self.lib.space.encode(x)

@@ -2,7 +2,9 @@
 the server in the middle, a restart, and an audit of what was acknowledged."""
 from __future__ import annotations
 
+import hashlib
 import json
+import sqlite3
 import tempfile
 import threading
 import time
@@ -17,6 +19,42 @@ def register(sub):
     p.add_argument("--quick", action="store_true", help="8 mentors, 200 uploads")
     p.add_argument("--json", type=Path, default=None)
     p.set_defaults(func=run)
+
+
+def stored_uploads(path):
+    """``(mentor, idempotency_key, content hash)`` of every demonstration stored (not
+    deleted) in the library file at ``path``; the content is everything the mentor
+    sent (not the server's id or receive time)."""
+    if not Path(path).is_file():
+        raise FileNotFoundError(path)
+    db = sqlite3.connect(str(path))  # not read-only: a killed server's WAL is replayed
+    try:
+        rows = db.execute("SELECT mentor, idempotency_key, task, source, outcome, meta, data "
+                          "FROM demonstrations WHERE deleted=0 ORDER BY id").fetchall()
+    finally:
+        db.close()
+    out = []
+    for mentor, key, *content in rows:
+        h = hashlib.sha256()
+        for part in content:
+            b = part if isinstance(part, bytes) else str(part).encode()
+            h.update(len(b).to_bytes(8, "little") + b)
+        out.append((mentor, key, h.hexdigest()))
+    return out
+
+
+def count_duplicates(rows):
+    """Stored copies beyond the first of one upload: a row repeats an upload when an
+    earlier row has the same mentor and idempotency key, or the same content."""
+    seen_keys, seen_content, dup = set(), set(), 0
+    for mentor, key, content in rows:
+        k = None if key is None else (mentor, key)
+        if (k is not None and k in seen_keys) or content in seen_content:
+            dup += 1
+        if k is not None:
+            seen_keys.add(k)
+        seen_content.add(content)
+    return dup
 
 
 def run(args):
@@ -83,9 +121,11 @@ def run(args):
                          headers={"Authorization": f"Bearer {toks[m]}"}).json()["demonstrations"]
             stored.extend(r["id"] for r in rows)
         srv.stop()
+        # the same upload stored twice has two ids, so count repeats by what was sent
+        duplicates = count_duplicates(stored_uploads(Path(tmp) / "libraries" / "block.sqlite"))
     ids = list(acked.values())
     report = {"mentors": n_mentors, "uploads": n_uploads, "acknowledged": len(acked),
-              "stored": len(stored), "duplicates": len(stored) - len(set(stored)),
+              "stored": len(stored), "duplicates": duplicates,
               "lost": len(set(ids) - set(stored)),
               "uploads_per_s": len(acked) / elapsed,
               "p99_ms": float(np.percentile(np.array(lat) * 1e3, 99)),

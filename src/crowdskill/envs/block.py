@@ -80,7 +80,8 @@ class BlockEnv(gym.Env):
             np.all(np.abs(self.state - self.goal) <= self.goal_tolerance))
         reward = 0.0 if self.goal is None else -float(np.abs(self.state - self.goal).sum())
         truncated = self._steps >= self.max_steps
-        return self._obs(), reward, reached, truncated, {"reached": reached}
+        return self._obs(), reward, reached, truncated and not reached, {
+            "reached": reached, "success": reached}
 
     def render(self):
         img = np.full((60, 400, 3), 255, np.uint8)

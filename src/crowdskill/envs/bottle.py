@@ -96,9 +96,10 @@ def goal_region(frame="world"):
 class BottlePuzzleEnv(gym.Env):
     """``BottlePuzzle-v0``. ``reset(options={"state": s})`` starts from a 12-D state
     (the tool's and the ball's velocities start at zero apart from the ball velocity
-    given); without options the keyframe "start" is used. An episode terminates on
-    success (the ball above the mouth, touching the tool, slower than 0.1 m/s for
-    ``hold_seconds``) and is truncated after ``max_seconds``."""
+    given); without options the keyframe "start" is used. An episode terminates in a
+    terminal state: success (the ball above the mouth, touching the tool, slower than
+    0.1 m/s for ``hold_seconds``) or the ball lost (out of the scene); ``info["success"]``
+    says which. It is truncated (a time limit) after ``max_seconds``."""
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 25}
 
@@ -195,11 +196,13 @@ class BottlePuzzleEnv(gym.Env):
         self._steps += 1
         s = self.get_state()
         self._held = self._held + 1 if self.solved(s) else 0
-        terminated = self._held >= self.hold_steps
-        escaped = bool(s[8] < 0.0 or np.abs(s[6:8]).max() > 0.3)  # the ball left the scene
-        reward = 1.0 if terminated else -0.01
-        truncated = bool(self._steps >= self.max_steps or escaped)
-        return self.observe().astype(np.float32), reward, terminated, truncated, {"solved": terminated}
+        success = self._held >= self.hold_steps
+        lost = bool(s[8] < 0.0 or np.abs(s[6:8]).max() > 0.3)  # the ball left the scene
+        reward = 1.0 if success else -0.01
+        terminated = bool(success or lost)
+        truncated = bool(not terminated and self._steps >= self.max_steps)
+        return (self.observe().astype(np.float32), reward, terminated, truncated,
+                {"success": bool(success), "solved": bool(success), "lost": lost})
 
     def render(self):
         if self._renderer is None:
@@ -211,3 +214,36 @@ class BottlePuzzleEnv(gym.Env):
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
+
+
+class BottleTask:
+    """The bottle puzzle as an evaluation task (see :mod:`crowdskill.evaluation.episodes`):
+    episodes start from world states, states are seen in the environment's frame, and
+    success is ``info["success"]`` at the end."""
+
+    def __init__(self, frame="tool", render=False):
+        self.frame, self.render = frame, render
+        self.space, self.controls = state_space(frame), control_space()
+        self.goal = goal_region(frame)
+        self.max_steps = BottlePuzzleEnv().max_steps
+
+    def make_env(self):
+        if self.render:
+            return BottlePuzzleEnv(render_mode="rgb_array", width=320, height=320, frame=self.frame)
+        return BottlePuzzleEnv(frame=self.frame)
+
+    def reset(self, env, start, seed=None):
+        env.reset(seed=seed, options={"state": start})
+        return env.observe()
+
+    def step(self, env, u):
+        _, r, term, trunc, info = env.step(u)
+        return env.observe(), r, term, trunc, info
+
+    @staticmethod
+    def success(states, terminated, truncated, info):
+        return bool(info.get("success", False))
+
+    @staticmethod
+    def dt(env):
+        return env.dt

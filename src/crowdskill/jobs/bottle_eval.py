@@ -1,6 +1,12 @@
-"""The bottle puzzle end to end (paper §5): a failing crowd's demonstrations -> a
-library -> autonomous solving with online re-synthesis from starts with the ball beneath
-the tool, which no demonstration begins from; baselines; self-practice; a report.
+"""``crowdskill eval bottle``: the bottle puzzle end to end (paper §5), on as many crowds
+as asked. Per crowd: a failing crowd's 50 demonstrations -> a library -> autonomous
+solving with online re-synthesis from two start families no demonstration begins from
+-> the baselines on the same starts -> rounds of self-practice; optionally the success
+against the cell size. Results go to one JSON (written after every crowd, so a long run
+can be resumed) and a report with plots.
+
+Seeds by role (:mod:`crowdskill.evaluation.seeds`): crowd seeds and start seeds are
+given; evaluation, practice and tuning starts come from differently tagged streams.
 """
 from __future__ import annotations
 
@@ -11,232 +17,265 @@ from pathlib import Path
 import numpy as np
 
 from .. import progress
-from ..baselines import BehaviourCloning, KNNRegression
-from ..envs.bottle import BottlePuzzleEnv, goal_region
-from ..library import KnowledgeLibrary
-from ..mentors.bottle import beneath_start, crowd_demonstrations
-from ..synthesis import SkillController
-from .discretization import sobol_cells
+from ..envs.bottle import BottleTask
+from ..evaluation import Provenance, evaluate, run_episode, starts_for, summarise, write_result
+from ..evaluation.seeds import DEFAULT_TEST_CROWDS, role_of
+from ..mentors.bottle import beneath_start, crowd_demonstrations, turned_start
+from . import bottle_report
+from .bottle_methods import (FRAME, PARAMS, build_library, cell_size, make_baselines,
+                             make_controller, nearest_demo)
 
-CELL_SIZE = 0.0525  # chosen on two other crowds (see docs/design.md): results swing with it
-SEGMENT_POINTS = 5
-LOOKAHEAD = 5
-MIN_STEP = 0.01  # targets only from archived points that move (mentors pause a lot)
-HORIZON = 12     # edges ahead whose segments train the GP: enough points for its linear part
-STALL = 1.0      # s without progress before the route's first arc is made dearer
-FRAME = "tool"  # states seen from the tool: the puzzle is symmetric about the bottle's axis
-SOBOL_CELLS = 1 << 15  # the earlier method's budget that still fits this machine's time
+START_FAMILIES = {"beneath": beneath_start, "turned": turned_start}
+SWEEP_FACTORS = (0.8, 0.9, 1.0, 1.1, 1.25)
+N_DEMOS = 50
 
 
 def register_eval(sub):
-    p = sub.add_parser("bottle", help="autonomous bottle-puzzle solving from ball-beneath-tool "
-                                      "starts, with baselines and self-practice")
+    p = sub.add_parser("bottle", help="autonomous bottle-puzzle solving from starts no "
+                                      "demonstration begins from, on one or more crowds, "
+                                      "with baselines and self-practice")
     _args(p)
     p.set_defaults(func=run)
 
 
 def _args(p):
-    p.add_argument("--starts", type=int, default=None, help="evaluation starts (default 10; --full 50)")
-    p.add_argument("--full", action="store_true", help="the 50-start evaluation")
-    p.add_argument("--rounds", type=int, default=None, help="self-practice rounds (default 1; --full 3)")
-    p.add_argument("--out", default="crowdskill-data/bottle", help="library, report and figures")
+    p.add_argument("--starts", type=int, default=None,
+                   help="starts per family (default 10; --full and --crowds: 50)")
+    p.add_argument("--full", action="store_true", help="50 starts, 3 self-practice rounds")
+    p.add_argument("--rounds", type=int, default=None,
+                   help="self-practice rounds (default 1; --crowds: 2; --full: 3)")
+    p.add_argument("--out", default="crowdskill-data/bottle", help="libraries, report, figures")
     p.add_argument("--json", type=Path, default=None)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0,
+                   help="shorthand for one crowd S with its evaluation starts from S")
+    p.add_argument("--crowds", type=int, default=None,
+                   help=f"evaluate N crowds (default seeds {DEFAULT_TEST_CROWDS[0]}, ...: test "
+                        "seeds no tuning has used)")
+    p.add_argument("--crowd-seeds", type=int, nargs="+", default=None)
+    p.add_argument("--start-seed", type=int, default=None,
+                   help="evaluation starts from this seed (default: each crowd's own seed)")
+    p.add_argument("--cell-size-sweep", action="store_true",
+                   help="success at 0.8 ... 1.25 x the cell size, on the first two crowds")
     p.add_argument("--no-baselines", action="store_true")
+    p.add_argument("--resume", action="store_true",
+                   help="keep the crowds already in --json (same commit and settings)")
+    p.add_argument("--quick", action="store_true",
+                   help="3 starts per family, 1 round, k-NN and BC only: a smoke test")
 
 
-def make_controller(lib, goal, replan_period=0.0, hyper=None, seed=0, **kw):
-    """The bottle's controller. No last step in the GP's input: the tool's state has no
-    velocities, but the mentors' last step follows from their control rather than
-    causing it, and a GP that leans on it keeps a hovering tool hovering (from 20
-    ball-beneath starts: 13 solved against 6 with it). No global prior: fitted on all the
-    data it averages the failing mentors' motions in (9 against 13 of 20). Targets only
-    from archived points that move, five points on: from 50 ball-beneath starts, 25
-    solved against 14 with any point three on (and 25 against 13 from 50 others). See
-    docs/design.md for the measurements."""
-    opts = dict(lookahead=LOOKAHEAD, horizon=HORIZON, history=False, global_prior=False,
-                relative=("tool_rz",) if FRAME == "tool" else (), min_step=MIN_STEP,
-                stall_seconds=STALL)
-    opts.update(kw)
-    return SkillController(lib, goal, replan_period=replan_period, hyper=hyper, seed=seed,
-                           **opts)
+def _plan(args):
+    """Crowd seeds, starts, rounds and options from the command line."""
+    if args.crowd_seeds:
+        seeds = list(args.crowd_seeds)
+    elif args.crowds:
+        if args.crowds > len(DEFAULT_TEST_CROWDS):
+            seeds = list(range(DEFAULT_TEST_CROWDS[0], DEFAULT_TEST_CROWDS[0] + args.crowds))
+        else:
+            seeds = list(DEFAULT_TEST_CROWDS[:args.crowds])
+    else:
+        seeds = [args.seed]
+    many = bool(args.crowds or args.crowd_seeds)
+    n = args.starts or (3 if args.quick else 50 if (args.full or many) else 10)
+    rounds = args.rounds if args.rounds is not None else (
+        1 if args.quick else 3 if args.full else 2 if many else 1)
+    baselines = () if args.no_baselines else (
+        ("bc", "knn") if args.quick else ("bc", "bc_success_only", "knn", "open_loop", "sobol"))
+    return {"crowd_seeds": seeds, "start_seed": args.start_seed, "starts": n, "rounds": rounds,
+            "baselines": list(baselines), "sweep": bool(args.cell_size_sweep),
+            "params": PARAMS}
 
 
-def starts_far_from_successes(lib, demos, starts):
-    """Distance (in cell sizes) from each start to the nearest state of any successful
-    demonstration: the starts are new if all exceed 1."""
-    S = np.vstack([d.states for d in demos if d.outcome == "success"]) if any(
-        d.outcome == "success" for d in demos) else np.zeros((0, lib.space.dim))
-    if not len(S):
-        return np.full(len(starts), np.inf)
-    Z = lib.space.encode(S)
-    return np.array([np.sqrt(((Z - lib.space.encode(s)) ** 2).sum(1).min()) / lib.cell_size
-                     for s in starts])
+def _start_seed(plan, crowd_seed):
+    return crowd_seed if plan["start_seed"] is None else plan["start_seed"]
 
 
-def episode(env, policy, start, reset=None, record=False):
-    env.reset(options={"state": start})
-    if reset:
-        reset()
-    frames, states, controls, spent = [], [], [], 0.0
-    term = False
-    for k in range(env.max_steps):
-        s = env.observe()
-        states.append(s)
-        t0 = time.perf_counter()
-        u = np.clip(policy(s, k * env.dt), env.controls.low, env.controls.high)
-        spent += time.perf_counter() - t0
-        controls.append(u)
-        if record and k % 10 == 0:
-            frames.append(env.render())
-        _, _, term, trunc, _ = env.step(u)
-        if term or trunc:
-            break
-    return {"success": bool(term), "seconds": (k + 1) * env.dt, "steps": k + 1,
-            "policy_seconds": spent, "states": np.array(states),
-            "controls": np.array(controls), "frames": frames}
+def _seeds_by_role(plan):
+    out = {"crowds": plan["crowd_seeds"],
+           "crowd_roles": {str(s): role_of(s) for s in plan["crowd_seeds"]},
+           "evaluation_starts": {str(s): _start_seed(plan, s) for s in plan["crowd_seeds"]},
+           "practice_starts": {str(s): _start_seed(plan, s) for s in plan["crowd_seeds"]},
+           "streams": "numpy default_rng([role tag, seed, family or round]); tags "
+                      "evaluation=2, practice=3, tuning=1"}
+    from .bottle_tune import TUNING_RECORD
+    out["tuning"] = TUNING_RECORD
+    return out
+
+
+def evaluate_crowd(task, env, seed, plan, out, show=False, log=print):
+    """Everything for one crowd; returns its JSON record."""
+    t0 = time.time()
+    params = plan["params"]["crowdskill"]
+    with progress.bar(total=N_DEMOS, desc=f"crowd {seed}", unit="demo") as bar:
+        demos = crowd_demonstrations(env, N_DEMOS, seed=seed, progress=bar.update)
+    fails = sum(d.outcome != "success" for d in demos)
+    params = {**params, "cell_size": cell_size(task.space, demos, params)}
+    lib = build_library(task.space, task.controls, demos, params)
+    log(f"crowd {seed}: {N_DEMOS} demonstrations, {fails} failed; cell size "
+        f"{params['cell_size']:.4f}; library {lib.n_cells} cells")
+    s_seed = _start_seed(plan, seed)
+    fam_starts = {name: starts_for("evaluation", s_seed, plan["starts"], f, k)
+                  for k, (name, f) in enumerate(START_FAMILIES.items())}
+    ctrl = make_controller(lib, task.goal, params, seed=seed)
+    rec = {"seed": seed, "demos": N_DEMOS, "demo_failures": fails,
+           "demo_successes_by_mentor": _by_mentor(demos), "cells": lib.n_cells,
+           "cell_size": params["cell_size"],
+           "start_seed": s_seed, "starts": plan["starts"], "start_families": []}
+    episodes = {}
+    for name, starts in fam_starts.items():
+        near, gaps = nearest_demo(task.space, demos, [env.to_frame(s) for s in starts],
+                                  params["cell_size"])
+        with progress.bar(total=len(starts), desc=f"crowdskill, {name}", unit="ep") as bar:
+            res, eps = evaluate(task, {"crowdskill": ctrl}, starts, bar=bar, env=env, keep=True)
+        r = res["crowdskill"]
+        episodes[name] = eps["crowdskill"]
+        rec["start_families"].append({
+            "name": name, "starts": len(starts), "successes": r.successes,
+            "solved": r.solved, "modes": r.modes, "fallback_reasons": r.fallback_reasons,
+            "time_to_solve_s": r.time_to_solve_s,
+            "nearest_demo_cells_min": float(near.min()),
+            "nearest_demo_cells_median": float(np.median(near)),
+            "nearest_demo_cells": [round(float(v), 3) for v in near],
+            "nearest_demo_gaps_median": dict(zip(_feature_names(task.space),
+                                                 np.round(np.median(gaps, 0), 3).tolist()))})
+        log(f"  crowdskill, {name} starts: {r.successes}/{len(starts)} (nearest demonstration "
+            f"state {near.min():.2f}-{np.median(near):.2f} cell sizes, min-median)")
+    main = rec["start_families"][0]
+    if show:  # frames of the crowd-only controller: a solve if there is one
+        solved = [i for i, e in enumerate(episodes["beneath"]) if e.success]
+        rec["shown_start"] = solved[0] if solved else 0
+        bottle_report.render_episode(out, task, ctrl, fam_starts["beneath"][rec["shown_start"]])
+    rec.update(successes=main["successes"], modes=main["modes"],
+               fallback_reasons=main["fallback_reasons"],
+               time_to_solve_s=main["time_to_solve_s"],
+               nearest_demo_cells=main["nearest_demo_cells"])
+    st = ctrl.stats()
+    rec.update(resynth_p50_ms=st["resynth_p50_ms"], resynth_p99_ms=st["resynth_p99_ms"],
+               control_hz=summarise(episodes["beneath"]).control_hz)
+    starts = fam_starts["beneath"]
+    rec["baselines"] = {}
+    if plan["baselines"]:
+        pols = make_baselines(task.space, task.controls, demos, lib, task.goal, ctrl,
+                              plan["params"], seed=seed, which=plan["baselines"])
+        with progress.bar(total=len(pols) * len(starts), desc="baselines", unit="ep") as bar:
+            res = evaluate(task, pols, starts, bar=bar, env=env)
+        for k, r in res.items():
+            rec["baselines"][k] = {"successes": r.successes, "starts": r.starts,
+                                   "modes": r.modes, "fallback_reasons": r.fallback_reasons,
+                                   "time_to_solve_s": r.time_to_solve_s,
+                                   "control_hz": r.control_hz}
+        log("  baselines: " + ", ".join(f"{k} {v['successes']}/{v['starts']}"
+                                        for k, v in rec["baselines"].items()))
+    if plan["sweep"] and seed in plan["crowd_seeds"][:2]:
+        rec["sweep"] = _sweep(task, env, demos, params, starts, main["successes"], seed, log)
+    rec["self_practice"] = _practice(task, env, lib, ctrl, params, plan, seed, s_seed, starts,
+                                     main["successes"], log)
+    rec["cells_after_practice"] = lib.n_cells
+    rec["wall_s"] = round(time.time() - t0, 1)
+    lib.close()
+    return rec
+
+
+def _feature_names(space):
+    from ..baselines import Features
+    from .bottle_methods import RELATIVE
+    lin = [n for n, p in zip(space.names, space.periodic) if not p]
+    return [lin[i] if i < len(lin) else f"enc{i}" for i in Features(space, RELATIVE).keep]
+
+
+def _by_mentor(demos):
+    out = {}
+    for d in demos:
+        out[d.mentor] = out.get(d.mentor, 0) + (d.outcome == "success")
+    return out
+
+
+def _sweep(task, env, demos, params, starts, at_one, seed, log):
+    rows = []
+    for f in SWEEP_FACTORS:
+        if f == 1.0:
+            n = at_one
+        else:
+            p = {**params, "cell_size": params["cell_size"] * f}
+            lib = build_library(task.space, task.controls, demos, p)
+            ctrl = make_controller(lib, task.goal, p, seed=seed)
+            with progress.bar(total=len(starts), desc=f"sweep x{f}", unit="ep") as bar:
+                n = evaluate(task, {"c": ctrl}, starts, bar=bar, env=env)["c"].successes
+        rows.append({"factor": f, "cell_size": params["cell_size"] * f, "successes": n})
+        log(f"  cell size x{f}: {n}/{len(starts)}")
+    return rows
+
+
+def _practice(task, env, lib, ctrl, params, plan, seed, s_seed, starts, first, log):
+    """Rounds of self-practice: the robot's attempts from practice starts join the
+    library (its failures are logged, not routed), then the evaluation starts again."""
+    from .self_practice import as_demonstration
+    curve = [first]
+    for r in range(plan["rounds"]):
+        prac = starts_for("practice", s_seed, plan["starts"], beneath_start, r)
+        with progress.bar(total=2 * len(prac), desc=f"practice round {r + 1}", unit="ep") as bar:
+            for s in prac:
+                lib.add(as_demonstration(run_episode(task, env, ctrl, s), task, "bottle"))
+                bar.update(1)
+            ctrl = make_controller(lib, task.goal, params, hyper=ctrl.hyper, seed=seed)
+            curve.append(evaluate(task, {"c": ctrl}, starts, bar=bar, env=env)["c"].successes)
+        log(f"  self-practice round {r + 1}: {curve[-1]}/{len(starts)} ({lib.n_cells} cells)")
+    return curve
+
+
+def _aggregate(crowds, plan):
+    succ = [c["successes"] for c in crowds]
+    rep = {"crowds": crowds, "plan": {k: v for k, v in plan.items() if k != "params"},
+           "params": plan["params"],
+           "median_successes": float(np.median(succ)) if succ else None,
+           "min_successes": int(min(succ)) if succ else None,
+           "sweep": [{"crowd": c["seed"], "cell_size": r["cell_size"], "factor": r["factor"],
+                      "successes": r["successes"]} for c in crowds for r in c.get("sweep", [])]}
+    if crowds:  # the keys of the one-crowd evaluation, from the first crowd
+        c = crowds[0]
+        rep.update({k: c[k] for k in ("starts", "successes", "cells", "demos", "demo_failures",
+                                      "resynth_p50_ms", "resynth_p99_ms", "time_to_solve_s",
+                                      "self_practice", "baselines", "cells_after_practice")})
+        rep["resynth_hz"] = 1e3 / c["resynth_p50_ms"] if c["resynth_p50_ms"] else None
+        rep["nearest_success_cells"] = c["start_families"][0]["nearest_demo_cells_min"]
+    return rep
+
+
+def _resumable(js, plan, prov):
+    """The crowds of an earlier run of the same plan at the same commit."""
+    if not js.exists():
+        return []
+    old = json.loads(js.read_text())
+    op = old.get("provenance", {})
+    if op.get("commit") != prov.commit or op.get("dirty") or prov.dirty:
+        raise SystemExit(f"--resume: {js} was made at commit {op.get('commit')} "
+                         f"(dirty={op.get('dirty')}); this is {prov.commit} (dirty={prov.dirty}). "
+                         "Results must come from one clean commit: run without --resume.")
+    same = {k: v for k, v in old.get("plan", {}).items() if k != "crowd_seeds"}
+    want = {k: v for k, v in _aggregate([], plan)["plan"].items() if k != "crowd_seeds"}
+    if same != want or old.get("params") != plan["params"]:
+        raise SystemExit(f"--resume: {js} was made with other settings ({same})")
+    return [c for c in old.get("crowds", []) if c["seed"] in plan["crowd_seeds"]]
 
 
 def run(args):
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    n_starts = args.starts or (50 if args.full else 10)
-    rounds = args.rounds if args.rounds is not None else (3 if args.full else 1)
-    env = BottlePuzzleEnv(render_mode="rgb_array", width=320, height=320, frame=FRAME)
-    t0 = time.time()
-    with progress.bar(total=50, desc="crowd demonstrations", unit="demo") as bar:
-        demos = crowd_demonstrations(env, 50, seed=args.seed, progress=bar.update)
-    fails = sum(d.outcome != "success" for d in demos)
-    print(f"crowd: 50 demonstrations from 10 mentors, {fails} failed ({time.time() - t0:.0f} s)")
-    path = out / "library.sqlite"
-    for p in (path, Path(str(path) + "-wal"), Path(str(path) + "-shm"), Path(str(path) + ".index.npz")):
-        if p.exists():
-            p.unlink()
-    lib = KnowledgeLibrary(env.space, env.controls, cell_size=CELL_SIZE,
-                           segment_points=SEGMENT_POINTS, path=path)
-    for d in demos:
-        lib.add(d)
-    lib.checkpoint()
-    print(f"library: {lib.n_cells} cells, {lib.stats()['segments']} segments -> {path}")
-    rng = np.random.default_rng(1000 + args.seed)
-    starts = [beneath_start(rng) for _ in range(n_starts)]
-    far = starts_far_from_successes(lib, demos, [env.to_frame(s) for s in starts])
-    print(f"starts: {n_starts} with the ball beneath the tool; nearest successful-demonstration "
-          f"state at {far.min():.1f} cell sizes or more")
-    goal = goal_region(FRAME)
-    ctrl = make_controller(lib, goal, seed=args.seed)
-    policies = {"crowdskill": (ctrl, ctrl.reset)}
-    if not args.no_baselines:
-        succ = [d for d in demos if d.outcome == "success"]
-        bc = BehaviourCloning(env.space, env.controls, seed=args.seed).fit(demos)
-        knn = KNNRegression(env.space, env.controls).fit(demos)
-        ol = make_controller(lib, goal, replan_period=None, hyper=ctrl.hyper)
-        sob_lib = KnowledgeLibrary(env.space, env.controls, cell_size=CELL_SIZE,
-                                   segment_points=SEGMENT_POINTS,
-                                   preallocated=sobol_cells(env.space, SOBOL_CELLS, args.seed))
-        for d in demos:
-            sob_lib.add(d)
-        sob = make_controller(sob_lib, goal, hyper=ctrl.hyper)
-        policies.update({"bc": (bc, None), "bc_success_only": (
-            BehaviourCloning(env.space, env.controls, seed=args.seed).fit(succ), None),
-            "knn": (knn, None), "open_loop": (ol, ol.reset), "sobol": (sob, sob.reset)})
-    results, best = {}, None
-    with progress.bar(total=n_starts * len(policies), desc="episodes", unit="ep") as bar:
-        for name, (pol, reset) in policies.items():
-            eps = []
-            for s in starts:
-                eps.append(episode(env, pol, s, reset))
-                bar.update(1)
-            ok = [e for e in eps if e["success"]]
-            results[name] = {"successes": len(ok), "starts": len(eps),
-                             "time_to_solve_s": float(np.mean([e["seconds"] for e in ok])) if ok else None,
-                             "control_hz": float(sum(e["steps"] for e in eps)
-                                                 / max(sum(e["policy_seconds"] for e in eps), 1e-9))}
-            if name == "crowdskill":
-                best = next((s for s, e in zip(starts, eps) if e["success"]),
-                            starts[int(np.argmax([e["states"][:, 8].max() for e in eps]))])
-    st = ctrl.stats()
-    crowd_cells = lib.n_cells
-    shown = episode(env, ctrl, best, ctrl.reset, record=True)  # the crowd-only controller
-    resynth_hz = 1e3 / st["resynth_p50_ms"] if st["resynth_p50_ms"] else None
-    curve = [results["crowdskill"]["successes"]]
-    for r in range(rounds):
-        # the robot's own attempts, successes and failures alike, join the library
-        prng = np.random.default_rng(5000 + r)
-        attempts = [episode(env, ctrl, s, ctrl.reset)
-                    for s in [beneath_start(prng) for _ in range(n_starts)]]
-        for e in attempts:
-            lib.add(_as_demo(e, env))
-        ctrl = make_controller(lib, goal, hyper=ctrl.hyper)
-        curve.append(sum(episode(env, ctrl, s, ctrl.reset)["success"] for s in starts))
-        print(f"self-practice round {r + 1}: {curve[-1]}/{n_starts} ({lib.n_cells} cells)")
-    report = {"starts": n_starts, "successes": results["crowdskill"]["successes"],
-              "cells": crowd_cells, "cells_after_practice": lib.n_cells, "demos": 50,
-              "demo_failures": fails,
-              "resynth_hz": resynth_hz, "resynth_p50_ms": st["resynth_p50_ms"],
-              "resynth_p99_ms": st["resynth_p99_ms"], "replans": st["replans"],
-              "time_to_solve_s": results["crowdskill"]["time_to_solve_s"],
-              "nearest_success_cells": float(far.min()),
-              "self_practice": curve, "baselines": {k: v for k, v in results.items() if k != "crowdskill"}}
-    print(f"\n  {'method':<16} {'successes':>10} {'time to solve':>14} {'control Hz':>11}")
-    for k, v in results.items():
-        tts = f"{v['time_to_solve_s']:.1f} s" if v["time_to_solve_s"] else "-"
-        print(f"  {k:<16} {v['successes']:>6}/{n_starts:<3} {tts:>14} {v['control_hz']:>11.0f}")
-    print(f"  re-synthesis: p50 {st['resynth_p50_ms']:.2f} ms, p99 {st['resynth_p99_ms']:.2f} ms "
-          f"({resynth_hz:.0f} Hz at p50)")
-    _write_report(out, report, shown, curve)
+    plan = _plan(args)
+    prov = Provenance(seeds=_seeds_by_role(plan))
     js = args.json or out / "eval.json"
-    js.parent.mkdir(parents=True, exist_ok=True)
-    js.write_text(json.dumps(report, indent=1))
+    crowds = _resumable(js, plan, prov) if args.resume else []
+    done = {c["seed"] for c in crowds}
+    task = BottleTask(FRAME)
+    env = task.make_env()
+    for seed in plan["crowd_seeds"]:
+        if seed in done:
+            print(f"crowd {seed}: kept from {js}")
+            continue
+        crowds.append(evaluate_crowd(task, env, seed, plan, out, show=not crowds))
+        crowds.sort(key=lambda c: plan["crowd_seeds"].index(c["seed"]))
+        write_result(js, _aggregate(crowds, plan), prov)
+    report = write_result(js, _aggregate(crowds, plan), prov)
+    bottle_report.print_table(report)
+    bottle_report.write(out, report, task, plan)
     print(f"wrote {js} and {out / 'report.md'}")
-    lib.close()
     return 0
-
-
-def _as_demo(ep, env):
-    """A self-practice attempt as a demonstration of the robot's own."""
-    from ..demonstrations import Demonstration
-    X = np.clip(env.space.wrap(ep["states"]), env.space.low, env.space.high)
-    return Demonstration(np.arange(len(X)) * env.dt, X, ep["controls"], mentor="robot",
-                         task="bottle", source="self-practice",
-                         outcome="success" if ep["success"] else "failure")
-
-
-def _seconds(s):
-    return "-" if s is None else f"{s:.1f} s"
-
-
-def _write_report(out, report, ep, curve):
-    from ..plots import _plt
-    import imageio.v2 as imageio
-    plt = _plt()
-    fig, ax = plt.subplots(figsize=(5, 3.5))
-    ax.plot(range(len(curve)), [c / report["starts"] for c in curve], marker="o")
-    ax.set_xlabel("self-practice rounds")
-    ax.set_ylabel("success rate (ball beneath tool)")
-    ax.set_ylim(-0.02, 1.02)
-    ax.grid(True, alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(out / "success.png", dpi=110)
-    plt.close(fig)
-    frames = ep["frames"]
-    if frames:
-        idx = np.linspace(0, len(frames) - 1, 6).round().astype(int)
-        strip = np.concatenate([frames[i] for i in idx], axis=1)
-        imageio.imwrite(out / "frames.png", strip)
-        imageio.mimsave(out / "episode.gif", frames[::2], duration=0.2)
-    lines = ["# Bottle puzzle: autonomous solving", "",
-             f"Crowd: {report['demos']} demonstrations, {report['demo_failures']} failed. "
-             f"Library: {report['cells']} cells.", "",
-             "| method | successes | time to solve |", "|---|---|---|",
-             f"| crowdskill (re-synthesis every control period) | {report['successes']}/{report['starts']} | "
-             f"{_seconds(report['time_to_solve_s'])} |"]
-    for k, v in report["baselines"].items():
-        lines.append(f"| {k} | {v['successes']}/{report['starts']} | {_seconds(v['time_to_solve_s'])} |")
-    lines += ["", f"Re-synthesis: p50 {report['resynth_p50_ms']:.2f} ms, p99 "
-              f"{report['resynth_p99_ms']:.2f} ms.", "",
-              f"Self-practice (successes per round): {curve}", "",
-              "![success](success.png)", "",
-              f"Episode ({'solved' if ep['success'] else 'not solved: the best attempt'}):", "",
-              "![frames](frames.png)", ""]
-    (out / "report.md").write_text("\n".join(lines))

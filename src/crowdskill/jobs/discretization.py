@@ -23,11 +23,25 @@ def grid_cells(space, per_dim):
     return np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, space.dim)
 
 
-def sobol_cells(space, n, seed=0):
-    """n cell centres from a scrambled Sobol sequence over the state box."""
+def sobol_cells(space, n, seed=0, fixed=()):
+    """n cell centres from a scrambled Sobol sequence over the state box; the ``fixed``
+    dimensions (names) sit at their range's centre (dimensions that are no feature)."""
+    free = [i for i, nm in enumerate(space.names) if nm not in fixed]
     m = max(0, math.ceil(math.log2(max(n, 1))))
-    pts = qmc.Sobol(space.dim, scramble=True, seed=seed).random_base2(m)[:n]
+    pts = np.full((n, space.dim), 0.5)
+    pts[:, free] = qmc.Sobol(len(free), scramble=True, seed=seed).random_base2(m)[:n]
     return space.low + pts * space.span
+
+
+def sobol_spacing(space, centres, ignore=()):
+    """Median distance (normalised) from a centre to its nearest other centre, the
+    ``ignore`` dimensions left out: the cell size such pre-allocated cells have."""
+    from scipy.spatial import cKDTree
+
+    from ..baselines import Features
+    Z = Features(space, ignore)(centres)
+    d, _ = cKDTree(Z).query(Z, k=2)
+    return float(np.median(d[:, 1]))
 
 
 def block_crowd(n, seed=0, noise=0.4):

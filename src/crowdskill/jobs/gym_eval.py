@@ -1,183 +1,216 @@
-"""``crowdskill eval gym``: crowdskill against baselines on unmodified Gymnasium tasks,
-learned from a simulated crowd (see :mod:`crowdskill.mentors.gym_crowds`)."""
+"""``crowdskill eval gym``: crowdskill against baselines on Gymnasium tasks, learned from
+a crowd, on the evaluation harness (``docs/gym-protocol.md``).
+
+A task is built in (``--env Pendulum-v1 | InvertedPendulum-v5`` with ``--crowd noisy |
+partial``; crowds in :mod:`crowdskill.mentors.gym_crowds`) or a user's task description
+(``--task module:function``, a :class:`crowdskill.envs.gym_tasks.TaskDescription`).
+Seeds by role: every method's parameters are chosen on the tuning crowds
+(``--tuning-seeds``) and tuning starts, with the same budget of validation episodes
+(:mod:`crowdskill.jobs.gym_methods`); then the evaluation crowd ``--seed S`` is run once
+from its starts, drawn from the evaluation stream of S.
+"""
 from __future__ import annotations
 
-import json
-import time
+import importlib
+import importlib.util
+import sys
 from pathlib import Path
 
 import numpy as np
 
 from .. import progress
-from ..baselines import BehaviourCloning, KNNRegression, NearestReplay
-from ..envs.gym_tasks import TASKS
-from ..library import KnowledgeLibrary
-from ..mentors.gym_crowds import crowd_demonstrations
-from ..synthesis import SkillController
-from .discretization import sobol_cells
+from ..envs.gym_tasks import TASKS, TaskDescription
+from ..evaluation import Provenance, TuningSplit, evaluate, starts_for, write_result
+from ..evaluation.seeds import role_of
+from . import gym_methods as gm
 
-# cell size (normalised), points per segment and GP lookahead (points) for each task;
-# the cell size is then chosen among CELL_SIZES on validation starts (see select_cell_size)
-LIBRARY = {"Pendulum-v1": (0.03, 5, 3), "InvertedPendulum-v5": (0.05, 5, 3)}
-CELL_SIZES = (0.02, 0.025, 0.03, 0.04, 0.05)
-VALIDATION_STARTS = 10
+EVAL_SEED = 10_000         # the default evaluation crowd: a test seed
+TUNING_SEEDS = (100,)
+TUNING_STARTS = 10
+BY_DEMOS = (10, 20)
 
 
 def register(sub):
     p = sub.add_parser("gym", help="crowdskill vs BC, k-NN, replay, open loop, Sobol cells "
-                                   "on Gymnasium tasks")
+                                   "on Gymnasium tasks (built in, or --task module:function)")
     p.add_argument("--env", default="Pendulum-v1", choices=sorted(TASKS))
     p.add_argument("--crowd", default="partial", choices=["noisy", "partial"])
-    p.add_argument("--starts", type=int, default=50)
-    p.add_argument("--quick", action="store_true", help="10 starts, no demonstration sweep")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--task", default=None, metavar="MODULE:FUNCTION",
+                   help="a user's task description (module or path/to/file.py, and a function "
+                        "returning a TaskDescription); replaces --env and --crowd")
+    p.add_argument("--starts", type=int, default=50, help="evaluation starts")
+    p.add_argument("--seed", type=int, default=EVAL_SEED,
+                   help="the evaluation crowd S, with its starts from the evaluation stream "
+                        f"of S (default {EVAL_SEED}, a test seed)")
+    p.add_argument("--tuning-seeds", type=int, nargs="+", default=list(TUNING_SEEDS),
+                   help="tuning crowds (tuning seeds 0-9999 only)")
+    p.add_argument("--tuning-starts", type=int, default=None,
+                   help=f"validation starts per tuning crowd (default {TUNING_STARTS}; "
+                        "--quick: 3)")
+    p.add_argument("--candidates", type=int, default=None,
+                   help=f"candidates per method (default {gm.CANDIDATES_PER_METHOD}; --quick: 2)")
+    p.add_argument("--methods", nargs="+", default=list(gm.ALL), choices=list(gm.ALL))
+    p.add_argument("--quick", action="store_true",
+                   help="10 starts, 3 tuning starts, 2 candidates per method, no demonstration "
+                        "sweep")
+    p.add_argument("--no-sweep", action="store_true", help="no demonstrations sweep")
     p.add_argument("--json", type=Path, default=None)
     p.add_argument("--plots", type=Path, default=None)
     p.set_defaults(func=run)
 
 
-def build_library(task, demos, preallocated=None, cell_size=None):
-    t, sp, _ = LIBRARY[task.env_id]
-    lib = KnowledgeLibrary(task.space, task.controls, cell_size=cell_size or t,
-                           segment_points=sp, preallocated=preallocated)
-    for d in demos:
-        lib.add(d)
-    return lib
+def load_task(spec):
+    """The TaskDescription returned by ``module:function`` (the module imported from the
+    current directory or ``sys.path``, or a ``.py`` file's path)."""
+    if ":" not in spec:
+        raise SystemExit(f"--task {spec!r}: expected MODULE:FUNCTION")
+    mod_name, fn_name = spec.rsplit(":", 1)
+    if mod_name.endswith(".py") or "/" in mod_name:
+        path = Path(mod_name)
+        if not path.exists():
+            raise SystemExit(f"--task: no file {path}")
+        s = importlib.util.spec_from_file_location(path.stem, path)
+        mod = importlib.util.module_from_spec(s)
+        sys.modules[path.stem] = mod
+        s.loader.exec_module(mod)
+    else:
+        if "" not in sys.path and str(Path.cwd()) not in sys.path:
+            sys.path.insert(0, str(Path.cwd()))
+        mod = importlib.import_module(mod_name)
+    fn = getattr(mod, fn_name, None)
+    if fn is None:
+        raise SystemExit(f"--task: {mod_name} has no {fn_name!r}")
+    desc = fn()
+    if isinstance(desc, dict):
+        desc = TaskDescription(**desc)
+    if not isinstance(desc, TaskDescription):
+        raise SystemExit(f"--task: {spec} returned {type(desc).__name__}, not a TaskDescription")
+    return desc
 
 
-def episode(task, env, policy, start, seed, reset=None):
-    """Run one episode; returns (success, return, seconds spent in the policy, steps)."""
-    obs = task.reset(env, start, seed=seed)
-    if reset:
-        reset(start)
-    X, ret, spent, term = [], 0.0, 0.0, False
-    dt = env.unwrapped.dt
-    for k in range(task.steps):
-        x = task.obs_to_state(obs)
-        X.append(x)
-        t0 = time.perf_counter()
-        u = policy(x, k * dt)
-        spent += time.perf_counter() - t0
-        obs, r, term, trunc, _ = env.step(np.asarray(u, np.float32))
-        ret += float(r)
-        if term:
-            break
-    return task.success(np.array(X), term, len(X)), ret, spent, len(X)
-
-
-def evaluate(task, policies, starts, seed=0, bar=None):
-    env = task.make()
-    out = {}
-    for name, (policy, reset) in policies.items():
-        ok, rets, spent, steps = 0, [], 0.0, 0
-        for i, s in enumerate(starts):
-            succ, ret, sp, n = episode(task, env, policy, s, seed + i, reset)
-            ok += succ
-            rets.append(ret)
-            spent += sp
-            steps += n
-            if bar:
-                bar.update(1)
-        out[name] = {"successes": int(ok), "mean_return": float(np.mean(rets)),
-                     "control_hz": float(steps / max(spent, 1e-9))}
-    return out
-
-
-def select_cell_size(task, demos, seed=0, log=print):
-    """The cell size with the most successes on validation starts drawn apart from the
-    evaluation starts (a different seed): model selection on the crowd's own task, never
-    on the evaluation starts."""
-    rng = np.random.default_rng(20_000 + seed)
-    val = [task.eval_start(rng) for _ in range(VALIDATION_STARTS)]
-    la = LIBRARY[task.env_id][2]
-    best, scores = None, {}
-    for t in CELL_SIZES:
-        lib = build_library(task, demos, cell_size=t)
-        if not lib._segments:
-            continue
-        c = SkillController(lib, task.goal, replan_period=0.0, lookahead=la, seed=seed)
-        scores[t] = evaluate(task, {"v": (c, lambda s: c.reset())}, val, seed + 77)["v"]["successes"]
-        if best is None or scores[t] > scores[best]:
-            best = t
-    log(f"cell size on {VALIDATION_STARTS} validation starts: "
-        + ", ".join(f"t={t}: {n}" for t, n in scores.items()) + f" -> t = {best}")
-    return best, scores
-
-
-def methods(task, demos, seed=0, cell_size=None):
-    """The policies compared, each as (policy(state, t), reset(start) or None)."""
-    lib = build_library(task, demos, cell_size=cell_size)
-    la = LIBRARY[task.env_id][2]
-    ours = SkillController(lib, task.goal, replan_period=0.0, lookahead=la, seed=seed)
-    open_loop = SkillController(lib, task.goal, replan_period=None, hyper=ours.hyper,
-                                lookahead=la)
-    sobol_lib = build_library(task, demos, preallocated=sobol_cells(task.space, lib.n_cells, seed))
-    sobol = SkillController(sobol_lib, task.goal, replan_period=0.0, hyper=ours.hyper,
-                            lookahead=la)
-    succ = [d for d in demos if d.outcome == "success"]
-    bc = BehaviourCloning(task.space, task.controls, seed=seed).fit(demos)
-    replay = NearestReplay(task.space, task.controls, demos)
-    pol = {
-        "crowdskill": (ours, lambda s: ours.reset()),
-        "bc": (bc, None),
-        "bc_success_only": (BehaviourCloning(task.space, task.controls, seed=seed).fit(succ)
-                            if succ else None, None),
-        "knn": (KNNRegression(task.space, task.controls).fit(demos), None),
-        "replay": (replay, replay.reset),
-        "open_loop": (open_loop, lambda s: open_loop.reset()),
-        "sobol": (sobol, lambda s: sobol.reset()),
-    }
-    pol = {k: v for k, v in pol.items() if v[0] is not None}
-    return pol, lib, ours
+def _role(seed):
+    try:
+        return role_of(seed)
+    except ValueError:
+        return "undocumented"
 
 
 def run(args):
-    task = TASKS[args.env]()
-    n_starts = 10 if args.quick else args.starts
-    rng = np.random.default_rng(10_000 + args.seed)
-    starts = [task.eval_start(rng) for _ in range(n_starts)]
-    demos = crowd_demonstrations(task, args.crowd, seed=args.seed)
+    if args.task:
+        desc = load_task(args.task)
+    else:
+        from ..mentors.gym_crowds import builtin
+        desc = builtin(args.env, args.crowd)
+    task = desc.task
+    quick = args.quick
+    n_starts = 10 if quick and args.starts == 50 else args.starts
+    n_cand = args.candidates or (2 if quick else gm.CANDIDATES_PER_METHOD)
+    split = TuningSplit(args.tuning_seeds, n_starts=args.tuning_starts or (3 if quick else
+                                                                           TUNING_STARTS))
+    seed = int(args.seed)
+    if seed in split.crowd_seeds:
+        print(f"WARNING evaluation crowd {seed} is a tuning crowd: the result is in-sample")
+    prov = Provenance(seeds={
+        "evaluation_crowd": seed, "evaluation_crowd_role": _role(seed),
+        "evaluation_starts": {"seed": seed, "stream": "evaluation", "n": n_starts},
+        "episode_reset_seeds": [seed, seed + n_starts - 1],
+        "tuning": split.to_dict(),
+        "streams": "numpy default_rng([role tag, seed, index]); tags tuning=1, evaluation=2"})
+    notes = gm.Notes()
+    tuned = [m for m in gm.TUNED if m in args.methods or (m == "crowdskill" and any(
+        x in args.methods for x in ("open_loop", "sobol")))]
+
+    crowds = []
+    for s in split.crowd_seeds:
+        crowds.append(desc.crowd(s))
+        f = sum(d.outcome != "success" for d in crowds[-1])
+        print(f"tuning crowd {s}: {len(crowds[-1])} demonstrations, {f} failed")
+    params, validation = gm.tune(desc, split, crowds, n_cand, tuned, notes)
+
+    demos = desc.crowd(seed)
     fails = sum(d.outcome != "success" for d in demos)
-    print(f"{task.env_id}, {args.crowd} crowd: {len(demos)} demonstrations from 10 mentors, "
-          f"{fails} failed ({fails / len(demos):.0%}); {n_starts} evaluation starts")
-    t_sel, val_scores = select_cell_size(task, demos, args.seed)
-    pol, lib, ours = methods(task, demos, args.seed, cell_size=t_sel)
-    print(f"library: {lib.n_cells} cells, {lib.stats()['segments']} segments")
+    starts = starts_for("evaluation", seed, n_starts, desc.starts)
+    p = params["crowdskill"]
+    scale = gm.data_scale(task.space, [d.states for d in demos], p["segment_points"])
+    print(f"{desc.name}, {desc.crowd_name} crowd {seed}: {len(demos)} demonstrations, {fails} "
+          f"failed ({fails / max(len(demos), 1):.0%}); {n_starts} evaluation starts")
+    pol, lib = gm.make_methods(desc, demos, params, seed, which=args.methods, notes=notes)
+    if lib is not None:
+        print(f"library: {lib.n_cells} cells, {lib.stats()['segments']} segments, cell size "
+              f"{lib.cell_size:.4g} ({p['cell_size_factor']:g} x data scale {scale:.4g})")
+    env = task.make_env()
     with progress.bar(total=len(pol) * n_starts, desc="episodes", unit="ep") as bar:
-        res = evaluate(task, pol, starts, args.seed, bar)
-    ours_stats = ours.stats()
-    res["crowdskill"].update(resynth_p50_ms=ours_stats["resynth_p50_ms"],
-                             resynth_p99_ms=ours_stats["resynth_p99_ms"])
-    report = {"env": task.env_id, "crowd": args.crowd, "starts": n_starts, "demos": len(demos),
-              "demo_failures": fails, "cells": lib.n_cells, "cell_size": t_sel,
-              "validation": {str(k): v for k, v in val_scores.items()}, "methods": res}
+        res = evaluate(task, pol, starts, seed=seed, bar=bar, env=env)
+    methods = {k: v.to_dict() for k, v in res.items()}
+    if "crowdskill" in pol:
+        st = pol["crowdskill"].stats()
+        methods["crowdskill"].update(resynth_p50_ms=st["resynth_p50_ms"],
+                                     resynth_p99_ms=st["resynth_p99_ms"])
+    for k, v in methods.items():
+        if v["fallback_reasons"].get("goal has no cell"):
+            notes.add(k, f"fell back at {v['fallback_reasons']['goal has no cell']} steps: "
+                         "the goal has no cell")
+    report = {"env": task.env_id, "task": desc.name, "crowd": desc.crowd_name,
+              "starts": n_starts, "demos": len(demos), "demo_failures": fails,
+              "cells": lib.n_cells if lib is not None else None,
+              "cell_size": lib.cell_size if lib is not None else None,
+              "cell_size_factor": p["cell_size_factor"], "data_scale": scale,
+              "segment_points": p["segment_points"], "params": params,
+              "validation": validation, "methods": methods, "warnings": list(notes)}
+    if desc.segment_oracle is not None:
+        report["upper_bound"] = {"evaluation": gm.upper_bound(desc, demos, starts, seed, env),
+                                 "tuning": gm.upper_bound(desc, crowds[0], split.starts(
+                                     desc.tuning_starts, 0), 0, env)}
     sweep = {}
-    if not args.quick:
-        for n in (10, 20):
-            pol_n, _, _ = methods(task, demos[:n], args.seed, cell_size=t_sel)
-            keep = {k: pol_n[k] for k in ("crowdskill", "bc", "knn") if k in pol_n}
-            sweep[n] = {k: v["successes"] for k, v in evaluate(task, keep, starts, args.seed).items()}
-        sweep[len(demos)] = {k: res[k]["successes"] for k in ("crowdskill", "bc", "knn")}
-        report["by_demos"] = sweep
-    print(f"\n  {'method':<16} {'successes':>10} {'mean return':>12} {'control Hz':>11}")
-    for k, v in res.items():
-        print(f"  {k:<16} {v['successes']:>6}/{n_starts:<3} {v['mean_return']:>12.1f} "
-              f"{v['control_hz']:>11.0f}")
-    best_base = max(v["successes"] for k, v in res.items() if k != "crowdskill")
-    print(f"  crowdskill - best baseline: {res['crowdskill']['successes'] - best_base:+d} "
-          f"of {n_starts}")
+    if not (quick or args.no_sweep):
+        keep = [m for m in ("crowdskill", "bc", "knn") if m in args.methods]
+        for n in BY_DEMOS:
+            if n >= len(demos):
+                continue
+            pol_n, _ = gm.make_methods(desc, demos[:n], params, seed, which=keep, notes=notes,
+                                       tag=f", first {n} demonstrations")
+            with progress.bar(total=len(pol_n) * n_starts, desc=f"{n} demos", unit="ep") as bar:
+                r = evaluate(task, pol_n, starts, seed=seed, bar=bar, env=env)
+            sweep[n] = {k: v.successes for k, v in r.items()}
+        sweep[len(demos)] = {k: methods[k]["successes"] for k in keep}
+        report["by_demos"] = {str(k): v for k, v in sweep.items()}
+    _print(report, n_starts)
     if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(report, indent=1))
+        write_result(args.json, report, prov)
         print(f"wrote {args.json}")
     if sweep:
-        p = _plot_sweep(sweep, task.env_id, args.crowd, n_starts,
-                        Path(args.plots or (args.json.parent if args.json else "out")))
-        print(f"wrote {p}")
+        folder = Path(args.plots or (args.json.parent if args.json else "out"))
+        print(f"wrote {_plot_sweep(sweep, desc.name, desc.crowd_name, n_starts, folder)}")
     return 0
 
 
-def _plot_sweep(sweep, env_id, crowd, n_starts, folder):
+def _modes(v):
+    n = sum(v["modes"].values()) or 1
+    return ", ".join(f"{k} {c / n:.0%}" for k, c in sorted(v["modes"].items(),
+                                                          key=lambda kv: -kv[1]))
+
+
+def _print(report, n_starts):
+    res = report["methods"]
+    print(f"\n  {'method':<16} {'successes':>10} {'mean return':>12} {'control Hz':>11}  modes")
+    for k, v in res.items():
+        print(f"  {k:<16} {v['successes']:>6}/{n_starts:<3} {v['mean_return']:>12.1f} "
+              f"{v['control_hz']:>11.0f}  {_modes(v)}")
+    ub = report.get("upper_bound")
+    if ub:
+        e = ub["evaluation"]
+        print(f"  upper bound (BC / k-NN on the oracle's right segments): "
+              f"{e.get('successes')}/{e.get('starts')} (tuning: {ub['tuning'].get('successes')}/"
+              f"{ub['tuning'].get('starts')})")
+    if "crowdskill" in res and len(res) > 1:
+        best_base = max(v["successes"] for k, v in res.items() if k != "crowdskill")
+        print(f"  crowdskill - best baseline: {res['crowdskill']['successes'] - best_base:+d} "
+              f"of {n_starts}")
+    for w in report["warnings"]:
+        print(f"  WARNING {w}")
+
+
+def _plot_sweep(sweep, name, crowd, n_starts, folder):
     from ..plots import _plt
     plt = _plt()
     fig, ax = plt.subplots(figsize=(5, 3.6))
@@ -187,12 +220,12 @@ def _plot_sweep(sweep, env_id, crowd, n_starts, folder):
     ax.set_xlabel("demonstrations")
     ax.set_ylabel("success rate")
     ax.set_ylim(-0.02, 1.02)
-    ax.set_title(f"{env_id}, {crowd} crowd")
+    ax.set_title(f"{name}, {crowd} crowd")
     ax.grid(True, alpha=0.3)
     ax.legend()
     fig.tight_layout()
     folder.mkdir(parents=True, exist_ok=True)
-    p = folder / f"gym-{env_id}-{crowd}.png"
+    p = folder / f"gym-{name}-{crowd}.png"
     fig.savefig(p, dpi=110)
     plt.close(fig)
     return p

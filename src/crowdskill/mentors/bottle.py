@@ -169,7 +169,7 @@ class BottleMentor:
         seen = deque(maxlen=self.delay + 1)
         ts, xs, us = [], [], []
         limit = env.controls.high
-        term = False
+        info = {}
         for k in range(min(env.max_steps, int(self.patience / env.dt))):
             s = env.get_state()
             obs = s.copy()
@@ -182,7 +182,7 @@ class BottleMentor:
             ts.append(k * env.dt)
             xs.append(env.to_frame(s))
             us.append(u)
-            _, _, term, trunc, _ = env.step(u)
+            _, _, term, trunc, info = env.step(u)
             if term or trunc:
                 break
         xs.append(env.observe())
@@ -191,13 +191,25 @@ class BottleMentor:
         X = np.clip(env.space.wrap(np.array(xs)), env.space.low, env.space.high)
         U = np.clip(np.array(us), env.controls.low, env.controls.high)
         return Demonstration(np.array(ts), X, U, mentor=self.name, task=task,
-                             source=source, outcome="success" if term else "failure",
+                             source=source, outcome="success" if info.get("success") else "failure",
                              meta={"start": np.asarray(start).tolist()})
 
 
+# Reaction delays (control steps of 20 ms) of a crowd's ten mentors. The delay decides
+# a mentor's success far more than any other skill (measured over 500 demonstrations of
+# ten crowds that drew delays uniformly from 0-2: 59 % success without delay, 26 % with
+# one step, 2 % with two), so drawing it per mentor made crowds from 7 to 29 successes
+# in 50. Every crowd has the same mix, like the paper's ten non-experts: one quick
+# mentor, two a step late, seven two steps late; which mentor is which is drawn.
+DELAYS = (0, 1, 1, 2, 2, 2, 2, 2, 2, 2)
+
+
 def crowd(seed=0):
-    """Ten mentors, from careful to clumsy (the paper's ten non-experts)."""
+    """Ten mentors, from careful to clumsy (the paper's ten non-experts): delays from
+    ``DELAYS`` in a random order; strategy, action noise (0.2-1.2 % of the limits),
+    error in perceiving the ball (0-2 mm) and patience (8-25 s) drawn uniformly."""
     rng = np.random.default_rng(seed)
+    delays = rng.permutation(DELAYS)
     out = []
     for i in range(10):
         strategy = {"tilt": float(rng.uniform(0.07, 0.12)),
@@ -205,10 +217,8 @@ def crowd(seed=0):
                     "balance": (float(rng.uniform(3.0, 9.0)), float(rng.uniform(0.6, 1.6))),
                     "push": float(rng.uniform(0.003, 0.009))}
         out.append(BottleMentor(f"mentor-{i}", noise=float(rng.uniform(0.002, 0.012)),
-                                # up to 2 mm: with up to 1 mm, 12 of 50 succeed (the
-                                # paper's crowd: 7)
                                 sensing=float(rng.uniform(0.0, 0.002)),
-                                delay=int(rng.integers(0, 3)),
+                                delay=int(delays[i]),
                                 patience=float(rng.uniform(8.0, 25.0)), strategy=strategy,
                                 seed=int(rng.integers(1 << 30))))
     return out
@@ -235,6 +245,16 @@ def beneath_start(rng):
     s[0:3] = [rc * np.cos(a), rc * np.sin(a), rng.uniform(0.048, 0.07)]
     s[5] = _wrap(a + rng.uniform(-0.3, 0.3))
     s[6:9] = [0.045 * np.cos(a), 0.045 * np.sin(a), 0.026]
+    return s
+
+
+def turned_start(rng):
+    """The second, farther start family: as :func:`beneath_start`, but with the foot
+    turned 0.35-0.7 rad (either way) from the ball's direction, so the tool must turn
+    inside the bottle, which no mentor does (every mentor turns above the neck)."""
+    s = beneath_start(rng)
+    a = float(np.arctan2(s[7], s[6]))
+    s[5] = _wrap(a + rng.choice([-1.0, 1.0]) * rng.uniform(0.35, 0.7))
     return s
 
 

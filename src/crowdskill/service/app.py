@@ -289,12 +289,12 @@ def create_app(data_dir, rate_per_minute=RATE_PER_MINUTE, max_body=MAX_BODY,
                 cmd += [0.0] * (sess.axes - len(cmd))
                 if not all(np.isfinite(cmd)):
                     raise ValueError("command must be finite")
-                u, term, trunc = sess.step(cmd)
+                u, term, trunc, success = sess.step(cmd)
                 ts.append(k * sess.dt)
                 xs.append(x)
                 us.append(u)
-                if term:
-                    reached = True
+                if term:  # a terminal state: reached, or (the bottle's ball) lost
+                    reached = success
                     break
                 if trunc or msg.get("stop"):
                     break

@@ -37,9 +37,9 @@ def builtin_library(root, name):
                                segment_points=5, path=p)
     else:
         from ..envs.bottle import control_space, state_space
-        from ..jobs.bottle_eval import CELL_SIZE, FRAME, SEGMENT_POINTS
-        lib = KnowledgeLibrary(state_space(FRAME), control_space(), cell_size=CELL_SIZE,
-                               segment_points=SEGMENT_POINTS, path=p)
+        from ..jobs.bottle_methods import FRAME, empty_library_params
+        lib = KnowledgeLibrary(state_space(FRAME), control_space(), path=p,
+                               **empty_library_params())
     lib.close()
     return p
 

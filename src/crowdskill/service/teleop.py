@@ -38,8 +38,8 @@ class BlockSession:
 
     def step(self, command):
         u = np.array([float(np.clip(command[0], -1, 1)) * self.env.max_force])
-        _, _, term, trunc, _ = self.env.step(u)
-        return u, bool(term), bool(trunc)
+        _, _, term, trunc, info = self.env.step(u)
+        return u, bool(term), bool(trunc), bool(info.get("success", False))
 
     def meta(self):
         return {"goal": self.goal}
@@ -80,8 +80,8 @@ class BottleSession:
         from ..envs.bottle import control_to_tool
         c = np.clip(np.asarray(command, np.float64)[:6], -1, 1)
         u = control_to_tool(c * self.share * self.env.controls.high, self.env.get_state()[5])
-        _, _, term, trunc, _ = self.env.step(u)
-        return u, bool(term), bool(trunc)
+        _, _, term, trunc, info = self.env.step(u)
+        return u, bool(term), bool(trunc), bool(info.get("success", False))
 
     def meta(self):
         return {}

@@ -1,0 +1,129 @@
+"""The policy protocol and the one episode runner.
+
+A *policy* has ``reset(start)`` (called at the start of every episode with the first
+state it will see) and ``__call__(state, t) -> control``; it may expose ``decision`` (with ``mode``
+and, for a fallback, ``reason``), which the runner counts step by step. Policies without
+it count as mode ``"direct"``.
+
+A *task* says how to run an episode of its environment:
+``make_env()``, ``reset(env, start, seed) -> state``,
+``step(env, u) -> (state, reward, terminated, truncated, info)``,
+``success(states, terminated, truncated, info) -> bool``, ``dt(env)`` and ``max_steps``.
+Terminated means a terminal state (reached or lost), truncated a time limit; which
+end it was is the task's ``success``, never ``terminated`` itself.
+"""
+from __future__ import annotations
+
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass
+class Episode:
+    """One episode: ``states`` (T, D) seen before each control, ``controls`` (T, C)."""
+    success: bool
+    steps: int
+    seconds: float
+    policy_seconds: float
+    ret: float
+    terminated: bool
+    truncated: bool
+    modes: Counter = field(default_factory=Counter)
+    reasons: Counter = field(default_factory=Counter)
+    states: np.ndarray | None = None
+    controls: np.ndarray | None = None
+    frames: list = field(default_factory=list)
+
+
+def _mode(policy):
+    d = getattr(policy, "decision", None)
+    if d is None:
+        return "direct", None
+    mode = getattr(d, "mode", "direct")
+    return mode, (getattr(d, "reason", None) if mode == "fallback" else None)
+
+
+def run_episode(task, env, policy, start, seed=None, record_every=0, render=None):
+    """Run ``policy`` from ``start`` until the task terminates or ``task.max_steps``.
+    ``record_every`` > 0 keeps a frame (``render()``) every that many steps."""
+    state = task.reset(env, start, seed)
+    policy.reset(state)
+    dt = task.dt(env)
+    low, high = task.controls.low, task.controls.high
+    states, controls, frames = [], [], []
+    modes, reasons = Counter(), Counter()
+    spent, ret = 0.0, 0.0
+    term = trunc = False
+    info = {}
+    for k in range(task.max_steps):
+        states.append(state)
+        t0 = time.perf_counter()
+        u = np.clip(np.asarray(policy(state, k * dt), np.float64), low, high)
+        spent += time.perf_counter() - t0
+        m, why = _mode(policy)
+        modes[m] += 1
+        if why:
+            reasons[why] += 1
+        controls.append(u)
+        if record_every and k % record_every == 0 and render is not None:
+            frames.append(render())
+        state, r, term, trunc, info = task.step(env, u)
+        ret += float(r)
+        if term or trunc:
+            break
+    S, U = np.array(states), np.array(controls)
+    ok = bool(task.success(S, term, trunc, info))
+    return Episode(ok, len(S), len(S) * dt, spent, ret, bool(term), bool(trunc), modes,
+                   reasons, S, U, frames)
+
+
+@dataclass
+class EpisodeSummary:
+    """A method's episodes on one set of starts."""
+    successes: int
+    starts: int
+    solved: list
+    mean_return: float
+    time_to_solve_s: float | None
+    control_hz: float
+    modes: dict
+    fallback_reasons: dict
+
+    def to_dict(self):
+        return dict(self.__dict__)
+
+
+def summarise(episodes):
+    ok = [e for e in episodes if e.success]
+    modes, reasons = Counter(), Counter()
+    for e in episodes:
+        modes.update(e.modes)
+        reasons.update(e.reasons)
+    steps = sum(e.steps for e in episodes)
+    return EpisodeSummary(
+        successes=len(ok), starts=len(episodes), solved=[bool(e.success) for e in episodes],
+        mean_return=float(np.mean([e.ret for e in episodes])) if episodes else float("nan"),
+        time_to_solve_s=float(np.mean([e.seconds for e in ok])) if ok else None,
+        control_hz=float(steps / max(sum(e.policy_seconds for e in episodes), 1e-9)),
+        modes=dict(modes), fallback_reasons=dict(reasons))
+
+
+def evaluate(task, policies, starts, seed=0, bar=None, env=None, keep=False):
+    """Every policy of ``{name: policy}`` from every start (episode i gets seed
+    ``seed + i``). Returns ``{name: EpisodeSummary}`` (and the episodes with ``keep``)."""
+    env = env if env is not None else task.make_env()
+    out, kept = {}, {}
+    for name, policy in policies.items():
+        eps = []
+        for i, s in enumerate(starts):
+            eps.append(run_episode(task, env, policy, s, seed + i))
+            if not keep:
+                eps[-1].states = eps[-1].controls = None
+            if bar is not None:
+                bar.update(1)
+        out[name] = summarise(eps)
+        kept[name] = eps
+    return (out, kept) if keep else out

@@ -1,0 +1,121 @@
+"""The bottle puzzle's methods: crowdskill's library and controller, and the baselines,
+each built from its parameters (``PARAMS``, chosen by ``crowdskill tune bottle`` on the
+tuning split; see :mod:`crowdskill.jobs.bottle_tune`).
+
+Every method sees the same features: the tool-frame yaw is left out (``RELATIVE``), since
+the puzzle is symmetric about the bottle's axis.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ..baselines import BehaviourCloning, KNNRegression
+from ..cells import data_scale
+from ..library import KnowledgeLibrary
+from ..synthesis import SkillController
+from .discretization import sobol_cells, sobol_spacing
+
+FRAME = "tool"           # states seen from the tool: the puzzle is symmetric about the axis
+RELATIVE = ("tool_rz",)  # ... so the yaw itself is no feature, for any method
+
+# The output of `crowdskill tune bottle` (benchmarks/results/bottle-tuning.json; a test
+# checks that they agree): cell size, segment length and the controller's knobs for
+# crowdskill, hyperparameters for each baseline.
+PARAMS = {
+    "crowdskill": {"cell_size_factor": 1.4142, "segment_points": 5, "lookahead": 5,
+                   "horizon": 12, "min_step": 0.01, "stall_seconds": 1.0},
+    # the median data scale of the tuning crowds: a library that starts empty (the
+    # service's) has no data to measure
+    "reference_data_scale": 0.0375,
+    "bc": {"hidden": [64, 64], "alpha": 1e-3, "max_iter": 400},
+    "knn": {"k": 5, "scale": "standard"},
+    "sobol": {"cells": 1 << 15, "spacing": 1.0},
+}
+
+
+def cell_size(space, demos, params):
+    """The cell size for these demonstrations: ``params["cell_size"]`` if given, else
+    ``cell_size_factor`` times their data scale (the documented rule,
+    :func:`crowdskill.cells.data_scale`)."""
+    if params.get("cell_size") is not None:
+        return float(params["cell_size"])
+    return params["cell_size_factor"] * data_scale(space, [d.states for d in demos],
+                                                   params["segment_points"])
+
+
+def empty_library_params(params=PARAMS):
+    """Cell size and segment length for a bottle library that starts without data."""
+    p = params["crowdskill"]
+    return {"cell_size": p["cell_size_factor"] * params["reference_data_scale"],
+            "segment_points": p["segment_points"]}
+
+
+def build_library(space, controls, demos, params, path=None, preallocated=None):
+    """The knowledge library of ``demos`` with crowdskill's ``params``."""
+    lib = KnowledgeLibrary(space, controls, cell_size=cell_size(space, demos, params),
+                           segment_points=params["segment_points"], path=path,
+                           preallocated=preallocated)
+    for d in demos:
+        lib.add(d)
+    return lib
+
+
+def make_controller(lib, goal, params, replan_period=0.0, hyper=None, seed=0):
+    """The bottle's controller (see docs/design.md for the measurements behind each
+    choice): no last step and no global prior in the GP, the yaw relative, targets
+    only from archived points that move, stalled routes give way."""
+    return SkillController(lib, goal, replan_period=replan_period, hyper=hyper, seed=seed,
+                           lookahead=params["lookahead"], horizon=params["horizon"],
+                           relative=RELATIVE, min_step=params["min_step"],
+                           stall_seconds=params["stall_seconds"])
+
+
+def sobol_library(space, controls, demos, params, sobol, seed=0):
+    """The earlier method's library: ``sobol["cells"]`` Sobol centres over the box (the
+    relative dimensions at their range's centre: they are no feature), with cell size
+    ``sobol["spacing"]`` times the centres' median nearest-neighbour spacing, so that
+    every state of the box lies about a cell size from a centre and routes can form."""
+    centres = sobol_cells(space, sobol["cells"], seed, fixed=RELATIVE)
+    t = sobol["spacing"] * sobol_spacing(space, centres, ignore=RELATIVE)
+    return build_library(space, controls, demos, {**params, "cell_size": t},
+                         preallocated=centres)
+
+
+def make_baselines(space, controls, demos, lib, goal, ctrl, params=PARAMS, seed=0,
+                   which=("bc", "bc_success_only", "knn", "open_loop", "sobol")):
+    """The baselines as policies, fitted on the same demonstrations: BC on all and on
+    the successful demonstrations, k-NN, crowdskill's route played open loop (no
+    re-synthesis), and crowdskill's controller on Sobol cells."""
+    ours = params["crowdskill"]
+    out = {}
+    succ = [d for d in demos if d.outcome == "success"]
+    for name in which:
+        if name in ("bc", "bc_success_only"):
+            data = demos if name == "bc" else succ
+            out[name] = BehaviourCloning(space, controls, ignore=RELATIVE, seed=seed,
+                                         **params["bc"]).fit(data)
+        elif name == "knn":
+            out[name] = KNNRegression(space, controls, ignore=RELATIVE, **params["knn"]).fit(demos)
+        elif name == "open_loop":
+            out[name] = make_controller(lib, goal, ours, replan_period=None, hyper=ctrl.hyper)
+        elif name == "sobol":
+            slib = sobol_library(space, controls, demos, ours, params["sobol"], seed)
+            out[name] = make_controller(slib, goal, ours, hyper=ctrl.hyper)
+        else:
+            raise ValueError(f"unknown baseline {name!r}")
+    return out
+
+
+def nearest_demo(space, demos, states, cell_size, ignore=RELATIVE):
+    """For each state, the distance to the nearest state of *any* demonstration
+    (successes and failures), in cell sizes, and the per-dimension gaps (in cell sizes,
+    normalised units) to that state. The ``ignore`` dimensions do not count."""
+    from scipy.spatial import cKDTree
+
+    from ..baselines import Features
+    f = Features(space, ignore)
+    D = f(np.vstack([d.states for d in demos]))
+    Q = f(np.asarray(states))
+    dist, idx = cKDTree(D).query(Q)
+    gaps = np.abs(Q - D[idx]) / cell_size
+    return dist / cell_size, gaps

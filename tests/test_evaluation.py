@@ -1,0 +1,147 @@
+"""The evaluation harness: seeds by role, the episode runner, tuning, provenance."""
+import json
+
+import numpy as np
+import pytest
+
+from crowdskill.evaluation import (Provenance, TestSeedError, TuningSplit, evaluate,
+                                   grid_search, role_of, run_episode, starts_for, write_result)
+
+
+class BlockTask:
+    """The block of the paper's Fig. 2 as an evaluation task: reach x = 0.8, at rest."""
+
+    def __init__(self):
+        from crowdskill.envs.block import BlockEnv
+        self.env = BlockEnv(max_steps=80)
+        self.space, self.controls = self.env.state_space(), self.env.control_space()
+        self.max_steps = 80
+
+    def make_env(self):
+        return self.env
+
+    def reset(self, env, start, seed=None):
+        env.reset(seed=seed, options={"state": start, "goal": [0.8, 0.0]})
+        return env.state.copy()
+
+    def step(self, env, u):
+        _, r, term, trunc, info = env.step(u)
+        return env.state.copy(), r, term, trunc, info
+
+    @staticmethod
+    def success(states, terminated, truncated, info):
+        return bool(info.get("success"))
+
+    @staticmethod
+    def dt(env):
+        return env.dt
+
+
+class PD:
+    def __init__(self, kp):
+        self.kp, self.resets = kp, []
+
+    def reset(self, start):
+        self.resets.append(np.array(start))
+
+    def __call__(self, s, t):
+        return np.array([self.kp * (0.8 - s[0]) - 3.0 * s[1]])
+
+
+def test_seed_roles_are_disjoint_and_tuning_refuses_test_seeds():
+    assert role_of(0) == role_of(9_999) == "tuning"
+    assert role_of(10_000) == role_of(10_004) == "test"
+    with pytest.raises(ValueError):
+        role_of(-1)
+    with pytest.raises(TestSeedError):
+        TuningSplit(crowd_seeds=(100, 10_002))
+    with pytest.raises(TestSeedError):
+        TuningSplit(crowd_seeds=(100,), start_seed=10_000)
+    sampler = lambda rng: rng.uniform(0, 1, 2)
+    split = TuningSplit((100, 101), start_seed=5, n_starts=4)
+    a, b = split.starts(sampler, 0), split.starts(sampler, 1)
+    assert len(a) == 4 and not np.allclose(a, b)
+    # the same number in another role is another stream
+    ev = starts_for("evaluation", 5, 4, sampler, 0)
+    assert not np.allclose(a, ev)
+    np.testing.assert_array_equal(a, split.starts(sampler, 0))  # and reproducible
+
+
+def test_grid_search_takes_only_a_tuning_split_and_counts_its_budget():
+    task = BlockTask()
+    sampler = lambda rng: np.array([rng.uniform(0.1, 0.4), 0.0])
+    with pytest.raises(TypeError):
+        grid_search(task, [{"kp": 1.0}], lambda p, ci: PD(**p), (100,), sampler)
+    split = TuningSplit((100, 101), n_starts=3)
+    logged = []
+    best, scores, used = grid_search(task, [{"kp": 0.0}, {"kp": 8.0}], lambda p, ci: PD(**p),
+                                     split, sampler, log=logged.append)
+    assert best == {"kp": 8.0} and used == 2 * 2 * 3
+    assert scores[0]["successes"] == 0 and scores[1]["successes"] > 0
+    # a tie goes to the first candidate, and the log says so
+    best, _, _ = grid_search(task, [{"kp": 0.0}, {"kp": -1.0}], lambda p, ci: PD(**p), split,
+                             sampler, log=logged.append)
+    assert best == {"kp": 0.0} and "tie" in logged[-1]
+
+
+def test_episode_runner_resets_counts_modes_and_uses_the_task_success():
+    task = BlockTask()
+    pol = PD(8.0)
+    env = task.make_env()
+    ep = run_episode(task, env, pol, np.array([0.2, 0.0]), seed=0)
+    assert ep.success and ep.terminated and not ep.truncated
+    np.testing.assert_allclose(pol.resets[-1], [0.2, 0.0])
+    assert ep.modes == {"direct": ep.steps} and ep.states.shape == (ep.steps, 2)
+    slow = run_episode(task, env, PD(0.0), np.array([0.2, 0.0]), seed=0)
+    assert not slow.success and slow.truncated and slow.steps == task.max_steps
+    r = evaluate(task, {"pd": PD(8.0), "idle": PD(0.0)}, [np.array([0.2, 0.0])] * 2)
+    assert r["pd"].successes == 2 and r["idle"].successes == 0
+    assert r["pd"].solved == [True, True] and r["pd"].time_to_solve_s > 0
+
+
+def test_controller_modes_are_counted(tmp_path):
+    from crowdskill.goals import Region
+    from crowdskill.library import KnowledgeLibrary
+    from crowdskill.mentors.block import pd_mentor, record
+    from crowdskill.synthesis import SkillController
+    task = BlockTask()
+    rng = np.random.default_rng(0)
+    lib = KnowledgeLibrary(task.space, task.controls, cell_size=0.05, segment_points=5)
+    for i in range(10):
+        lib.add(record(task.env, pd_mentor(0.8, kp=5.0, kd=3.0, noise=0.2, rng=rng),
+                       [rng.uniform(0.1, 0.5), 0.0], 100, seed=i))
+    goal = Region(lib.space, {"x": (0.77, 0.83), "v": (-0.05, 0.05)})
+    ctrl = SkillController(lib, goal)
+    ep = run_episode(task, task.make_env(), ctrl, np.array([0.3, 0.0]), seed=0)
+    assert ep.modes["route"] > 0 and set(ep.modes) <= {"route", "hold", "approach", "fallback"}
+
+
+def test_a_goal_without_cells_is_said_loudly():
+    from crowdskill.goals import Region
+    from crowdskill.library import KnowledgeLibrary
+    from crowdskill.mentors.block import pd_mentor, record
+    from crowdskill.synthesis import SkillController
+    task = BlockTask()
+    lib = KnowledgeLibrary(task.space, task.controls, cell_size=0.05, segment_points=5)
+    rng = np.random.default_rng(0)
+    for i in range(3):  # mentors who go to 0.3 at most
+        lib.add(record(task.env, pd_mentor(0.3, kp=5.0, kd=3.0, noise=0.1, rng=rng),
+                       [0.1, 0.0], 60, seed=i))
+    goal = Region(lib.space, {"x": (0.77, 0.83)})
+    with pytest.warns(UserWarning, match="no demonstration reaches the goal region; nearest "
+                                         "archived state is"):
+        ctrl = SkillController(lib, goal)
+    ctrl.reset()
+    ctrl(np.array([0.2, 0.0]), 0.0)
+    assert ctrl.decision.mode == "fallback" and ctrl.decision.reason == "goal has no cell"
+
+
+def test_provenance_is_stamped(tmp_path):
+    prov = Provenance(argv=["crowdskill", "eval"], seeds={"crowds": [1]})
+    out = write_result(tmp_path / "r.json", {"x": 1}, prov)
+    r = json.loads((tmp_path / "r.json").read_text())
+    assert r == out and r["x"] == 1
+    p = r["provenance"]
+    assert len(p["commit"]) == 40 and isinstance(p["dirty"], bool)
+    assert p["argv"] == ["crowdskill", "eval"] and p["seeds"] == {"crowds": [1]}
+    assert p["versions"]["numpy"] == np.__version__ and p["wall_s"] >= 0
