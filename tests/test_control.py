@@ -183,3 +183,32 @@ def test_targets_skip_a_mentors_pause():
     assert still.decision.mode == moving.decision.mode == "route"
     assert np.linalg.norm(still.decision.target - z) < 1e-6
     assert np.linalg.norm(moving.decision.target - z) >= 0.01
+
+
+def test_partition_ensemble_plays_the_median_route_and_resynthesizes_in_turn(block_library):
+    from crowdskill.ensemble import PartitionEnsemble
+    env, lib = block_library
+    goal = Region(lib.space, {"x": (0.77, 0.83), "v": (-0.05, 0.05)})
+    ens = PartitionEnsemble.from_library(lib, goal, partitions=3, seed=0)
+    libs = ens.libraries
+    # the same data in other orders: other partitions of the same size
+    assert {l.stats()["demonstrations"] for l in libs} == {lib.stats()["demonstrations"]}
+    assert len({l.n_cells for l in libs}) > 1 or not all(
+        np.array_equal(libs[0].cell_states, l.cell_states) for l in libs[1:])
+    assert all(m.hyper is ens.hyper for m in ens.members_)
+    env.reset(seed=1, options={"state": [0.3, 0.0]})
+    ens.reset()
+    x = env.state
+    for k in range(40):
+        u = ens(x, k * env.dt)
+        costs = [m.decision.route_cost if m.decision.mode == "route" else np.inf
+                 for m in ens.members_]
+        routed = sorted(c for c in costs if np.isfinite(c))
+        if len(routed) == 3:  # the played member's route cost is the median
+            assert ens.decision.route_cost == routed[1]
+        x, *_ = env.step(u)
+        x = env.state
+    periodic = [m.replans for m in ens.members_]
+    assert all(p >= 40 // 3 for p in periodic) and sum(periodic) < 3 * 40
+    with pytest.raises(ValueError, match="one cell size"):
+        PartitionEnsemble([lib, lib.rebuild(cell_size=0.07)], goal)

@@ -201,3 +201,21 @@ def test_inverted_pendulum_partial_crowd_follows_its_rule():
     assert max(len(d) for d in demos if not d.mentor.startswith("quitter")) < 200
     right = np.concatenate([inverted_pendulum_oracle(d, 5) for d in demos if len(d) > 1])
     assert 0.2 < right.mean() < 0.8
+
+
+def test_the_example_tasks_load_as_a_user_would():
+    from pathlib import Path
+
+    from crowdskill.envs.gym_tasks import TaskDescription
+    from crowdskill.jobs.gym_eval import load_task
+    root = Path(__file__).resolve().parents[1] / "examples"
+    car = load_task(f"{root / 'mountain_car.py'}:task")
+    assert isinstance(car, TaskDescription) and car.task.name == "MountainCarContinuous-v0"
+    env = car.task.make_env()
+    assert not hasattr(env.unwrapped, "dt") and car.task.dt(env) == pytest.approx(1 / 30)
+    s = car.task.reset(env, car.starts(np.random.default_rng(0)), seed=0)
+    assert s.shape == (2,)
+    ip2 = load_task(f"{root / 'double_pendulum.py'}:task")
+    assert ip2.task.space.dim == 6 and ip2.task.max_steps == 1000
+    with pytest.raises(SystemExit, match="MODULE:FUNCTION"):
+        load_task("no_colon_here")

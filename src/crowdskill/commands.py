@@ -68,6 +68,6 @@ def _main_job(args):
     import argparse
     ns = argparse.Namespace(starts=None, full=False, rounds=None, json=None, seed=0,
                             no_baselines=False, crowds=None, crowd_seeds=None,
-                            start_seed=None, cell_size_sweep=False, resume=False, quick=False,
+                            start_seed=None, cell_size_sweep=False, resume=False, quick=False, jobs=1,
                             out=str(DATA / "bottle") if args.out == str(DATA / "demo") else args.out)
     return bottle_eval.run(ns)

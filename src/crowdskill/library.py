@@ -607,10 +607,12 @@ class KnowledgeLibrary:
         self._n_demos -= 1
         self._graph = None
 
-    def rebuild(self, path=None, progress=None, **changes):
+    def rebuild(self, path=None, progress=None, order_seed=None, **changes):
         """A new library from this one's raw log, with parameters changed (e.g.
         ``cell_size=0.03``), at ``path`` (default in memory). The crowd is not asked
-        again: every logged demonstration is re-added in its original order."""
+        again: every logged demonstration is re-added, in its original order, or shuffled
+        by ``order_seed`` (cells are allocated in the order data arrive, so another order
+        is another partition of the same data)."""
         p = self.params()
         kw = dict(space=self.space, controls=self.controls, cell_size=p["cell_size"],
                   segment_points=p["segment_points"],
@@ -623,7 +625,10 @@ class KnowledgeLibrary:
             raise ValueError(f"cannot change {sorted(unknown)}")
         kw.update(changes)
         new = KnowledgeLibrary(path=path, **kw)
-        for demo_id in self._store.demonstration_ids():
+        ids = list(self._store.demonstration_ids())
+        if order_seed is not None:
+            ids = [ids[i] for i in np.random.default_rng(order_seed).permutation(len(ids))]
+        for demo_id in ids:
             d = self.demonstration(demo_id)
             d.meta.pop("_id", None)
             new.add(d)

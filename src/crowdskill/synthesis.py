@@ -89,19 +89,21 @@ class SkillController:
         otherwise chosen again at every period. None: off.
     hyper : GPHyperparameters, optional
         Fitted on a sample of the library when not given (cached on the controller).
-    fallback : {"nearest", "zero"}
+    fallback : {"approach", "nearest", "zero"}
         Control when the state is farther than ``fallback_distance`` cell sizes from
-        every cell, or no route exists even from a neighbouring cell: the control of the
-        nearest archived data point, or zero. Off-library states closer than that are
-        still controlled along the route of the nearest cell (the GP's variance says how
-        far it extrapolates); the decision flags them either way.
+        every cell (mode "approach"), or no route to the goal exists at all (mode
+        "fallback"): steer toward the nearest cell with a GP on its segments, the
+        control of the nearest archived data point, or zero. Off-library states closer
+        than that are still controlled along the route of the nearest cell (the GP's
+        variance says how far it extrapolates); the decision flags them either way.
+        Where this cell has no route, the route of the nearest cell that has one is
+        joined (its dual-graph neighbours first, then any cell).
     """
 
     def __init__(self, library, goal, via=(), replan_period=0.0, lookahead=3, horizon=4,
                  max_points=250, hyper=None, fallback="approach", fallback_distance=2.0,
                  history=False, global_prior=False, relative=(), min_step=0.0,
-                 stall_seconds=None, seed=0, arc_cost=None, support_beta=1.0, anchors=1,
-                 approach="centre"):
+                 stall_seconds=None, seed=0):
         if fallback not in ("approach", "nearest", "zero"):
             raise ValueError("fallback must be 'approach', 'nearest' or 'zero'")
         _single_thread_blas()
@@ -118,8 +120,6 @@ class SkillController:
         self.stall_seconds = stall_seconds
         self.min_step = float(min_step)
         self.seed = seed
-        self.arc_cost, self.support_beta, self.anchors = arc_cost, float(support_beta), int(anchors)
-        self.approach = approach
         self._target_cells = library.target_cells(goal)
         self.targets = set(self._target_cells.tolist())
         self.no_route = None
@@ -137,6 +137,7 @@ class SkillController:
         self.replans = 0
         self.resynth_seconds = []
         self._ctg, self._reachable = None, {}   # per controller: the library is fixed
+        self._pair_rows = {}                     # segment -> its GP training rows
         self.reset()
 
     @staticmethod
@@ -189,6 +190,20 @@ class SkillController:
             return (np.zeros((0, (3 if history else 2) * E)), np.zeros((0, lib.controls.dim)))
         return np.vstack(X), np.vstack(U)
 
+    def _training_pairs(self, segments):
+        """:meth:`pairs` of ``segments``; each segment's rows are computed once per
+        controller (re-synthesis refits on mostly the same segments every period)."""
+        rows = []
+        for s in segments:
+            key = (s.id, s.demo_id, s.start)
+            if key not in self._pair_rows:
+                self._pair_rows[key] = self.pairs(self.lib, [s], self.lookahead, self.history,
+                                                  self.rel)
+            rows.append(self._pair_rows[key])
+        if not rows:
+            return self.pairs(self.lib, [], self.lookahead, self.history, self.rel)
+        return np.vstack([r[0] for r in rows]), np.vstack([r[1] for r in rows])
+
     @classmethod
     def fit_prior(cls, lib, lookahead, history, seed=0, n_max=20_000, rel=None):
         """A linear map (state, change[, last step]) -> control fitted on all archived
@@ -225,6 +240,7 @@ class SkillController:
         self._weights = None
         self._best_cost, self._t_best = np.inf, None
         self._replan_now = False
+        self._defer = False
 
     def __call__(self, state, t):
         x = np.asarray(state, np.float64)
@@ -234,8 +250,10 @@ class SkillController:
         z = self.lib.space.encode(x)
         if self.replan_period is None and self._open_loop is not None:
             return self._play_open_loop(t, d)
-        due = self.route is None or self._replan_now or (self.replan_period is not None
-                                   and t - self.t_plan >= self.replan_period - 1e-9)
+        periodic = (self.replan_period is not None and not self._defer
+                    and t - self.t_plan >= self.replan_period - 1e-9)
+        self._defer = False
+        due = self.route is None or self._replan_now or periodic
         left = self.route is not None and cell not in self._route_cells
         if due or left:
             self._resynthesize(cell, t, z)
@@ -263,6 +281,12 @@ class SkillController:
             self._open_loop = (t, self.route)
         return np.clip(u, self.lib.controls.low, self.lib.controls.high)
 
+    def defer(self):
+        """Skip the periodic re-synthesis at the next call (it still re-plans when the
+        state leaves the route, stalls or has no route): an ensemble of controllers
+        re-synthesizes its members in turn."""
+        self._defer = True
+
     def _check_stall(self, t):
         cost = self.route.cost
         if cost < self._best_cost - 1e-9:
@@ -274,30 +298,13 @@ class SkillController:
             self._best_cost, self._t_best = np.inf, t
             self._replan_now = True
 
-    def _base_weights(self, g):
-        """Arc costs before this episode's penalties (EXPERIMENT: arc_cost)."""
-        if self.arc_cost is None:
-            return g.weights
-        if getattr(self, "_bw", None) is None or self._bw[0] is not g:
-            w = np.empty(g.n_edges)
-            for e, (a, b) in enumerate(zip(g.src, g.dst)):
-                segs = [self.lib.segment(k) for k in self.lib.edge_segments(int(a), int(b))]
-                dur = np.array([x.duration for x in segs])
-                n = len({x.demo_id for x in segs})
-                if self.arc_cost == "support":
-                    w[e] = np.median(dur) * (1.0 + self.support_beta / n)
-                elif self.arc_cost == "median":
-                    w[e] = np.median(dur)
-            self._bw = (g, w)
-        return self._bw[1]
-
     def _route_weights(self):
         """The routing graph's arc costs with this episode's stall penalties."""
-        g = self.lib.graph()
         if not self._penalty:
-            return None if self.arc_cost is None else self._base_weights(g)
+            return None
+        g = self.lib.graph()
         if self._weights is None or self._weights[0] is not g:
-            w = self._base_weights(g).copy()
+            w = g.weights.copy()
             for (a, b), f in self._penalty.items():
                 w[g.arc(a, b)] *= f
             self._weights = (g, w)
@@ -322,8 +329,6 @@ class SkillController:
         route_segs, hold = [], None
         self.route, self._route_cells = None, set()
         start = cell
-        if self.anchors > 1 and cell not in self.targets and z is not None:
-            cell = start = self._anchor(cell, z)
         if cell not in self.targets:
             try:
                 self.route = self._route_from(cell)
@@ -360,7 +365,7 @@ class SkillController:
             # nearby data gave 0-5/20 successes against 18/20 (the mentors' controls
             # given (state, change) differ with what they meant to do)
             segs = route_segs or hold
-            X, U = self.pairs(self.lib, segs, self.lookahead, self.history, self.rel)
+            X, U = self._training_pairs(segs)
             if len(X) > self.max_points:
                 zc = self.lib.index.centres[cell] if z is None else z
                 zc = np.where(self.rel, 0.0, zc)
@@ -386,27 +391,13 @@ class SkillController:
             from scipy.sparse.csgraph import dijkstra
             g = self.lib.graph()
             n = g.n
-            A = csr_matrix((self._base_weights(g) + 1e-12, (g.dst, g.src)), shape=(n, n))
+            A = csr_matrix((g.weights + 1e-12, (g.dst, g.src)), shape=(n, n))
             if len(self._target_cells):
                 d = dijkstra(A, directed=True, indices=self._target_cells, min_only=True)
             else:
                 d = np.full(n, np.inf)
             self._ctg = d
         return self._ctg
-
-    def _anchor(self, cell, z):
-        """EXPERIMENT: among the nearest cells (this one and its dual-graph neighbours
-        at most half a cell size farther than it), the one closest to the goal."""
-        C = self.lib.index.centres
-        cand = np.array([cell] + self.lib.index.neighbours(cell).tolist())
-        d = np.sqrt(((C[cand] - z) ** 2).sum(1)) / self.lib.cell_size
-        ok = d <= d[0] + 0.5
-        cand, d = cand[ok], d[ok]
-        cand = cand[np.argsort(d)][:self.anchors]
-        ctg = self.cost_to_go()[cand]
-        if not np.isfinite(ctg).any():
-            return cell
-        return int(cand[int(np.argmin(ctg))])
 
     def _reachable_neighbour(self, cell):
         """The cell nearest to ``cell`` among its dual-graph neighbours (two hops) from
@@ -424,9 +415,11 @@ class SkillController:
             cands.update(nb(c).tolist())
         cands.discard(cell)
         cands = [c for c in cands if np.isfinite(ctg[c])]
+        C = self.lib.index.centres
+        if not cands:  # none near: the nearest cell anywhere from which the goal is reachable
+            cands = [c for c in np.flatnonzero(np.isfinite(ctg)).tolist() if c != cell]
         if not cands:
             return None
-        C = self.lib.index.centres
         d = ((C[cands] - C[cell]) ** 2).sum(1)
         return int(cands[int(np.argmin(d))])
 
@@ -505,28 +498,17 @@ class SkillController:
                 near = [cell] + self.lib.index.neighbours(cell).tolist()
                 segs = [self.lib.segment(s) for c in near for s in self.lib.segments_from(c)]
                 if segs:
-                    X, U = self.pairs(self.lib, segs, self.lookahead, self.history, self.rel)
+                    X, U = self._training_pairs(segs)
                     if len(X) > self.max_points:
                         keep = self.rng.choice(len(X), self.max_points, replace=False)
                         X, U = X[keep], U[keep]
                     self._approach_gp = LocalGP(self.hyper, prior=self.prior).fit(X, U)
-                    E = self.lib.space.encoded_dim
-                    self._approach_X = X
-                    self._approach_dz = np.abs(X[:, E:2 * E]).max(0) + 1e-12
                 else:
                     self._approach_gp = None
                 self._approach_cell = cell
             if self._approach_gp is not None:
                 z = self.lib.space.encode(x)
                 target = np.where(self.rel, z, self.lib.index.centres[cell])
-                if self.approach == "nearest":  # EXPERIMENT
-                    E = len(z)
-                    H = self._approach_X
-                    zq = np.where(self.rel, 0.0, z)
-                    i = int(np.argmin(((H[:, :E] - zq) ** 2).sum(1)))
-                    target = H[i, :E] + H[i, E:2 * E] + np.where(self.rel, z, 0.0)
-                if self.approach in ("clip", "nearest"):  # EXPERIMENT
-                    target = z + np.clip(target - z, -self._approach_dz, self._approach_dz)
                 return self._approach_gp.predict(self._input(z, target), False)
         best, bd = None, np.inf
         z = self.lib.space.encode(x)

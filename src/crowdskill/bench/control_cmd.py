@@ -2,7 +2,6 @@
 against scikit-learn's GaussianProcessRegressor on the same local data."""
 from __future__ import annotations
 
-import json
 import time
 from pathlib import Path
 
@@ -13,6 +12,7 @@ from ..gp import LocalGP
 from ..library import KnowledgeLibrary
 from ..synthesis import SkillController
 from .library_cmd import _crowd_demos, _spaces
+from ..evaluation import Provenance, write_result
 
 
 def register(sub):
@@ -43,6 +43,7 @@ def build(cells, log=print):
 
 
 def run(args):
+    prov = Provenance()
     lib = build(args.cells)
     rng = np.random.default_rng(0)
     # the goal: the region around a cell's state, far from most
@@ -92,8 +93,7 @@ def run(args):
           f"{sk['fit_ms']:.2f} ms, predict p99 {sk['predict_p99_ms'] * 1e3:.0f} us "
           f"(max |difference| of means {sk['max_abs_diff']:.2e})")
     if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(report, indent=1))
+        write_result(args.json, report, prov)
         print(f"wrote {args.json}")
     return 0
 

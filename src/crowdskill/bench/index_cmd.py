@@ -1,14 +1,13 @@
 """The ``crowdskill bench index`` command: table, JSON and plots."""
 from __future__ import annotations
 
-import json
-import math
 from pathlib import Path
 
 import numpy as np
 
 from .. import progress
 from . import index_bench as ib
+from ..evaluation import Provenance, write_result
 
 ALL_METHODS = ["dualgraph", "dualgraph-nohint", "hnswlib", "faiss", "ckdtree", "brute"]
 BRUTE_MAX_CELLS = 50_000
@@ -32,6 +31,7 @@ def register(sub):
 
 
 def run(args):
+    prov = Provenance()
     cells_list = args.cells or ([10_000] if args.quick else [100_000])
     runs = []
     for kind in args.data:
@@ -39,8 +39,7 @@ def run(args):
             for cells in cells_list:
                 runs.extend(_run_config(kind, dim, cells, args))
                 if args.json:  # keep what is done if a later configuration fails
-                    args.json.parent.mkdir(parents=True, exist_ok=True)
-                    args.json.write_text(json.dumps({"runs": runs, "partial": True}, indent=1))
+                    write_result(args.json, {"runs": runs, "partial": True}, prov)
     report = {"runs": runs}
     fits = scaling_fits(runs)
     if fits:
@@ -51,8 +50,7 @@ def run(args):
               f"{f['a']:.1f} + {f['c']:.2f} ln n  (power-law exponent {f['exponent']:.3f}, "
               f"n = {f['n_min']:.0f}..{f['n_max']:.0f})")
     if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(report, indent=1))
+        write_result(args.json, report, prov)
         print(f"wrote {args.json}")
     plots = args.plots or (args.json.parent if args.json else Path("out"))
     for path in plot(runs, plots):

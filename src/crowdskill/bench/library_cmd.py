@@ -2,7 +2,6 @@
 data-oriented vs Sobol comparison."""
 from __future__ import annotations
 
-import json
 import tempfile
 import time
 from pathlib import Path
@@ -15,6 +14,7 @@ from ..library import KnowledgeLibrary
 from ..routing import NoRoute
 from ..space import StateSpace
 from .streams import crowd_trajectories
+from ..evaluation import Provenance, write_result
 
 
 def register(sub):
@@ -130,6 +130,7 @@ def growth(n1=50, factor=10, log=print):
 
 
 def run(args):
+    prov = Provenance()
     from ..jobs import discretization as disc
     quick = args.quick
     report = {}
@@ -175,8 +176,7 @@ def run(args):
     p = _plot_growth(curve, n1, Path(plots))
     print(f"wrote {p}")
     if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(report, indent=1))
+        write_result(args.json, report, prov)
         print(f"wrote {args.json}")
     return 0
 

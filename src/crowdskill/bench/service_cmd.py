@@ -12,6 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ..evaluation import Provenance, write_result
+
 
 def register(sub):
     p = sub.add_parser("service", help="32 mentors upload 1,000 demonstrations; the server is "
@@ -58,6 +60,7 @@ def count_duplicates(rows):
 
 
 def run(args):
+    prov = Provenance()
     import httpx
 
     from ..envs.block import BlockEnv
@@ -133,7 +136,6 @@ def run(args):
     for k, v in report.items():
         print(f"  {k:<14} {v:.1f}" if isinstance(v, float) else f"  {k:<14} {v}")
     if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(report, indent=1))
+        write_result(args.json, report, prov)
         print(f"wrote {args.json}")
     return 0

@@ -11,8 +11,8 @@ def grid_search(task, candidates, build, split, sampler, log=print, name="method
 
     ``candidates``: a list of parameter dicts; ``build(params, crowd_index) -> policy``
     (the method fitted on the split's ``crowd_index``-th crowd); ``sampler(rng) ->
-    start``. Ties go to the candidate listed first, and are said: list the default
-    first. Returns ``(best_params, scores, episodes_used)``, ``scores`` a list of
+    start``. Ties go to the candidate listed first, and are said: list the preferred
+    candidate (the default, or the simplest) first. Returns ``(best_params, scores, episodes_used)``, ``scores`` a list of
     ``{"params", "successes", "episodes"}``.
     """
     if not isinstance(split, TuningSplit):

@@ -61,6 +61,9 @@ def _args(p):
                    help="keep the crowds already in --json (same commit and settings)")
     p.add_argument("--quick", action="store_true",
                    help="3 starts per family, 1 round, k-NN and BC only: a smoke test")
+    p.add_argument("--jobs", type=int, default=1,
+                   help="crowds evaluated at once, one process each (success counts do not "
+                        "change; timings are then taken beside each other)")
 
 
 def _plan(args):
@@ -150,6 +153,7 @@ def evaluate_crowd(task, env, seed, plan, out, show=False, log=print):
                nearest_demo_cells=main["nearest_demo_cells"])
     st = ctrl.stats()
     rec.update(resynth_p50_ms=st["resynth_p50_ms"], resynth_p99_ms=st["resynth_p99_ms"],
+               control_p50_ms=st.get("control_p50_ms"), control_p99_ms=st.get("control_p99_ms"),
                control_hz=summarise(episodes["beneath"]).control_hz)
     starts = fam_starts["beneath"]
     rec["baselines"] = {}
@@ -222,6 +226,12 @@ def _practice(task, env, lib, ctrl, params, plan, seed, s_seed, starts, first, l
     return curve
 
 
+def _crowd_job(seed, plan, out, show):
+    """One crowd, in this process or a worker."""
+    task = BottleTask(FRAME)
+    return evaluate_crowd(task, task.make_env(), seed, plan, Path(out), show=show)
+
+
 def _aggregate(crowds, plan):
     succ = [c["successes"] for c in crowds]
     rep = {"crowds": crowds, "plan": {k: v for k, v in plan.items() if k != "params"},
@@ -262,18 +272,30 @@ def run(args):
     out.mkdir(parents=True, exist_ok=True)
     plan = _plan(args)
     prov = Provenance(seeds=_seeds_by_role(plan))
+    prov.seeds["jobs"] = getattr(args, "jobs", 1)
     js = args.json or out / "eval.json"
     crowds = _resumable(js, plan, prov) if args.resume else []
     done = {c["seed"] for c in crowds}
-    task = BottleTask(FRAME)
-    env = task.make_env()
-    for seed in plan["crowd_seeds"]:
-        if seed in done:
-            print(f"crowd {seed}: kept from {js}")
-            continue
-        crowds.append(evaluate_crowd(task, env, seed, plan, out, show=not crowds))
+    todo = [s for s in plan["crowd_seeds"] if s not in done]
+    for s in done:
+        print(f"crowd {s}: kept from {js}")
+    first = plan["crowd_seeds"][0]
+
+    def finished(rec):
+        crowds.append(rec)
         crowds.sort(key=lambda c: plan["crowd_seeds"].index(c["seed"]))
         write_result(js, _aggregate(crowds, plan), prov)
+
+    if getattr(args, "jobs", 1) > 1 and len(todo) > 1:
+        from concurrent.futures import ProcessPoolExecutor, as_completed
+        with ProcessPoolExecutor(max_workers=args.jobs) as pool:
+            futs = [pool.submit(_crowd_job, s, plan, str(out), s == first) for s in todo]
+            for f in as_completed(futs):
+                finished(f.result())
+    else:
+        for s in todo:
+            finished(_crowd_job(s, plan, str(out), s == first))
+    task = BottleTask(FRAME)
     report = write_result(js, _aggregate(crowds, plan), prov)
     bottle_report.print_table(report)
     bottle_report.write(out, report, task, plan)

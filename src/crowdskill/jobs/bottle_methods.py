@@ -11,6 +11,7 @@ import numpy as np
 
 from ..baselines import BehaviourCloning, KNNRegression
 from ..cells import data_scale
+from ..ensemble import PartitionEnsemble
 from ..library import KnowledgeLibrary
 from ..synthesis import SkillController
 from .discretization import sobol_cells, sobol_spacing
@@ -22,8 +23,9 @@ RELATIVE = ("tool_rz",)  # ... so the yaw itself is no feature, for any method
 # checks that they agree): cell size, segment length and the controller's knobs for
 # crowdskill, hyperparameters for each baseline.
 PARAMS = {
-    "crowdskill": {"cell_size_factor": 1.4142, "segment_points": 5, "lookahead": 5,
-                   "horizon": 12, "min_step": 0.01, "stall_seconds": 1.0},
+    "crowdskill": {"cell_size_factor": 1.0, "segment_points": 5, "lookahead": 5,
+                   "horizon": 12, "min_step": 0.01, "stall_seconds": 1.0,
+                   "fallback_distance": 2.0, "partitions": 3},
     # the median data scale of the tuning crowds: a library that starts empty (the
     # service's) has no data to measure
     "reference_data_scale": 0.0375,
@@ -62,12 +64,18 @@ def build_library(space, controls, demos, params, path=None, preallocated=None):
 
 def make_controller(lib, goal, params, replan_period=0.0, hyper=None, seed=0):
     """The bottle's controller (see docs/design.md for the measurements behind each
-    choice): no last step and no global prior in the GP, the yaw relative, targets
-    only from archived points that move, stalled routes give way."""
-    return SkillController(lib, goal, replan_period=replan_period, hyper=hyper, seed=seed,
-                           lookahead=params["lookahead"], horizon=params["horizon"],
-                           relative=RELATIVE, min_step=params["min_step"],
-                           stall_seconds=params["stall_seconds"])
+    choice): the yaw relative, targets only from archived points that move, stalled
+    routes give way; over ``params["partitions"]`` partitions of the library's data
+    (:class:`~crowdskill.ensemble.PartitionEnsemble`) when re-synthesizing and the cells
+    come from the data (one otherwise: the open-loop baseline, pre-allocated cells)."""
+    kw = dict(lookahead=params["lookahead"], horizon=params["horizon"], relative=RELATIVE,
+              min_step=params["min_step"], stall_seconds=params["stall_seconds"],
+              fallback_distance=params["fallback_distance"])
+    k = params.get("partitions", 1)
+    if k > 1 and replan_period is not None and lib.preallocated is None:
+        return PartitionEnsemble.from_library(lib, goal, k, seed=seed, hyper=hyper,
+                                              replan_period=replan_period, **kw)
+    return SkillController(lib, goal, replan_period=replan_period, hyper=hyper, seed=seed, **kw)
 
 
 def sobol_library(space, controls, demos, params, sobol, seed=0):

@@ -9,7 +9,8 @@ tuning crowd:
 
 - crowdskill: the cell size by the documented rule (a factor of the crowd's own data
   scale, :func:`crowdskill.cells.suggest_cell_sizes`; four factors with the default
-  knobs), then four single changes of the controller's knobs at the best factor;
+  knobs, in increasing order, so a tie goes to the smaller), then four single changes of the controller's knobs at the best factor (kept
+  only if strictly better than every factor);
 - BC: width, weight decay and epochs; k-NN: k and feature scaling; Sobol cells: the
   number of cells and the cell size as a multiple of the centres' own spacing.
 
@@ -21,9 +22,9 @@ from __future__ import annotations
 import itertools
 from pathlib import Path
 
-from .. import progress
 import numpy as np
 
+from .. import progress
 from ..cells import CELL_SIZE_FACTORS, data_scale
 from ..envs.bottle import BottleTask
 from ..evaluation import Provenance, TuningSplit, grid_search, write_result
@@ -34,6 +35,10 @@ from .bottle_methods import (FRAME, PARAMS, build_library, make_baselines,
 TUNING_RECORD = {"crowds": [100, 101], "start_seed": 100, "starts_per_crowd": 10,
                  "candidates_per_method": 8}
 CANDIDATES_PER_METHOD = TUNING_RECORD["candidates_per_method"]
+# crowdskill's knobs before tuning (the cell-size candidates use them; each knob candidate
+# changes one of them): fixed here, so that tuning does not depend on its own last output
+DEFAULT_KNOBS = {"segment_points": 5, "lookahead": 5, "horizon": 12, "min_step": 0.01,
+                 "stall_seconds": 1.0, "fallback_distance": 4.0, "partitions": 3}
 
 
 def register(sub):
@@ -60,11 +65,10 @@ def candidates(method, ours=None):
         return [{"cells": n, "spacing": f} for f, n in itertools.product(
             [1.0, 2.0], [1 << 12, 1 << 13, 1 << 14, 1 << 15])]
     if method == "crowdskill-cells":
-        base = {k: v for k, v in PARAMS["crowdskill"].items() if k != "cell_size_factor"}
-        return [{**base, "cell_size_factor": f} for f in CELL_SIZE_FACTORS]
+        return [{**DEFAULT_KNOBS, "cell_size_factor": f} for f in CELL_SIZE_FACTORS]
     if method == "crowdskill-knobs":
-        return [{**ours, **c} for c in ({"lookahead": 3}, {"horizon": 6},
-                                        {"min_step": 0.0}, {"stall_seconds": None})]
+        return [{**ours, **c} for c in ({"lookahead": 3}, {"min_step": 0.0},
+                                        {"stall_seconds": None}, {"fallback_distance": 2.0})]
     raise ValueError(f"unknown method {method!r}")
 
 
@@ -79,15 +83,20 @@ def run(args):
             crowds.append(crowd_demonstrations(env, 50, seed=s, progress=bar.update))
     libs = {}
 
-    def ours(p, ci):
-        lib = build_library(task.space, task.controls, crowds[ci], p)
-        libs[ci] = (lib, p)
+    def ours(p, ci):  # the knob candidates share their cell size's library
+        key = (ci, p["cell_size_factor"], p["segment_points"])
+        if key not in libs:
+            libs[key] = build_library(task.space, task.controls, crowds[ci], p)
+        lib = libs[key]
         return make_controller(lib, task.goal, p, seed=split.crowd_seeds[ci])
 
     def baseline(name):
         def build(p, ci):
-            lib, lp = _default_library(task, crowds, ci, libs)
-            ctrl = make_controller(lib, task.goal, lp, seed=split.crowd_seeds[ci])
+            lib, lp = _shared_library(task, crowds, ci, chosen["crowdskill"], libs)
+            # a single controller: the baselines that share crowdskill's GP
+            # hyperparameters (open loop, Sobol cells) need only those
+            ctrl = make_controller(lib, task.goal, lp, replan_period=None,
+                                   seed=split.crowd_seeds[ci])
             params = {**PARAMS, "crowdskill": lp, name: p}
             return make_baselines(task.space, task.controls, crowds[ci], lib, task.goal, ctrl,
                                   params, seed=split.crowd_seeds[ci], which=(name,))[name]
@@ -95,7 +104,7 @@ def run(args):
 
     chosen, record = dict(PARAMS), {}
     chosen["reference_data_scale"] = round(float(np.median(
-        [data_scale(task.space, [d.states for d in c], PARAMS["crowdskill"]["segment_points"])
+        [data_scale(task.space, [d.states for d in c], DEFAULT_KNOBS["segment_points"])
          for c in crowds])), 5)
     if "crowdskill" in args.methods:
         best, s1, n1 = grid_search(task, candidates("crowdskill-cells"), ours, split,
@@ -113,16 +122,18 @@ def run(args):
                                       beneath_start, name=name)
             chosen[name] = best
             record[name] = {"scores": sc, "episodes": n}
-    write_result(args.json, {"split": split.to_dict(), "chosen": chosen, "methods": record}, prov)
+    crowd_info = [{"seed": s, "demo_failures": sum(d.outcome != "success" for d in c)}
+                  for s, c in zip(split.crowd_seeds, crowds)]
+    write_result(args.json, {"split": split.to_dict(), "crowds": crowd_info, "chosen": chosen,
+                             "methods": record}, prov)
     print(f"wrote {args.json}")
     return 0
 
 
-def _default_library(task, crowds, ci, cache):
+def _shared_library(task, crowds, ci, p, cache):
     """The crowdskill library the baselines that share it (open loop, Sobol's GP
-    hyperparameters) are built on: the chosen parameters'."""
-    key = ("default", ci)
+    hyperparameters) are built on: crowdskill's chosen parameters ``p``."""
+    key = ("chosen", ci)
     if key not in cache:
-        p = PARAMS["crowdskill"]
         cache[key] = (build_library(task.space, task.controls, crowds[ci], p), p)
     return cache[key]

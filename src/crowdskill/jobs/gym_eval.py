@@ -16,13 +16,12 @@ import importlib.util
 import sys
 from pathlib import Path
 
-import numpy as np
-
 from .. import progress
 from ..envs.gym_tasks import TASKS, TaskDescription
 from ..evaluation import Provenance, TuningSplit, evaluate, starts_for, write_result
 from ..evaluation.seeds import role_of
 from . import gym_methods as gm
+from .gym_oracle import upper_bound
 
 EVAL_SEED = 10_000         # the default evaluation crowd: a test seed
 TUNING_SEEDS = (100,)
@@ -158,8 +157,8 @@ def run(args):
               "segment_points": p["segment_points"], "params": params,
               "validation": validation, "methods": methods, "warnings": list(notes)}
     if desc.segment_oracle is not None:
-        report["upper_bound"] = {"evaluation": gm.upper_bound(desc, demos, starts, seed, env),
-                                 "tuning": gm.upper_bound(desc, crowds[0], split.starts(
+        report["upper_bound"] = {"evaluation": upper_bound(desc, demos, starts, seed, env),
+                                 "tuning": upper_bound(desc, crowds[0], split.starts(
                                      desc.tuning_starts, 0), 0, env)}
     sweep = {}
     if not (quick or args.no_sweep):

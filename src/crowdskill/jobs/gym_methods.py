@@ -12,13 +12,10 @@ from __future__ import annotations
 
 import warnings
 
-import numpy as np
-
 from .. import progress
 from ..baselines import BehaviourCloning, KNNRegression, NearestReplay
-from ..cells import CELL_SIZE_FACTORS, data_scale, segment_bounds
-from ..demonstrations import Demonstration
-from ..evaluation import evaluate, grid_search
+from ..cells import CELL_SIZE_FACTORS, data_scale
+from ..evaluation import grid_search
 from ..library import KnowledgeLibrary
 from ..synthesis import SkillController
 from .discretization import sobol_cells, sobol_spacing
@@ -26,7 +23,7 @@ from .discretization import sobol_cells, sobol_spacing
 # the defaults: each method's first candidate (a tie goes to it, and is reported)
 DEFAULTS = {
     "crowdskill": {"cell_size_factor": 1.0, "segment_points": 5, "lookahead": 3, "horizon": 4,
-                   "min_step": 0.0, "stall_seconds": None},
+                   "min_step": 0.0, "stall_seconds": None, "fallback_distance": 2.0},
     "bc": {"hidden": [64, 64], "alpha": 1e-3, "max_iter": 400},
     "knn": {"k": 5, "scale": "standard"},
     "sobol": {"cells": 1 << 10, "spacing": 1.0},
@@ -47,8 +44,8 @@ def candidates(method, ours=None, n=CANDIDATES_PER_METHOD):
         return out[:max(1, n // 2)]
     if method == "crowdskill-knobs":
         base = ours or D["crowdskill"]
-        out = [{**base, **c} for c in ({"lookahead": 5}, {"horizon": 8}, {"min_step": 0.01},
-                                       {"stall_seconds": 1.0})]
+        out = [{**base, **c} for c in ({"lookahead": 5}, {"horizon": 8},
+                                       {"fallback_distance": 4.0}, {"stall_seconds": 1.0})]
         return out[:n - max(1, n // 2)]
     if method == "bc":
         out = [D["bc"]] + [{"hidden": list(h), "alpha": a, "max_iter": m} for h, a, m in (
@@ -106,7 +103,8 @@ def make_controller(desc, lib, p, notes=None, where="crowdskill", replan_period=
         c = SkillController(lib, desc.task.goal, replan_period=replan_period, hyper=hyper,
                             lookahead=p["lookahead"], horizon=p["horizon"],
                             relative=desc.ignore, min_step=p["min_step"],
-                            stall_seconds=p["stall_seconds"], seed=seed)
+                            stall_seconds=p["stall_seconds"],
+                            fallback_distance=p.get("fallback_distance", 2.0), seed=seed)
     for w in caught:
         if notes is not None:
             notes.add(where, str(w.message))
@@ -175,10 +173,10 @@ def tune(desc, split, crowds, n_candidates=CANDIDATES_PER_METHOD, methods=TUNED,
     libs = {}
 
     def bar_for(name, n):
-        return progress.bar(total=n * len(crowds), desc=f"tuning {name}", unit="cand")
+        return progress.bar(total=n * len(crowds) * split.n_starts, desc=f"tuning {name}",
+                            unit="ep")
 
-    def ours(p, ci, bar):
-        bar.update(1)
+    def ours(p, ci):
         key = (ci, p["cell_size_factor"], p["segment_points"])
         if key not in libs:
             libs[key] = build_library(desc, crowds[ci], p)
@@ -187,8 +185,9 @@ def tune(desc, split, crowds, n_candidates=CANDIDATES_PER_METHOD, methods=TUNED,
 
     def search(name, cands, build):
         with bar_for(name, len(cands)) as bar:
-            best, scores, used = grid_search(task, cands, lambda p, ci: build(p, ci, bar), split,
-                                             desc.tuning_starts, log=log, name=name)
+            best, scores, used = grid_search(
+                task, cands, lambda p, ci: Counted(build(p, ci), bar), split,
+                desc.tuning_starts, log=log, name=name)
         top = max(s["successes"] for s in scores)
         tied = [s["params"] for s in scores if s["successes"] == top]
         return best, scores, used, tied
@@ -212,11 +211,12 @@ def tune(desc, split, crowds, n_candidates=CANDIDATES_PER_METHOD, methods=TUNED,
     shared = {}
 
     def baseline(name):
-        def build(p, ci, bar):
-            bar.update(1)
+        def build(p, ci):
             if ci not in shared:  # the chosen crowdskill library and GP, for Sobol
                 shared[ci] = make_methods(desc, crowds[ci], params, split.crowd_seeds[ci],
-                                          which=("crowdskill",))[0]["crowdskill"]
+                                          which=("crowdskill",), notes=notes,
+                                          tag=f", tuning crowd {split.crowd_seeds[ci]}"
+                                          )[0]["crowdskill"]
             if name == "sobol":
                 slib = sobol_library(desc, crowds[ci], params["crowdskill"], p,
                                      split.crowd_seeds[ci])
@@ -241,36 +241,18 @@ def tune(desc, split, crowds, n_candidates=CANDIDATES_PER_METHOD, methods=TUNED,
     return params, record
 
 
-def right_segments(desc, demos, segment_points):
-    """Each demonstration cut to the points of the segments ``desc.segment_oracle``
-    marks right (demonstrations with none are left out)."""
-    out = []
-    for d in demos:
-        if len(d) < 2:
-            continue
-        b = segment_bounds(len(d), segment_points)
-        keep = np.asarray(desc.segment_oracle(d, segment_points), bool)
-        idx = np.concatenate([np.arange(b[k], b[k + 1]) for k in np.flatnonzero(keep)]
-                             ) if keep.any() else np.zeros(0, int)
-        if len(idx):
-            out.append(Demonstration(d.t[idx], d.states[idx], d.controls[idx], d.mentor,
-                                     d.task, d.source, d.outcome))
-    return out
+class Counted:
+    """A policy that counts its episodes on a progress bar (``reset`` once each)."""
 
+    def __init__(self, policy, bar):
+        self.policy, self.bar = policy, bar
 
-def upper_bound(desc, demos, starts, seed, env=None):
-    """BC and k-NN (default parameters) on the right segments only (the segment oracle:
-    what the data hold; not a method). ``{"bc_right_segments": summary, ...}``."""
-    sel = right_segments(desc, demos, DEFAULTS["crowdskill"]["segment_points"])
-    kept = sum(len(d) for d in sel)
-    total = sum(len(d) for d in demos)
-    if not sel:
-        return {"points_kept": 0, "points": total}
-    pols = make_methods(desc, sel, DEFAULTS, seed, which=("bc", "knn"))[0]
-    with progress.bar(total=2 * len(starts), desc="upper bound", unit="ep") as bar:
-        res = evaluate(desc.task, {f"{k}_right_segments": v for k, v in pols.items()}, starts,
-                       seed=seed, bar=bar, env=env)
-    out = {k: v.to_dict() for k, v in res.items()}
-    out.update(points_kept=kept, points=total,
-               successes=max(v.successes for v in res.values()), starts=len(starts))
-    return out
+    def reset(self, start):
+        self.bar.update(1)
+        self.policy.reset(start)
+
+    def __call__(self, state, t):
+        return self.policy(state, t)
+
+    def __getattr__(self, name):  # decision, stats, ...
+        return getattr(self.policy, name)
