@@ -69,5 +69,6 @@ def _main_job(args):
     ns = argparse.Namespace(starts=None, full=False, rounds=None, json=None, seed=0,
                             no_baselines=False, crowds=None, crowd_seeds=None,
                             start_seed=None, cell_size_sweep=False, resume=False, quick=False, jobs=1,
+                            params=None,
                             out=str(DATA / "bottle") if args.out == str(DATA / "demo") else args.out)
     return bottle_eval.run(ns)

@@ -61,6 +61,9 @@ def _args(p):
                    help="keep the crowds already in --json (same commit and settings)")
     p.add_argument("--quick", action="store_true",
                    help="3 starts per family, 1 round, k-NN and BC only: a smoke test")
+    p.add_argument("--params", type=Path, default=None,
+                   help="every method's parameters from this `crowdskill tune bottle` JSON "
+                        "(its 'chosen'; default: the built-in PARAMS)")
     p.add_argument("--jobs", type=int, default=1,
                    help="crowds evaluated at once, one process each (success counts do not "
                         "change; timings are then taken beside each other)")
@@ -85,7 +88,22 @@ def _plan(args):
         ("bc", "knn") if args.quick else ("bc", "bc_success_only", "knn", "open_loop", "sobol"))
     return {"crowd_seeds": seeds, "start_seed": args.start_seed, "starts": n, "rounds": rounds,
             "baselines": list(baselines), "sweep": bool(args.cell_size_sweep),
-            "params": PARAMS}
+            "params": _params(args.params)}
+
+
+def _params(path):
+    """PARAMS, or the parameters a tuning run chose (``--params``: its JSON's "chosen",
+    checked to name every method PARAMS names)."""
+    if path is None:
+        return PARAMS
+    try:
+        chosen = json.loads(Path(path).read_text()).get("chosen")
+    except (OSError, ValueError, AttributeError) as e:
+        raise SystemExit(f"--params {path}: not a readable tuning JSON ({e})") from None
+    if not isinstance(chosen, dict) or set(chosen) != set(PARAMS):
+        raise SystemExit(f"--params {path}: expected a 'chosen' object with the keys "
+                         f"{sorted(PARAMS)} (the output of `crowdskill tune bottle`)")
+    return chosen
 
 
 def _start_seed(plan, crowd_seed):

@@ -19,9 +19,9 @@ from .discretization import sobol_cells, sobol_spacing
 FRAME = "tool"           # states seen from the tool: the puzzle is symmetric about the axis
 RELATIVE = ("tool_rz",)  # ... so the yaw itself is no feature, for any method
 
-# The output of `crowdskill tune bottle` (benchmarks/results/bottle-tuning.json; a test
-# checks that they agree): cell size, segment length and the controller's knobs for
-# crowdskill, hyperparameters for each baseline.
+# Every method's parameters when no tuning output is given (`crowdskill eval bottle
+# --params benchmarks/results/bottle-tuning.json` reads what `crowdskill tune bottle`
+# chose): crowdskill's are that choice (a test checks it), the baselines' their defaults.
 PARAMS = {
     "crowdskill": {"cell_size_factor": 1.0, "segment_points": 5, "lookahead": 5,
                    "horizon": 12, "min_step": 0.01, "stall_seconds": 1.0,
