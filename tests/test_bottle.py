@@ -163,7 +163,7 @@ def test_the_controller_solves_some_ball_beneath_starts(crowd_library):
     task = BottleTask(FRAME)
     ctrl = make_controller(lib, task.goal, params)
     r = evaluate(task, {"c": ctrl}, starts_for("tuning", 0, 6, beneath_start), env=env)["c"]
-    assert r.successes >= 2 and r.successes == sum(r.solved)
+    assert r.successes >= 2 and len(r.solved) == 6
     assert r.modes["route"] > 0 and sum(r.modes.values()) > 6
 
 
@@ -188,14 +188,27 @@ def test_eval_writes_the_report_and_the_json_other_tools_read(tmp_path):
     for f in c["start_families"]:
         assert {"name", "starts", "successes", "nearest_demo_cells_min",
                 "nearest_demo_cells_median"} <= set(f)
-        assert f["successes"] == sum(f["solved"]) and f["nearest_demo_cells_min"] > 1.0
+        assert len(f["solved"]) == 1 and f["nearest_demo_cells_min"] > 1.0
     assert sum(c["modes"].values()) >= 1 and set(c["modes"]) <= {"route", "hold", "approach",
                                                                   "fallback"}
     assert set(c["baselines"]) == {"bc", "knn"}
     assert all(set(b["modes"]) == {"direct"} for b in c["baselines"].values())
-    assert len(c["self_practice"]) == 2 and c["self_practice"][0] == c["successes"]
-    # the keys of the one-crowd evaluation stay
-    for k in ("starts", "successes", "cells", "demos", "demo_failures", "resynth_hz", "baselines"):
-        assert r[k] == c.get(k, r[k]), k
+    assert len(c["self_practice"]) == 2 and c["cells_after_practice"] >= c["cells"]
+    # the keys of the one-crowd evaluation stay, from its first crowd
+    for k in ("starts", "successes", "cells", "demos", "demo_failures", "replans", "baselines",
+              "nearest_success_cells"):
+        assert r[k] == c[k], k
+    assert r["replans"] > 0 and r["resynth_hz"] > 0
+    # the nearest successful demonstration is no nearer than the nearest demonstration
+    assert r["nearest_success_cells"] >= c["start_families"][0]["nearest_demo_cells_min"]
     assert (out / "report.md").read_text().startswith("# Bottle puzzle")
     assert (out / "success.png").stat().st_size > 0 and (out / "crowds.png").stat().st_size > 0
+
+
+def test_tuning_the_bottle_refuses_a_test_seed(tmp_path):
+    from crowdskill.cli import main
+    from crowdskill.evaluation import TestSeedError
+    with pytest.raises(TestSeedError):
+        main(["tune", "bottle", "--crowd-seeds", "100", "10001", "--json",
+              str(tmp_path / "t.json")])
+    assert not (tmp_path / "t.json").exists()

@@ -199,6 +199,7 @@ def test_partition_ensemble_plays_the_median_route_and_resynthesizes_in_turn(blo
     env.reset(seed=1, options={"state": [0.3, 0.0]})
     ens.reset()
     x = env.state
+    checked = 0
     for k in range(40):
         u = ens(x, k * env.dt)
         costs = [m.decision.route_cost if m.decision.mode == "route" else np.inf
@@ -206,8 +207,10 @@ def test_partition_ensemble_plays_the_median_route_and_resynthesizes_in_turn(blo
         routed = sorted(c for c in costs if np.isfinite(c))
         if len(routed) == 3:  # the played member's route cost is the median
             assert ens.decision.route_cost == routed[1]
+            checked += 1
         x, *_ = env.step(u)
         x = env.state
+    assert checked >= 10  # all three routed often enough for the rule to be seen
     periodic = [m.replans for m in ens.members_]
     assert all(p >= 40 // 3 for p in periodic) and sum(periodic) < 3 * 40
     with pytest.raises(ValueError, match="one cell size"):

@@ -47,7 +47,7 @@ class Provenance:
         self.argv = list(sys.argv if argv is None else argv)
         self.seeds = dict(seeds or {})
         self.commit = _git("rev-parse", "HEAD") or "unknown"
-        status = _git("status", "--porcelain", "--untracked-files=no", "--", *CODE_PATHS)
+        status = _git("status", "--porcelain", "--untracked-files=all", "--", *CODE_PATHS)
         self.dirty = True if status is None else bool(status)
         self.versions = versions()
 

@@ -26,13 +26,19 @@ class TestSeedError(ValueError):
     __test__ = False  # not a pytest test class
 
 
-def role_of(seed):
-    """"tuning" or "test" for a crowd or start seed (ValueError outside both ranges)."""
+_RAISE = object()
+
+
+def role_of(seed, default=_RAISE):
+    """"tuning" or "test" for a crowd or start seed; outside both ranges ``default`` if
+    given (a seed of a user's own), else ValueError."""
     s = int(seed)
     if s in TUNING:
         return "tuning"
     if s in TEST:
         return "test"
+    if default is not _RAISE:
+        return default
     raise ValueError(f"seed {s} lies in no documented range (tuning {TUNING.start}-"
                      f"{TUNING.stop - 1}, test {TEST.start}-{TEST.stop - 1})")
 

@@ -88,7 +88,9 @@ def _plan(args):
         ("bc", "knn") if args.quick else ("bc", "bc_success_only", "knn", "open_loop", "sobol"))
     return {"crowd_seeds": seeds, "start_seed": args.start_seed, "starts": n, "rounds": rounds,
             "baselines": list(baselines), "sweep": bool(args.cell_size_sweep),
-            "params": _params(args.params)}
+            "params": _params(args.params),
+            "params_from": str(args.params) if args.params else
+            "built-in PARAMS (crowdskill's: the tuning output; the baselines': untuned defaults)"}
 
 
 def _params(path):
@@ -112,7 +114,7 @@ def _start_seed(plan, crowd_seed):
 
 def _seeds_by_role(plan):
     out = {"crowds": plan["crowd_seeds"],
-           "crowd_roles": {str(s): role_of(s) for s in plan["crowd_seeds"]},
+           "crowd_roles": {str(s): role_of(s, "undocumented") for s in plan["crowd_seeds"]},
            "evaluation_starts": {str(s): _start_seed(plan, s) for s in plan["crowd_seeds"]},
            "practice_starts": {str(s): _start_seed(plan, s) for s in plan["crowd_seeds"]},
            "streams": "numpy default_rng([role tag, seed, family or round]); tags "
@@ -161,6 +163,10 @@ def evaluate_crowd(task, env, seed, plan, out, show=False, log=print):
         log(f"  crowdskill, {name} starts: {r.successes}/{len(starts)} (nearest demonstration "
             f"state {near.min():.2f}-{np.median(near):.2f} cell sizes, min-median)")
     main = rec["start_families"][0]
+    wins = [d for d in demos if d.outcome == "success"]
+    rec["nearest_success_cells"] = float(nearest_demo(
+        task.space, wins, [env.to_frame(s) for s in fam_starts["beneath"]],
+        params["cell_size"])[0].min()) if wins else None
     if show:  # frames of the crowd-only controller: a solve if there is one
         solved = [i for i, e in enumerate(episodes["beneath"]) if e.success]
         rec["shown_start"] = solved[0] if solved else 0
@@ -170,7 +176,8 @@ def evaluate_crowd(task, env, seed, plan, out, show=False, log=print):
                time_to_solve_s=main["time_to_solve_s"],
                nearest_demo_cells=main["nearest_demo_cells"])
     st = ctrl.stats()
-    rec.update(resynth_p50_ms=st["resynth_p50_ms"], resynth_p99_ms=st["resynth_p99_ms"],
+    rec.update(replans=st["replans"],
+               resynth_p50_ms=st["resynth_p50_ms"], resynth_p99_ms=st["resynth_p99_ms"],
                control_p50_ms=st.get("control_p50_ms"), control_p99_ms=st.get("control_p99_ms"),
                control_hz=summarise(episodes["beneath"]).control_hz)
     starts = fam_starts["beneath"]
@@ -261,10 +268,10 @@ def _aggregate(crowds, plan):
     if crowds:  # the keys of the one-crowd evaluation, from the first crowd
         c = crowds[0]
         rep.update({k: c[k] for k in ("starts", "successes", "cells", "demos", "demo_failures",
+                                      "replans", "nearest_success_cells",
                                       "resynth_p50_ms", "resynth_p99_ms", "time_to_solve_s",
                                       "self_practice", "baselines", "cells_after_practice")})
         rep["resynth_hz"] = 1e3 / c["resynth_p50_ms"] if c["resynth_p50_ms"] else None
-        rep["nearest_success_cells"] = c["start_families"][0]["nearest_demo_cells_min"]
     return rep
 
 

@@ -87,13 +87,6 @@ def load_task(spec):
     return desc
 
 
-def _role(seed):
-    try:
-        return role_of(seed)
-    except ValueError:
-        return "undocumented"
-
-
 def run(args):
     if args.task:
         desc = load_task(args.task)
@@ -110,7 +103,7 @@ def run(args):
     if seed in split.crowd_seeds:
         print(f"WARNING evaluation crowd {seed} is a tuning crowd: the result is in-sample")
     prov = Provenance(seeds={
-        "evaluation_crowd": seed, "evaluation_crowd_role": _role(seed),
+        "evaluation_crowd": seed, "evaluation_crowd_role": role_of(seed, "undocumented"),
         "evaluation_starts": {"seed": seed, "stream": "evaluation", "n": n_starts},
         "episode_reset_seeds": [seed, seed + n_starts - 1],
         "tuning": split.to_dict(),
