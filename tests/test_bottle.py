@@ -212,3 +212,35 @@ def test_tuning_the_bottle_refuses_a_test_seed(tmp_path):
         main(["tune", "bottle", "--crowd-seeds", "100", "10001", "--json",
               str(tmp_path / "t.json")])
     assert not (tmp_path / "t.json").exists()
+
+
+def _recorded(name):
+    import json
+    from pathlib import Path
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "results" / name
+    return json.loads(path.read_text()) if path.exists() else None
+
+
+def test_crowdskill_bottle_parameters_are_the_tuning_output():
+    """PARAMS' crowdskill part is what `crowdskill tune bottle` chose, on the split it
+    records, with the same budget of validation episodes for every method; a recorded
+    evaluation ran on test crowds with the tuning's choice."""
+    import json
+
+    from crowdskill.evaluation import TuningSplit
+    from crowdskill.jobs.bottle_methods import PARAMS
+    from crowdskill.jobs.bottle_tune import TUNING_RECORD
+    r = _recorded("bottle-tuning.json")
+    if r is None:
+        pytest.skip("no tuning result recorded")
+    assert r["chosen"]["crowdskill"] == json.loads(json.dumps(PARAMS["crowdskill"]))
+    assert r["chosen"]["reference_data_scale"] == PARAMS["reference_data_scale"]
+    assert r["split"] == TuningSplit(TUNING_RECORD["crowds"], TUNING_RECORD["start_seed"],
+                                     TUNING_RECORD["starts_per_crowd"]).to_dict()
+    budget = {m: v["episodes"] for m, v in r["methods"].items()}
+    assert set(budget) == {"crowdskill", "bc", "knn", "sobol"}
+    assert len(set(budget.values())) == 1, budget
+    ev = _recorded("bottle.json")
+    if ev is not None:
+        assert ev["params"] == r["chosen"]
+        assert all(s >= 10_000 for s in ev["plan"]["crowd_seeds"])
