@@ -222,7 +222,7 @@ def _recorded(name):
 
 
 def test_crowdskill_bottle_parameters_are_the_tuning_output():
-    """PARAMS' crowdskill part is what `crowdskill tune bottle` chose, on the split it
+    """PARAMS are what `crowdskill tune bottle` chose, on the split it
     records, with the same budget of validation episodes for every method; a recorded
     evaluation ran on test crowds with the tuning's choice."""
     import json
@@ -233,8 +233,7 @@ def test_crowdskill_bottle_parameters_are_the_tuning_output():
     r = _recorded("bottle-tuning.json")
     if r is None:
         pytest.skip("no tuning result recorded")
-    assert r["chosen"]["crowdskill"] == json.loads(json.dumps(PARAMS["crowdskill"]))
-    assert r["chosen"]["reference_data_scale"] == PARAMS["reference_data_scale"]
+    assert r["chosen"] == json.loads(json.dumps(PARAMS))
     assert r["split"] == TuningSplit(TUNING_RECORD["crowds"], TUNING_RECORD["start_seed"],
                                      TUNING_RECORD["starts_per_crowd"]).to_dict()
     budget = {m: v["episodes"] for m, v in r["methods"].items()}

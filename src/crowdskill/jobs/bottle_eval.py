@@ -90,7 +90,7 @@ def _plan(args):
             "baselines": list(baselines), "sweep": bool(args.cell_size_sweep),
             "params": _params(args.params),
             "params_from": str(args.params) if args.params else
-            "built-in PARAMS (crowdskill's: the tuning output; the baselines': untuned defaults)"}
+            "built-in PARAMS (the tuning output)"}
 
 
 def _params(path):

@@ -19,19 +19,19 @@ from .discretization import sobol_cells, sobol_spacing
 FRAME = "tool"           # states seen from the tool: the puzzle is symmetric about the axis
 RELATIVE = ("tool_rz",)  # ... so the yaw itself is no feature, for any method
 
-# Every method's parameters when no tuning output is given (`crowdskill eval bottle
-# --params benchmarks/results/bottle-tuning.json` reads what `crowdskill tune bottle`
-# chose): crowdskill's are that choice (a test checks it), the baselines' their defaults.
+# Every method's parameters: what `crowdskill tune bottle` chose
+# (benchmarks/results/bottle-tuning.json; a test checks that they agree, and
+# `crowdskill eval bottle --params PATH` reads another tuning run's choice).
 PARAMS = {
     "crowdskill": {"cell_size_factor": 1.0, "segment_points": 5, "lookahead": 5,
                    "horizon": 12, "min_step": 0.01, "stall_seconds": 1.0,
                    "fallback_distance": 2.0, "partitions": 3},
     # the median data scale of the tuning crowds: a library that starts empty (the
     # service's) has no data to measure
-    "reference_data_scale": 0.0375,
-    "bc": {"hidden": [64, 64], "alpha": 1e-3, "max_iter": 400},
-    "knn": {"k": 5, "scale": "standard"},
-    "sobol": {"cells": 1 << 15, "spacing": 1.0},
+    "reference_data_scale": 0.02733,
+    "bc": {"hidden": [64, 64], "alpha": 1e-4, "max_iter": 200},
+    "knn": {"k": 1, "scale": "standard"},
+    "sobol": {"cells": 1 << 12, "spacing": 1.0},
 }
 
 
