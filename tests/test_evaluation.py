@@ -145,3 +145,16 @@ def test_provenance_is_stamped(tmp_path):
     assert len(p["commit"]) == 40 and isinstance(p["dirty"], bool)
     assert p["argv"] == ["crowdskill", "eval"] and p["seeds"] == {"crowds": [1]}
     assert p["versions"]["numpy"] == np.__version__ and p["wall_s"] >= 0
+
+
+def test_same_code_as_compares_the_code_not_the_commit():
+    import subprocess
+    prov = Provenance()
+    if prov.dirty:
+        pytest.skip("the checkout's code is modified: same_code_as is False by design")
+    assert prov.same_code_as(prov.commit)
+    assert not prov.same_code_as(None) and not prov.same_code_as("0" * 40)
+    # the first commit of the history has other code than any later one
+    first = subprocess.run(["git", "rev-list", "--max-parents=0", "HEAD"], capture_output=True,
+                           text=True).stdout.split()[0]
+    assert not prov.same_code_as(first)

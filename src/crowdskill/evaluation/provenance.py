@@ -39,7 +39,8 @@ class Provenance:
     """Started when a job starts; ``to_dict()`` when its result is written.
 
     ``dirty`` is True when the files under ``CODE_PATHS`` differ from the commit (results
-    and docs written by the job itself do not count).
+    and docs written by the job itself do not count). ``same_code_as(commit)`` says whether
+    another result's commit ran this code: commits that only add results or docs do.
     """
 
     def __init__(self, argv=None, seeds=None):
@@ -50,6 +51,20 @@ class Provenance:
         status = _git("status", "--porcelain", "--untracked-files=all", "--", *CODE_PATHS)
         self.dirty = True if status is None else bool(status)
         self.versions = versions()
+
+    def same_code_as(self, commit):
+        """True if ``commit``'s files under ``CODE_PATHS`` equal this clean checkout's."""
+        if self.dirty or not commit or self.commit == "unknown":
+            return False
+        if commit == self.commit:
+            return True
+        root = Path(__file__).resolve().parents[3]
+        try:
+            r = subprocess.run(["git", "-C", str(root), "diff", "--quiet", commit, self.commit,
+                                "--", *CODE_PATHS], capture_output=True, timeout=10)
+        except (OSError, subprocess.SubprocessError):
+            return False
+        return r.returncode == 0
 
     def to_dict(self):
         return {"commit": self.commit, "dirty": self.dirty, "argv": self.argv,

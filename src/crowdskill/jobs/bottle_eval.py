@@ -276,15 +276,17 @@ def _aggregate(crowds, plan):
 
 
 def _resumable(js, plan, prov):
-    """The crowds of an earlier run of the same plan at the same commit."""
+    """The crowds of an earlier run of the same plan on the same code (its commit may be
+    older, when the commits between add only results or docs)."""
     if not js.exists():
         return []
     old = json.loads(js.read_text())
     op = old.get("provenance", {})
-    if op.get("commit") != prov.commit or op.get("dirty") or prov.dirty:
+    if op.get("dirty") or not prov.same_code_as(op.get("commit")):
         raise SystemExit(f"--resume: {js} was made at commit {op.get('commit')} "
-                         f"(dirty={op.get('dirty')}); this is {prov.commit} (dirty={prov.dirty}). "
-                         "Results must come from one clean commit: run without --resume.")
+                         f"(dirty={op.get('dirty')}); this is {prov.commit} (dirty={prov.dirty}) "
+                         "and its code differs. Results must come from one clean code: run "
+                         "without --resume.")
     same = {k: v for k, v in old.get("plan", {}).items() if k != "crowd_seeds"}
     want = {k: v for k, v in _aggregate([], plan)["plan"].items() if k != "crowd_seeds"}
     if same != want or old.get("params") != plan["params"]:
@@ -307,6 +309,7 @@ def run(args):
     first = plan["crowd_seeds"][0]
 
     def finished(rec):
+        rec["commit"] = prov.commit
         crowds.append(rec)
         crowds.sort(key=lambda c: plan["crowd_seeds"].index(c["seed"]))
         write_result(js, _aggregate(crowds, plan), prov)
