@@ -18,34 +18,16 @@ in ``docs/gym-protocol.md``).
   (0.7-1.4), action noise (2-12 % of the force range), a reaction delay (0-1 steps)
   and, with probability 0.5, giving up (zero force) at a random step.
 """
-import gymnasium as gym
 import numpy as np
 
 from crowdskill.envs.gym_tasks import GymTask, TaskDescription, survived
 from crowdskill.goals import Region
-from crowdskill.mentors.gym_crowds import Mentor, scripted_crowd
+from crowdskill.mentors.gym_crowds import Mentor, mujoco_lqr, scripted_crowd
 from crowdskill.space import StateSpace
 
-_K = []
-
-
 def lqr_gain():
-    if not _K:
-        from scipy.linalg import solve_discrete_are
-        env = gym.make("InvertedDoublePendulum-v5").unwrapped
-        env.reset(seed=0)
-
-        def f(x, a):
-            env.set_state(x[:3], x[3:])
-            env.do_simulation(np.array([a]), env.frame_skip)
-            return np.concatenate([env.data.qpos, env.data.qvel]).copy()
-        eps = 1e-5
-        A = np.stack([(f(eps * e, 0.0) - f(-eps * e, 0.0)) / (2 * eps) for e in np.eye(6)], 1)
-        B = ((f(np.zeros(6), eps) - f(np.zeros(6), -eps)) / (2 * eps)).reshape(6, 1)
-        Q, R = np.diag([1.0, 10, 10, 1, 1, 1]), np.array([[1.0]])
-        P = solve_discrete_are(A, B, Q, R)
-        _K.append(np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A).ravel())
-    return _K[0]
+    return mujoco_lqr("InvertedDoublePendulum-v5", np.diag([1.0, 10, 10, 1, 1, 1]), [[1.0]],
+                      eps=1e-5)[0]
 
 
 def expert(s, gain=1.0):

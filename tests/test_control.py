@@ -215,3 +215,25 @@ def test_partition_ensemble_plays_the_median_route_and_resynthesizes_in_turn(blo
     assert all(p >= 40 // 3 for p in periodic) and sum(periodic) < 3 * 40
     with pytest.raises(ValueError, match="one cell size"):
         PartitionEnsemble([lib, lib.rebuild(cell_size=0.07)], goal)
+
+
+def test_open_loop_route_plays_the_first_route_by_time_whatever_the_state(block_library):
+    from crowdskill.baselines import OpenLoopRoute
+    env, lib = block_library
+    goal = Region(lib.space, {"x": (0.77, 0.83), "v": (-0.05, 0.05)})
+    pol = OpenLoopRoute(SkillController(lib, goal, replan_period=np.inf))
+    pol.reset()
+    pol(np.array([0.3, 0.0]), 0.0)
+    route = pol.controller.route
+    assert route is not None and len(route.t) > 3
+    dt = route.t[2] - route.t[1]
+    # the state is ignored from now on: any state gets the route's control at that time
+    for k, x in [(1, [0.9, 0.5]), (2, [0.1, -0.5])]:
+        t = route.t[k] + 0.25 * dt
+        np.testing.assert_array_equal(pol(np.array(x), t), route.controls[k])
+        assert pol.decision.mode == "open-loop"
+    assert pol.controller.replans == 1
+    np.testing.assert_array_equal(pol(np.array([0.5, 0.0]), route.t[-1] + 1.0),
+                                  np.zeros(lib.controls.dim))
+    with pytest.raises(ValueError, match="OpenLoopRoute"):
+        SkillController(lib, goal, replan_period=None)

@@ -182,6 +182,55 @@ def test_load_rejects_truncated_or_foreign_files(tmp_path, cls):
             cls.load(tmp_path / name)
 
 
+INDEXES = [DualGraphIndex, ExactIndex]
+
+
+@pytest.mark.parametrize("cls", INDEXES)
+def test_every_index_honours_the_cell_index_protocol(cls):
+    from crowdskill.index import CellIndex
+    t = 0.1
+    a = cls(3, t)
+    assert isinstance(a, CellIndex)
+    X = np.random.default_rng(4).random((300, 3)).astype(np.float32)
+    ids, created = a.propose_batch(X)
+    n = len(a)
+    assert n == created.sum() and a.centres.shape == (n, 3) and a.stats()["cells"] == n
+    # the allocation rule: every point lies within t of its cell, new cells are > t apart
+    assert (np.linalg.norm(X - a.centres[ids], axis=1) <= t + 1e-6).all()
+    c, d = a.locate(X[0])
+    assert d == pytest.approx(np.linalg.norm(X[0] - a.centres[c]), abs=1e-6)
+    for cell in (0, n // 2, n - 1):
+        nb = a.neighbours(cell)
+        assert nb.dtype == np.int64 and len(nb) > 0 and cell not in nb
+        assert ((nb >= 0) & (nb < n)).all()
+        assert len(a.neighbours(cell, k=2)) == min(2, len(nb))
+        np.testing.assert_array_equal(a.neighbours(cell, k=2), nb[:2])
+    with pytest.raises(IndexError):
+        a.neighbours(n)
+    with pytest.raises(ValueError):
+        a.centres[0, 0] = 1.0  # read-only
+
+
+def test_dual_graph_load_rejects_ids_out_of_range_and_headers_without_cells(tmp_path):
+    import json
+    a = DualGraphIndex(3, 0.1)
+    a.propose_batch(np.random.default_rng(0).random((200, 3)))
+    a.save(tmp_path / "ok.npz")
+    with np.load(tmp_path / "ok.npz") as z:
+        arrs = {k: z[k] for k in z.files}
+    bad = dict(arrs, dg=arrs["dg"].copy())
+    bad["dg"][5, 1] = 10 ** 6
+    np.savez(tmp_path / "ids.npz", **bad)
+    header = json.loads(bytes(arrs["header"]).decode())
+    del header["cells"]
+    np.savez(tmp_path / "header.npz", **dict(arrs, header=np.frombuffer(
+        json.dumps(header).encode(), np.uint8)))
+    for name in ("ids.npz", "header.npz"):
+        with pytest.raises(ValueError):
+            DualGraphIndex.load(tmp_path / name)
+    assert len(DualGraphIndex.load(tmp_path / "ok.npz")) == len(a)
+
+
 def test_parameters_are_validated():
     with pytest.raises(ValueError):
         DualGraphIndex(0, 0.1)

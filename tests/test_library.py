@@ -142,7 +142,7 @@ def test_bounded_growth_on_a_stationary_crowd():
     # storage is bounded by cells x the per-cell cap, and its growth slows down
     assert sizes[-1] <= lib.n_cells * lib.max_segments_per_cell
     assert sizes[-1] - sizes[59] < 0.8 * sizes[59]
-    assert all(len(v) <= 3 for v in lib._edges.values())
+    assert all(len(lib.edge_segments(a, b)) <= 3 for a, b in lib.edges())
     assert all(len(lib.segments_from(c)) <= lib.max_segments_per_cell for c in range(lib.n_cells))
 
 
@@ -151,13 +151,13 @@ def test_the_robots_failures_are_logged_not_routed():
     lib = new_library(max_segments_per_edge=1)
     shown = block_demos(1, seed=2)[0]
     lib.add(dataclasses.replace(shown, outcome="failure"))
-    kept, cells = set(lib._segments), lib.n_cells
+    kept, cells = set(lib.segment_ids()), lib.n_cells
     tried = dataclasses.replace(shown.validated(lib.space, lib.controls),
                                 states=shown.states + 0.2, source="self-practice",
                                 outcome="failure")
     r = lib.add(tried)
     assert (r.new_cells, r.segments) == (0, 0)
-    assert set(lib._segments) == kept and lib.n_cells == cells
+    assert set(lib.segment_ids()) == kept and lib.n_cells == cells
     assert lib.demonstration(r.demo_id).source == "self-practice"
     np.testing.assert_allclose(lib.demonstration(r.demo_id).states, tried.states)
     assert lib.rebuild().n_cells == cells
@@ -165,7 +165,7 @@ def test_the_robots_failures_are_logged_not_routed():
     r = lib.add(dataclasses.replace(tried, outcome="success"))
     assert r.new_cells > 0 and r.segments > 0
     lib.add(dataclasses.replace(shown, source="self-practice", outcome="success"))
-    assert all(s.source == "self-practice" for s in lib._segments.values())
+    assert all(s.source == "self-practice" for s in lib.segments())
 
 
 def test_persistence_round_trip(tmp_path):
@@ -184,8 +184,8 @@ def test_persistence_round_trip(tmp_path):
     assert r2.cells == r1.cells and r2.segments == r1.segments
     lib2.add(demos[4])  # continues
     n2 = lib2.n_cells
+    lib2.close()
     os.remove(str(p) + ".index.npz")  # no snapshot: rebuilt from the stored cells
-    lib2._store.close()
     lib3 = KnowledgeLibrary.open(p)
     assert lib3.n_cells == n2
     assert lib3.route(demos[0].states[0], demos[0].states[-1]).cells == r1.cells
@@ -219,7 +219,7 @@ def test_delete_demonstration_removes_its_segments():
     n = lib.stats()["segments"]
     lib.delete_demonstration(2)
     assert lib.stats()["segments"] < n
-    assert all(s.demo_id != 2 for s in lib._segments.values())
+    assert all(s.demo_id != 2 for s in lib.segments())
     assert [d["id"] for d in lib.demonstrations()] == [1, 3]
 
 
@@ -274,9 +274,10 @@ def test_sigkill_while_adding_loses_nothing_acknowledged(tmp_path):
     # nothing half-written: every stored demonstration has all its segments or was dropped
     # by the bound, and every segment's cells exist
     n = lib.n_cells
-    for s in lib._segments.values():
+    for s in lib.segments():
         assert 0 <= s.src < n and 0 <= s.dst < n
-    rows = lib._store.db.execute("SELECT COUNT(*) FROM demonstrations").fetchone()[0]
+    import sqlite3
+    rows = sqlite3.connect(p).execute("SELECT COUNT(*) FROM demonstrations").fetchone()[0]
     assert rows == len(ids)
     d = block_demos(1, seed=9)[0]
     lib.add(d)

@@ -1,5 +1,6 @@
 """Baselines trained on the same demonstrations: behaviour cloning (an MLP), k-nearest
-neighbour action regression (VINN-style) and replay of the nearest demonstration.
+neighbour action regression (VINN-style), replay of the nearest demonstration, and
+crowdskill's own first route played open loop (:class:`OpenLoopRoute`).
 
 Each sees the same features as crowdskill: the encoded state with the ``ignore``
 dimensions left out (crowdskill's ``relative`` dimensions, e.g. the bottle's tool-frame
@@ -114,3 +115,36 @@ class NearestReplay:
         d = self.current
         k = int(np.searchsorted(d.t - d.t[0], t, side="right")) - 1
         return d.controls[k] if k < len(d) else np.zeros(self.controls.dim)
+
+
+class OpenLoopRoute:
+    """crowdskill without re-synthesis: ``controller`` (a
+    :class:`~crowdskill.synthesis.SkillController` whose periodic re-planning never
+    comes, ``replan_period=inf``) acts until it has a route; from then on the route's
+    stitched controls are played by time, whatever the state does (mode "open-loop")."""
+
+    def __init__(self, controller):
+        self.controller = controller
+
+    def reset(self, start=None):
+        self.controller.reset(start)
+        self.decision = self.controller.decision
+        self._plan = None
+
+    def __call__(self, state, t=0.0):
+        ctrl = self.controller
+        if self._plan is None:
+            u = ctrl(state, t)
+            self.decision = ctrl.decision
+            if ctrl.route is not None:
+                self._plan = (t, ctrl.route)
+            return u
+        from .synthesis import Decision
+        cell, dist = ctrl.lib.locate(np.asarray(state, np.float64), ctrl.cell)
+        self.decision = Decision(cell=int(cell), distance=float(dist),
+                                 off_library=bool(dist > 1.0), mode="open-loop")
+        t0, route = self._plan
+        k = int(np.searchsorted(route.t, t - t0, side="right")) - 1
+        if k >= len(route.t) - 1:
+            return np.zeros(ctrl.lib.controls.dim)
+        return route.controls[max(k, 0)]

@@ -88,27 +88,6 @@ def _inverse_sd(X):
     return np.where(sd > 1e-9, 1.0 / np.maximum(sd, 1e-12), 0.0)
 
 
-class LinearModel:
-    """Ridge regression on standardised inputs: ``fit(X (n, d), Y (n, c))``,
-    ``__call__(x (d,) or (m, d))``. Used as the GP's prior mean."""
-
-    def __init__(self, ridge=1e-3):
-        self.ridge = ridge
-
-    def fit(self, X, Y):
-        X = np.asarray(X, np.float64)
-        Y = np.asarray(Y, np.float64).reshape(len(X), -1)
-        self.xm, self.ym = X.mean(0), Y.mean(0)
-        self.inv = _inverse_sd(X)
-        A = (X - self.xm) * self.inv
-        R = self.ridge * len(X) * np.eye(A.shape[1])
-        self.B = np.linalg.solve(A.T @ A + R, A.T @ (Y - self.ym))
-        return self
-
-    def __call__(self, x):
-        return self.ym + ((np.asarray(x, np.float64) - self.xm) * self.inv) @ self.B
-
-
 class LocalGP:
     """GP regression with fixed hyperparameters on a small local training set.
 
@@ -117,16 +96,14 @@ class LocalGP:
     fraction of the prior variance (0: at the data, 1: far from it).
 
     The prior mean is a ridge-regularised linear fit of the local data (``ridge``; None
-    for a constant mean), on top of an optional global ``prior`` (a callable): away from
-    the data a controller then extrapolates like the linear law the data show instead of
-    reverting to the mentors' average.
+    for a constant mean): away from the data a controller then extrapolates like the
+    linear law the data show instead of reverting to the mentors' average.
     """
 
-    def __init__(self, hyper: GPHyperparameters, ridge=1e-2, prior=None):
+    def __init__(self, hyper: GPHyperparameters, ridge=1e-2):
         self.h = hyper
         self.inv_ls = 1.0 / hyper.length_scales
         self.ridge = ridge
-        self.prior = prior
         self.X = None
 
     def _linear(self, X):
@@ -137,8 +114,6 @@ class LocalGP:
         Y = np.asarray(Y, np.float64).reshape(len(X), -1)
         if len(X) == 0:
             raise ValueError("LocalGP.fit needs at least one point")
-        if self.prior is not None:
-            Y = Y - self.prior(X)
         self.mu = Y.mean(0)
         self.sd = Y.std(0) + 1e-9
         Yn = (Y - self.mu) / self.sd
@@ -172,8 +147,6 @@ class LocalGP:
         k = self.h.signal_var * np.exp(-0.5 * d2)
         lin = self.beta[0] + ((np.asarray(x, np.float64) - self.xm) * self.x_inv_sd) @ self.beta[1:]
         mean = self.mu + self.sd * (k @ self.alpha + lin)
-        if self.prior is not None:
-            mean = mean + self.prior(x)
         if not return_var:
             return mean
         v = solve_triangular(self.L, k, lower=True, check_finite=False)

@@ -7,7 +7,8 @@ from pathlib import Path
 import numpy as np
 
 
-def _plt():
+def pyplot():
+    """matplotlib.pyplot on the Agg backend (files, no display)."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -19,7 +20,7 @@ def plot_library(lib, path, dims=(0, 1), demos=(), route=None, title=None, ax=No
     """Write a PNG of ``lib`` projected onto state dimensions ``dims`` (names or
     indices). Cells are drawn as squares of the cell size (or dots when there are many),
     edges as arrows between cell centres, ``demos`` as thin lines, ``route`` thick."""
-    plt = _plt()
+    plt = pyplot()
     names = lib.space.names
     i, j = [names.index(d) if isinstance(d, str) else int(d) for d in dims]
     own = ax is None

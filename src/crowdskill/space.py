@@ -7,6 +7,12 @@ import math
 import numpy as np
 
 
+def wrap_angle(a):
+    """Angles (rad, any shape) wrapped into [-pi, pi): the one place angles are wrapped
+    (a space's periodic dimensions: :meth:`StateSpace.wrap`)."""
+    return (a + np.pi) % (2 * np.pi) - np.pi
+
+
 class StateSpace:
     """A box of states with named dimensions.
 
@@ -102,6 +108,19 @@ class StateSpace:
         phi = 2 * math.pi * (X[..., self._per] - self.low[self._per]) / self.span[self._per]
         r = 1.0 / (2 * math.pi)
         return np.concatenate([lin, r * np.cos(phi), r * np.sin(phi)], axis=-1)
+
+    def decode(self, Z):
+        """States (..., D) from normalised coordinates (..., encoded_dim): the inverse
+        of :meth:`encode` (periodic dimensions come back wrapped into [low, high))."""
+        Z = np.asarray(Z, np.float64)
+        S = np.empty(Z.shape[:-1] + (self.dim,))
+        nl, nper = len(self._lin), len(self._per)
+        S[..., self._lin] = self.low[self._lin] + Z[..., :nl] * self.span[self._lin]
+        if nper:
+            c, s = Z[..., nl:nl + nper], Z[..., nl + nper:]
+            S[..., self._per] = (self.low[self._per] + (np.arctan2(s, c) % (2 * np.pi))
+                                 / (2 * np.pi) * self.span[self._per])
+        return S
 
     def scale(self):
         """Units of each dimension per unit of normalised distance (for small steps)."""

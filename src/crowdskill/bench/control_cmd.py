@@ -10,7 +10,7 @@ import numpy as np
 from ..goals import Region
 from ..gp import LocalGP
 from ..library import KnowledgeLibrary
-from ..synthesis import SkillController
+from ..synthesis import SkillController, pairs
 from .library_cmd import _crowd_demos, _spaces
 from ..evaluation import Provenance, write_result
 
@@ -59,13 +59,13 @@ def run(args):
         ctrl.reset()
         cell, _ = lib.locate(x)
         t0 = time.perf_counter()
-        ctrl._resynthesize(cell, 0.0)
+        ctrl.resynthesize(cell, 0.0)
         lat.append(time.perf_counter() - t0)
     lat = np.array(lat) * 1e3
     # GP prediction with 500 local points
-    ids = list(lib._segments)
+    ids = lib.segment_ids()
     segs = [lib.segment(ids[i]) for i in rng.choice(len(ids), 80, replace=False)]
-    X, U = SkillController.pairs(lib, segs, ctrl.lookahead)
+    X, U = pairs(lib, segs, ctrl.lookahead)
     X, U = X[:500], U[:500]
     gp = LocalGP(ctrl.hyper)
     t0 = time.perf_counter()

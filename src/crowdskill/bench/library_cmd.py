@@ -182,8 +182,8 @@ def run(args):
 
 
 def _plot_growth(curve, n1, folder):
-    from ..plots import _plt
-    plt = _plt()
+    from ..plots import pyplot
+    plt = pyplot()
     c = np.array(curve, float)
     fig, axes = plt.subplots(1, 2, figsize=(10, 4))
     axes[0].plot(c[:, 0], c[:, 1], label="cells")

@@ -20,7 +20,7 @@ import numpy as np
 from gymnasium import spaces
 
 from ..goals import Region
-from ..space import StateSpace
+from ..space import StateSpace, wrap_angle
 
 XML = Path(__file__).with_name("assets") / "bottle.xml"
 NECK_TOP = 0.230
@@ -63,7 +63,7 @@ def from_tool_frame(s):
     a = s[5]
     for i in (0, 3, 6, 9):
         s[i:i + 2] = _rot(s[i:i + 2], a)
-    s[5] = (s[5] + np.pi) % (2 * np.pi) - np.pi
+    s[5] = wrap_angle(s[5])
     return s
 
 

@@ -38,7 +38,7 @@ import gymnasium as gym
 import numpy as np
 
 from ..goals import Region
-from ..space import StateSpace
+from ..space import StateSpace, wrap_angle
 
 
 # -- success rules: (states (T, D), terminated, truncated, info) -> bool -------------------
@@ -239,20 +239,16 @@ def reset_seed(rng):
     return int(rng.integers(0, 2 ** 31 - 1))
 
 
-def wrap(a):
-    return (a + np.pi) % (2 * np.pi) - np.pi
-
-
 # -- Pendulum-v1 ----------------------------------------------------------------------
 def _pendulum_set(env, s):
-    env.unwrapped.state = np.array([wrap(s[0]), s[1]], np.float64)
+    env.unwrapped.state = np.array([wrap_angle(s[0]), s[1]], np.float64)
 
 
 def pendulum_eval_start(rng):
     """θ uniform in (−π, π), θ̇ ± 4, outside the demonstration-start box."""
     while True:
         th, thd = rng.uniform(-np.pi, np.pi), rng.uniform(-4, 4)
-        if not (abs(wrap(th - np.pi)) < 0.5 and abs(thd) < 0.5):
+        if not (abs(wrap_angle(th - np.pi)) < 0.5 and abs(thd) < 0.5):
             return np.array([th, thd])
 
 

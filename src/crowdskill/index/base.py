@@ -24,10 +24,22 @@ def check_batch(X, dim):
 
 
 class CellIndex:
-    """Interface of a cell index over points in R^dim with cell size t.
+    """The protocol every cell index honours, over points in R^dim with cell size t
+    (float32 points; cell ids are 0, 1, ... in creation order).
 
-    ``propose(x) -> (cell_id, created)`` applies the allocation rule; ``locate(x) ->
-    (cell_id, distance)`` finds the nearest cell. Batch forms process rows in order.
+    - ``propose(x, hint=-1) -> (cell, created)``: the allocation rule (merge into a cell
+      within t, else a new cell); ``propose_batch(X, chain=False, hints=None) -> (cells,
+      created)`` does rows in order (``chain``: each row starts from the last one's cell).
+    - ``locate(x, hint=-1) -> (cell, distance)``: the nearest cell; ``locate_batch``.
+    - ``insert_batch(X)``: new cells at these points, no merging (rebuilding from stored
+      cells).
+    - ``neighbours(cell, k=None) -> int64 ids``: the cells adjacent to ``cell`` in the
+      index's own neighbourhood (never ``cell``), at most ``k``.
+    - ``centres``: (n_cells, dim) read-only; ``stats() -> dict`` with at least "cells".
+    - ``save(path)`` and ``load(path)``, which raises ValueError for any file it cannot
+      trust (foreign, truncated, or arrays that disagree with each other).
+
+    ``tests/test_index.py`` checks the protocol once against every index type.
     """
 
     def __init__(self, dim, cell_size):
@@ -40,6 +52,43 @@ class CellIndex:
 
     def __len__(self):
         raise NotImplementedError
+
+    def propose(self, x, hint=-1):
+        raise NotImplementedError
+
+    def propose_batch(self, X, chain=False, hints=None):
+        raise NotImplementedError
+
+    def locate(self, x, hint=-1):
+        raise NotImplementedError
+
+    def locate_batch(self, X, chain=False, hints=None):
+        raise NotImplementedError
+
+    def insert_batch(self, X):
+        raise NotImplementedError
+
+    def neighbours(self, cell, k=None):
+        raise NotImplementedError
+
+    @property
+    def centres(self):
+        raise NotImplementedError
+
+    def stats(self):
+        return {"cells": len(self)}
+
+    def save(self, path):
+        raise NotImplementedError
+
+    @classmethod
+    def load(cls, path):
+        raise NotImplementedError
+
+    def _check_cell(self, cell):
+        if not 0 <= int(cell) < len(self):
+            raise IndexError(f"cell {cell} is not in this index ({len(self)} cells)")
+        return int(cell)
 
     def __repr__(self):
         return f"{type(self).__name__}(dim={self.dim}, cell_size={self.cell_size:g}, cells={len(self)})"

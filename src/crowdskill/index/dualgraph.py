@@ -231,9 +231,11 @@ class DualGraphIndex(CellIndex):
         _ops.locate_batch(*self._state(), Q, _hints(hints, n), chain, out_id, out_d2)
         return out_id, np.sqrt(out_d2)
 
-    def neighbours(self, cell):
-        """The cell's DG neighbour list (ids), nearest structure first."""
-        return self._dg[cell, 1:self._dg[cell, 0] + 1].astype(np.int64)
+    def neighbours(self, cell, k=None):
+        """The cell's dual-graph neighbours (ids, in the graph's order), at most ``k``."""
+        cell = self._check_cell(cell)
+        nb = self._dg[cell, 1:self._dg[cell, 0] + 1].astype(np.int64)
+        return nb if k is None else nb[:int(k)]
 
     def stats(self):
         n = len(self)
@@ -295,10 +297,22 @@ class DualGraphIndex(CellIndex):
         except (zipfile.BadZipFile, EOFError, OSError, KeyError, UnicodeDecodeError,
                 json.JSONDecodeError) as e:
             raise ValueError(f"{path}: not a readable crowdskill index ({e})") from e
-        n = int(header["cells"])
-        self = cls(**header["params"], capacity=max(n, 16))
+        try:
+            n = int(header["cells"])
+            self = cls(**header["params"], capacity=max(n, 16))
+            levels = int(header["levels"])
+        except (KeyError, TypeError, ValueError) as e:
+            raise ValueError(f"{path}: index header is incomplete or invalid ({e})") from e
         if arrs["X"].shape != (n, self.dim) or arrs["dg"].shape != (n, self.max_degree + 1):
             raise ValueError(f"{path}: index arrays do not match its header")
+        # the kernels index with these ids unchecked: an id out of range must stop here
+        deg, ids = arrs["dg"][:, 0], arrs["dg"][:, 1:]
+        used = np.arange(ids.shape[1])[None, :] < deg[:, None]
+        if ((deg < 0) | (deg > self.max_degree)).any() or (
+                used & ((ids < 0) | (ids >= n))).any() or (
+                n and ((arrs["idg"] < -1) | (arrs["idg"] >= n)).any()) or not (
+                0 <= levels <= MAX_LEVELS):
+            raise ValueError(f"{path}: index arrays hold cell ids out of range")
         self._X[:n] = arrs["X"]
         self._idg[:, :n] = arrs["idg"]
         self._dg[:n] = arrs["dg"]
@@ -308,7 +322,7 @@ class DualGraphIndex(CellIndex):
             self._up[o:o + r] = arrs["up"][src:src + r]
             src += r
         self._meta[META_N] = n
-        self._meta[META_NLEV] = header["levels"]
+        self._meta[META_NLEV] = levels
         return self
 
 

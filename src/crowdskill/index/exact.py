@@ -108,8 +108,11 @@ class ExactIndex(CellIndex):
                                      out_created, self.grow))
         return out_id, out_created
 
-    def neighbours(self, cell, k=8):
-        """The k cells nearest to ``cell`` (exact)."""
+    def neighbours(self, cell, k=None):
+        """The ``k`` (default 8) cells nearest to ``cell``, nearest first: an exact index
+        has no structure of its own, so its neighbourhood is the nearest cells."""
+        cell = self._check_cell(cell)
+        k = 8 if k is None else int(k)
         d = ((self._X[:self._n] - self._X[cell]) ** 2).sum(1)
         d[cell] = np.inf
         k = min(k, self._n - 1)
@@ -148,6 +151,8 @@ class ExactIndex(CellIndex):
             raise ValueError(f"{path}: not a readable crowdskill index ({e})") from e
         if header.get("format") != FORMAT:
             raise ValueError(f"{path}: not a crowdskill exact index")
+        if X.ndim != 2 or X.shape[1] != header.get("dim"):
+            raise ValueError(f"{path}: index arrays do not match its header")
         self = cls(header["dim"], header["cell_size"], capacity=max(len(X), 16))
         self._X[:len(X)] = X
         self._n = len(X)

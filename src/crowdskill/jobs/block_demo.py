@@ -12,7 +12,7 @@ from ..envs.block import BlockEnv
 from ..goals import Region
 from ..library import KnowledgeLibrary
 from ..mentors.block import pd_mentor, record
-from ..plots import _plt, plot_library
+from ..plots import pyplot, plot_library
 from . import discretization as disc
 
 
@@ -57,7 +57,7 @@ def comparison(out: Path, quick=False):
         for name, sp, ct, demos, held in cases:
             for r in disc.compare(sp, ct, demos, held, budgets, progress=bar.update):
                 rows.append({"data": name, **r})
-    plt = _plt()
+    plt = pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(11, 4))
     for name in dict.fromkeys(r["data"] for r in rows):
         for method, ls in (("data-oriented", "-"), ("sobol", "--")):

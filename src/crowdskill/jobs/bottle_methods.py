@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..baselines import BehaviourCloning, KNNRegression
+from ..baselines import BehaviourCloning, KNNRegression, OpenLoopRoute
 from ..cells import data_scale
 from ..ensemble import PartitionEnsemble
 from ..library import KnowledgeLibrary
@@ -62,20 +62,29 @@ def build_library(space, controls, demos, params, path=None, preallocated=None):
     return lib
 
 
-def make_controller(lib, goal, params, replan_period=0.0, hyper=None, seed=0):
+def _controller_kw(params):
+    return dict(lookahead=params["lookahead"], horizon=params["horizon"], relative=RELATIVE,
+                min_step=params["min_step"], stall_seconds=params["stall_seconds"],
+                fallback_distance=params["fallback_distance"])
+
+
+def make_controller(lib, goal, params, hyper=None, seed=0):
     """The bottle's controller (see docs/design.md for the measurements behind each
     choice): the yaw relative, targets only from archived points that move, stalled
     routes give way; over ``params["partitions"]`` partitions of the library's data
-    (:class:`~crowdskill.ensemble.PartitionEnsemble`) when re-synthesizing and the cells
-    come from the data (one otherwise: the open-loop baseline, pre-allocated cells)."""
-    kw = dict(lookahead=params["lookahead"], horizon=params["horizon"], relative=RELATIVE,
-              min_step=params["min_step"], stall_seconds=params["stall_seconds"],
-              fallback_distance=params["fallback_distance"])
+    (:class:`~crowdskill.ensemble.PartitionEnsemble`) when the cells come from the data
+    (one otherwise: pre-allocated cells)."""
+    kw = _controller_kw(params)
     k = params.get("partitions", 1)
-    if k > 1 and replan_period is not None and lib.preallocated is None:
-        return PartitionEnsemble.from_library(lib, goal, k, seed=seed, hyper=hyper,
-                                              replan_period=replan_period, **kw)
-    return SkillController(lib, goal, replan_period=replan_period, hyper=hyper, seed=seed, **kw)
+    if k > 1 and lib.preallocated is None:
+        return PartitionEnsemble.from_library(lib, goal, k, seed=seed, hyper=hyper, **kw)
+    return SkillController(lib, goal, hyper=hyper, seed=seed, **kw)
+
+
+def make_open_loop(lib, goal, params, hyper=None):
+    """The open-loop baseline: crowdskill's first route on this library, played by time."""
+    return OpenLoopRoute(SkillController(lib, goal, replan_period=np.inf, hyper=hyper,
+                                         **_controller_kw(params)))
 
 
 def sobol_library(space, controls, demos, params, sobol, seed=0):
@@ -105,7 +114,7 @@ def make_baselines(space, controls, demos, lib, goal, ctrl, params=PARAMS, seed=
         elif name == "knn":
             out[name] = KNNRegression(space, controls, ignore=RELATIVE, **params["knn"]).fit(demos)
         elif name == "open_loop":
-            out[name] = make_controller(lib, goal, ours, replan_period=None, hyper=ctrl.hyper)
+            out[name] = make_open_loop(lib, goal, ours, hyper=ctrl.hyper)
         elif name == "sobol":
             slib = sobol_library(space, controls, demos, ours, params["sobol"], seed)
             out[name] = make_controller(slib, goal, ours, hyper=ctrl.hyper)

@@ -42,8 +42,8 @@ def render_episode(out, task, policy, start):
 
 
 def _plots(out, rep):
-    from ..plots import _plt
-    plt = _plt()
+    from ..plots import pyplot
+    plt = pyplot()
     crowds = rep["crowds"]
     n = crowds[0]["starts"]
     fig, ax = plt.subplots(figsize=(6.5, 3.6))

@@ -95,7 +95,7 @@ def run(args):
             lib, lp = _shared_library(task, crowds, ci, chosen["crowdskill"], libs)
             # a single controller: the baselines that share crowdskill's GP
             # hyperparameters (open loop, Sobol cells) need only those
-            ctrl = make_controller(lib, task.goal, lp, replan_period=None,
+            ctrl = make_controller(lib, task.goal, {**lp, "partitions": 1},
                                    seed=split.crowd_seeds[ci])
             params = {**PARAMS, "crowdskill": lp, name: p}
             return make_baselines(task.space, task.controls, crowds[ci], lib, task.goal, ctrl,

@@ -8,7 +8,7 @@ import numpy as np
 
 from ..bench.streams import crowd_trajectories
 from ..cells import CellAllocator
-from ..plots import _plt
+from ..plots import pyplot
 from ..space import StateSpace
 
 
@@ -20,7 +20,7 @@ def cells_picture(path, n_traj=40, seed=0):
     space = StateSpace(["x", "y"], [0, 0], [1, 1])
     alloc = CellAllocator(space, cell_size=0.03, segment_points=3)
     new, order = alloc.fit(trajs, seed=seed)
-    plt = _plt()
+    plt = pyplot()
     fig, (ax, ax2) = plt.subplots(1, 2, figsize=(11, 4.8), gridspec_kw={"width_ratios": [1.3, 1]})
     for k, i in enumerate(order):
         ax.plot(trajs[i][:, 0], trajs[i][:, 1], lw=1.6 if k == 0 else 0.7,

@@ -131,7 +131,7 @@ def route_success(lib, pairs, tol):
 
 def occupancy(lib):
     """Fraction of cells that hold any archived segment."""
-    used = {s.src for s in lib._segments.values()} | {s.dst for s in lib._segments.values()}
+    used = {c for s in lib.segments() for c in (s.src, s.dst)}
     return len(used) / max(lib.n_cells, 1)
 
 

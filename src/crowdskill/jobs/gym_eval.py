@@ -203,8 +203,8 @@ def _print(report, n_starts):
 
 
 def _plot_sweep(sweep, name, crowd, n_starts, folder):
-    from ..plots import _plt
-    plt = _plt()
+    from ..plots import pyplot
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(5, 3.6))
     ns = sorted(sweep)
     for m in ("crowdskill", "bc", "knn"):

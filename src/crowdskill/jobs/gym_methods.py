@@ -12,8 +12,10 @@ from __future__ import annotations
 
 import warnings
 
+import numpy as np
+
 from .. import progress
-from ..baselines import BehaviourCloning, KNNRegression, NearestReplay
+from ..baselines import BehaviourCloning, KNNRegression, NearestReplay, OpenLoopRoute
 from ..cells import CELL_SIZE_FACTORS, data_scale
 from ..evaluation import grid_search
 from ..library import KnowledgeLibrary
@@ -148,8 +150,8 @@ def make_methods(desc, demos, params, seed=0, which=ALL, notes=None, tag=""):
         elif name == "replay":
             out[name] = NearestReplay(task.space, task.controls, demos, ignore=desc.ignore)
         elif name == "open_loop":
-            out[name] = make_controller(desc, lib, p, notes, f"open loop{tag}",
-                                        replan_period=None, hyper=ours.hyper)
+            out[name] = OpenLoopRoute(make_controller(desc, lib, p, notes, f"open loop{tag}",
+                                                      replan_period=np.inf, hyper=ours.hyper))
         elif name == "sobol":
             slib = sobol_library(desc, demos, p, params["sobol"], seed)
             out[name] = make_controller(desc, slib, p, notes, f"sobol{tag}", hyper=ours.hyper,

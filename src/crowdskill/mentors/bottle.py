@@ -12,16 +12,14 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..space import wrap_angle
+
 KP = np.array([250.0, 250.0, 250.0, 2.5, 2.5, 0.08])
 FOOT = 0.035
 BALL_R = 0.015
 NECK_R = 0.028
 SPEED = np.array([0.15, 0.15, 0.15, 1.0, 1.0, 2.0])  # how fast the set point moves, per s
 CARRY = np.array([0.02, 0.02, 0.15, 1.0, 1.0, 2.0])  # ... while the ball is on the foot
-
-
-def _wrap(a):
-    return (a + np.pi) % (2 * np.pi) - np.pi
 
 
 def tool_axes(angles):
@@ -92,7 +90,7 @@ class BottleExpert:
         ph = self.phase
         if ph == "align":
             q, _, _ = self._target(-0.0115, 0.30)
-            if (np.abs(tool[:3] - q[:3]).max() < 0.005 and abs(_wrap(tool[5] - q[5])) < 0.05
+            if (np.abs(tool[:3] - q[:3]).max() < 0.005 and abs(wrap_angle(tool[5] - q[5])) < 0.05
                     and self.setpoint is not None and np.abs(self.setpoint[:3] - q[:3]).max() < 1e-3):
                 self._next("insert")
         elif ph == "insert":
@@ -131,11 +129,11 @@ class BottleExpert:
         if self.setpoint is None:
             self.setpoint = tool.copy()
         step = q - self.setpoint
-        step[5] = _wrap(step[5])
+        step[5] = wrap_angle(step[5])
         v = CARRY if self.phase in ("scoop", "centre", "lift") else SPEED
         self.setpoint = self.setpoint + np.clip(step, -v * dt, v * dt)
         err = self.setpoint - tool
-        err[5] = _wrap(err[5])
+        err[5] = wrap_angle(err[5])
         return self.kp * err
 
     def _next(self, phase):
@@ -195,12 +193,10 @@ class BottleMentor:
                              meta={"start": np.asarray(start).tolist()})
 
 
-# Reaction delays (control steps of 20 ms) of a crowd's ten mentors. The delay decides
-# a mentor's success far more than any other skill (measured over 500 demonstrations of
-# ten crowds that drew delays uniformly from 0-2: 59 % success without delay, 26 % with
-# one step, 2 % with two), so drawing it per mentor made crowds from 7 to 29 successes
-# in 50. Every crowd has the same mix, like the paper's ten non-experts: one quick
-# mentor, two a step late, seven two steps late; which mentor is which is drawn.
+# Reaction delays (control steps of 20 ms) of a crowd's ten mentors: the same mix in
+# every crowd (which mentor is which is drawn), because the delay decides a mentor's
+# success more than any other skill and drawing it per mentor made crowds of very
+# different skill (docs/design.md, "Crowds like the paper's, every seed").
 DELAYS = (0, 1, 1, 2, 2, 2, 2, 2, 2, 2)
 
 
@@ -243,7 +239,7 @@ def beneath_start(rng):
     s = np.zeros(12)
     rc = rng.uniform(0.011, 0.02)
     s[0:3] = [rc * np.cos(a), rc * np.sin(a), rng.uniform(0.048, 0.07)]
-    s[5] = _wrap(a + rng.uniform(-0.3, 0.3))
+    s[5] = wrap_angle(a + rng.uniform(-0.3, 0.3))
     s[6:9] = [0.045 * np.cos(a), 0.045 * np.sin(a), 0.026]
     return s
 
@@ -254,7 +250,7 @@ def turned_start(rng):
     inside the bottle, which no mentor does (every mentor turns above the neck)."""
     s = beneath_start(rng)
     a = float(np.arctan2(s[7], s[6]))
-    s[5] = _wrap(a + rng.choice([-1.0, 1.0]) * rng.uniform(0.35, 0.7))
+    s[5] = wrap_angle(a + rng.choice([-1.0, 1.0]) * rng.uniform(0.35, 0.7))
     return s
 
 

@@ -21,7 +21,8 @@ import numpy as np
 
 from ..demonstrations import Demonstration
 from ..cells import segment_bounds
-from ..envs.gym_tasks import EVAL_STARTS, TASKS, GymTask, TaskDescription, wrap
+from ..envs.gym_tasks import EVAL_STARTS, TASKS, GymTask, TaskDescription
+from ..space import wrap_angle
 
 
 class Mentor:
@@ -102,7 +103,7 @@ def scripted_crowd(task, mentors, start, rng, per_mentor=5):
 # -- the experts ------------------------------------------------------------------------
 def pendulum_expert(state, gain=1.0):
     """Energy pumping, then a discrete LQR (the env's own cost weights) near the top."""
-    th, thd = wrap(state[0]), state[1]
+    th, thd = wrap_angle(state[0]), state[1]
     if abs(th) < 0.6 and abs(thd) < 3.0:
         u = -gain * (19.7 * th + 5.26 * thd)
     else:
@@ -111,31 +112,38 @@ def pendulum_expert(state, gain=1.0):
     return np.array([np.clip(u, -2.0, 2.0)])
 
 
-_IP = {}
+_LQR = {}
+
+
+def mujoco_lqr(env_id, Q, R, eps=1e-4):
+    """``(K, P)``: the discrete LQR gain (u = -K x) and Riccati solution of a central
+    finite-difference linearisation, about the zero state and control, of one step of a
+    Gymnasium MuJoCo environment with a scalar control (state x = [qpos, qvel]). Cached."""
+    key = (env_id, np.asarray(Q, float).tobytes(), np.asarray(R, float).tobytes(), eps)
+    if key not in _LQR:
+        from scipy.linalg import solve_discrete_are
+        env = gym.make(env_id).unwrapped
+        env.reset(seed=0)
+        nq = env.model.nq
+
+        def f(x, u):
+            env.set_state(x[:nq], x[nq:])
+            env.do_simulation(np.array([u]), env.frame_skip)
+            return np.concatenate([env.data.qpos, env.data.qvel]).copy()
+        n = nq + env.model.nv
+        x0 = np.zeros(n)
+        A = np.stack([(f(x0 + eps * e, 0.0) - f(x0 - eps * e, 0.0)) / (2 * eps)
+                      for e in np.eye(n)], axis=1)
+        B = ((f(x0, eps) - f(x0, -eps)) / (2 * eps)).reshape(n, 1)
+        Q, R = np.asarray(Q, float), np.asarray(R, float)
+        P = solve_discrete_are(A, B, Q, R)
+        _LQR[key] = (np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A).ravel(), P)
+    return _LQR[key]
 
 
 def inverted_pendulum_lqr():
-    """``(K, P)``: the discrete LQR gain and Riccati solution of a finite-difference
-    linearisation of ``env.step`` (Q = diag(1, 10, 1, 1), R = 1)."""
-    if not _IP:
-        from scipy.linalg import solve_discrete_are
-        env = gym.make("InvertedPendulum-v5").unwrapped
-        env.reset(seed=0)
-
-        def f(x, u):
-            env.set_state(x[:2], x[2:])
-            env.do_simulation(np.array([u]), env.frame_skip)
-            return np.concatenate([env.data.qpos, env.data.qvel]).copy()
-        x0 = np.zeros(4)
-        eps = 1e-4
-        A = np.stack([(f(x0 + eps * e, 0.0) - f(x0 - eps * e, 0.0)) / (2 * eps)
-                      for e in np.eye(4)], axis=1)
-        B = ((f(x0, eps) - f(x0, -eps)) / (2 * eps)).reshape(4, 1)
-        Q, R = np.diag([1.0, 10.0, 1.0, 1.0]), np.array([[1.0]])
-        P = solve_discrete_are(A, B, Q, R)
-        _IP["K"] = np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A).ravel()
-        _IP["P"] = P
-    return _IP["K"], _IP["P"]
+    """InvertedPendulum-v5's :func:`mujoco_lqr` (Q = diag(1, 10, 1, 1), R = 1)."""
+    return mujoco_lqr("InvertedPendulum-v5", np.diag([1.0, 10.0, 1.0, 1.0]), [[1.0]])
 
 
 def inverted_pendulum_gain():
@@ -150,7 +158,7 @@ EXPERTS = {"Pendulum-v1": pendulum_expert, "InvertedPendulum-v5": inverted_pendu
 
 
 def pendulum_demo_start(rng):
-    return np.array([wrap(np.pi + rng.uniform(-0.5, 0.5)), rng.uniform(-0.5, 0.5)])
+    return np.array([wrap_angle(np.pi + rng.uniform(-0.5, 0.5)), rng.uniform(-0.5, 0.5)])
 
 
 def inverted_pendulum_demo_start(rng):
@@ -182,7 +190,7 @@ def noisy_crowd(task, rng):
 
 
 def _pump(s, sign=1.0, target=5.0):
-    th, thd = wrap(s[0]), s[1]
+    th, thd = wrap_angle(s[0]), s[1]
     E = thd ** 2 / 6 + 5 * np.cos(th)
     return np.array([np.clip(2.0 * sign * (target - E) * np.sign(thd if thd else 1.0), -2, 2)])
 
@@ -193,7 +201,7 @@ def partial_pendulum(task, rng):
         wrong_top = i % 2 == 1
 
         def pumper(s, wrong_top=wrong_top):
-            th, thd = wrap(s[0]), s[1]
+            th, thd = wrap_angle(s[0]), s[1]
             if wrong_top and abs(th) < 0.6 and abs(thd) < 3:
                 return np.array([np.clip(19.7 * th + 5.26 * thd, -2, 2)])  # pushes it over
             return _pump(s)

@@ -248,9 +248,10 @@ def create_app(data_dir, rate_per_minute=RATE_PER_MINUTE, max_body=MAX_BODY,
 
     @app.websocket("/v1/teleop/{name}")
     async def teleop(ws: WebSocket, name: str, token: str = ""):
-        """The library's task (the block or the bottle puzzle) simulated here, one frame
-        per control period in real time; the page answers each frame with the mentor's
-        command (``{"command": [...]}``, each -1..1; the block also takes ``"force"``).
+        """The library's task (the registered task with its state space,
+        :mod:`crowdskill.tasks`) simulated here, one frame per control period in real
+        time; the page answers each frame with the mentor's command (``{"command":
+        [...]}``, each -1..1; a one-axis task also takes ``"force"``).
         The episode lands in the library as this mentor's demonstration."""
         import asyncio
 
@@ -270,8 +271,8 @@ def create_app(data_dir, rate_per_minute=RATE_PER_MINUTE, max_body=MAX_BODY,
         space = w.lib.space  # fixed for a library's life: no need to queue behind writes
         sess = session_for(space, np.random.default_rng())
         if sess is None:
-            await ws.send_json({"error": f"no teleoperation for library {name!r}: its "
-                                         "states are neither the block's nor the bottle's"})
+            await ws.send_json({"error": f"no teleoperation for library {name!r}: no "
+                                         "registered task with teleoperation has its states"})
             await ws.close(code=4422)
             return
         ts, xs, us = [], [], []
@@ -293,7 +294,7 @@ def create_app(data_dir, rate_per_minute=RATE_PER_MINUTE, max_body=MAX_BODY,
                 ts.append(k * sess.dt)
                 xs.append(x)
                 us.append(u)
-                if term:  # a terminal state: reached, or (the bottle's ball) lost
+                if term:  # a terminal state: reached, or lost (info["success"] says which)
                     reached = success
                     break
                 if trunc or msg.get("stop"):

@@ -3,6 +3,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from .. import tasks
+
 
 def register(sub):
     s = sub.add_parser("serve", help="run the HTTP API (uvicorn)")
@@ -11,7 +13,8 @@ def register(sub):
     s.add_argument("--port", type=int, default=8080)
     s.add_argument("--rate-per-minute", type=int, default=600, help="requests per token")
     s.add_argument("--library", action="append", default=[],
-                   choices=["block", "bottle"], help="create a built-in library if missing")
+                   choices=tasks.names(with_library_defaults=True),
+                   help="create a built-in task's library if missing")
     s.set_defaults(func=_serve)
     m = sub.add_parser("mentor", help="manage mentors")
     ms = m.add_subparsers(dest="mentor_command", metavar="COMMAND")
@@ -24,23 +27,19 @@ def register(sub):
 
 
 def builtin_library(root, name):
-    """Create the block or bottle library under ``root`` if it does not exist."""
+    """Create the library of the registered task ``name`` (its spaces and library
+    defaults, :mod:`crowdskill.tasks`) under ``root`` if it does not exist."""
     from ..library import KnowledgeLibrary
     p = Path(root) / "libraries" / f"{name}.sqlite"
     if p.exists():
         return p
+    task = tasks.get(name)
+    if task.library_defaults is None:
+        raise ValueError(f"task {name!r} has no library defaults: its cell size comes "
+                         "from its data (crowdskill eval gym)")
     p.parent.mkdir(parents=True, exist_ok=True)
-    if name == "block":
-        from ..envs.block import BlockEnv
-        env = BlockEnv()
-        lib = KnowledgeLibrary(env.state_space(), env.control_space(), cell_size=0.05,
-                               segment_points=5, path=p)
-    else:
-        from ..envs.bottle import control_space, state_space
-        from ..jobs.bottle_methods import FRAME, empty_library_params
-        lib = KnowledgeLibrary(state_space(FRAME), control_space(), path=p,
-                               **empty_library_params())
-    lib.close()
+    states, controls = task.spaces()
+    KnowledgeLibrary(states, controls, path=p, **task.library_defaults()).close()
     return p
 
 

@@ -25,10 +25,6 @@ class BlockSession:
         self.env.reset(options={"state": [start, 0.0], "goal": [goal, 0.0]})
         self.dt, self.max_steps = self.env.dt, self.env.max_steps
 
-    @staticmethod
-    def accepts(space):
-        return list(space.names) == ["x", "v"]
-
     def state(self):
         return self.env.state.copy()
 
@@ -60,11 +56,6 @@ class BottleSession:
         self.env.reset(options={"state": demo_start(rng)})
         self.dt, self.max_steps = self.env.dt, self.env.max_steps
 
-    @staticmethod
-    def accepts(space):
-        from ..envs.bottle import STATE_NAMES
-        return list(space.names) == STATE_NAMES and space.high[5] > 10  # the tool frame
-
     def state(self):
         return self.env.observe()
 
@@ -87,15 +78,12 @@ class BottleSession:
         return {}
 
 
-SESSIONS = (BlockSession, BottleSession)
-
-
 def session_for(space, rng):
-    """The session whose task has this library's state space, or None."""
-    for cls in SESSIONS:
-        if cls.accepts(space):
-            return cls(rng)
-    return None
+    """The teleoperation session of the registered task whose state space is this
+    library's (:func:`crowdskill.tasks.for_space`), or None."""
+    from ..tasks import for_space
+    task = for_space(space)
+    return None if task is None or task.teleop is None else task.teleop(rng)
 
 
 def record(session, space, mentor, ts, xs, us, reached):

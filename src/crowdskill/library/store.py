@@ -3,15 +3,20 @@
 Tables: ``meta`` (schema version, parameters), ``demonstrations`` (the append-only raw
 log: every accepted demonstration, whole), ``cells`` (centres in creation order),
 ``segments`` (the archived segments, i.e. the routing edges' data) and ``edges``
-(per-edge counters). Adding a demonstration is one transaction.
+(per-edge counters). Adding a demonstration is one transaction. The cell index's
+snapshot lives beside the file (``PATH.index.npz``): :func:`load_index` trusts it only
+as far as it agrees with the stored cells.
 """
 from __future__ import annotations
 
 import json
+import os
 import sqlite3
 import time
 
 import numpy as np
+
+from ..index import DualGraphIndex
 
 SCHEMA_VERSION = 1
 
@@ -62,7 +67,6 @@ class Store:
                                   check_same_thread=False)
         self.db.execute("PRAGMA journal_mode=WAL")
         self.db.execute("PRAGMA synchronous=FULL")
-        self.db.execute("PRAGMA foreign_keys=ON")
         version = self._version()
         if version is None:
             if create_params is None:
@@ -132,10 +136,74 @@ class Store:
             "SELECT id, mentor, task, source, outcome, meta, data, deleted, new_cells, "
             "received FROM demonstrations WHERE id=?", (demo_id,)).fetchone()
 
+    def demonstration_summaries(self, mentor=None):
+        """The logged (not deleted) demonstrations as dicts, optionally one mentor's."""
+        q = ("SELECT id, mentor, task, source, outcome, n_points, duration, new_cells, received "
+             "FROM demonstrations WHERE deleted=0")
+        args = ()
+        if mentor is not None:
+            q += " AND mentor=?"
+            args = (mentor,)
+        cols = ["id", "mentor", "task", "source", "outcome", "n_points", "duration",
+                "new_cells", "received"]
+        return [dict(zip(cols, r)) for r in self.db.execute(q + " ORDER BY id", args)]
+
+    def load_demonstration(self, demo_id, D, C):
+        """A logged demonstration (states of D, controls of C dimensions), or None."""
+        from ..demonstrations import Demonstration
+        row = self.demonstration(demo_id)
+        if row is None:
+            return None
+        _, mentor, task, source, outcome, meta, blob, deleted, new_cells, received = row
+        t, x, u = unpack_points(blob, D, C)
+        d = Demonstration(t, x, u, mentor, task, source, outcome, meta=json.loads(meta))
+        d.meta.setdefault("_id", demo_id)
+        return d
+
     def find_idempotent(self, key):
         row = self.db.execute("SELECT id FROM demonstrations WHERE idempotency_key=?",
                               (key,)).fetchone()
         return None if row is None else row[0]
+
+    # -- writes (inside a transaction) --------------------------------------------------
+    def insert_demonstration(self, demo, idempotency_key, new_cells):
+        """Log one demonstration; returns its id."""
+        cur = self.db.execute(
+            "INSERT INTO demonstrations (mentor, task, source, outcome, n_points, "
+            "duration, meta, idempotency_key, received, new_cells, data) "
+            "VALUES (?,?,?,?,?,?,?,?,?,?,?)",
+            (demo.mentor, demo.task, demo.source, demo.outcome, len(demo),
+             demo.duration, json.dumps(demo.meta), idempotency_key, time.time(),
+             int(new_cells), pack_points(demo.t, demo.states, demo.controls)))
+        return cur.lastrowid
+
+    def insert_cells(self, ids, demo_id, states):
+        self.db.executemany("INSERT INTO cells (id, demo_id, state) VALUES (?,?,?)",
+                            [(int(i), demo_id, np.ascontiguousarray(x, np.float64).tobytes())
+                             for i, x in zip(ids, states)])
+
+    def insert_segments(self, demo_id, segments):
+        self.db.executemany(
+            "INSERT INTO segments (id, demo_id, src, dst, start, duration, outcome, data) "
+            "VALUES (?,?,?,?,?,?,?,?)",
+            [(s.id, demo_id, s.src, s.dst, s.start, s.duration, s.outcome,
+              pack_points(s.t, s.states, s.controls)) for s in segments])
+
+    def delete_segments(self, ids):
+        self.db.executemany("DELETE FROM segments WHERE id=?", [(sid,) for sid in ids])
+
+    def put_edges(self, rows):
+        """Edge counters ``(src, dst, seen, successes)``, inserted or replaced."""
+        self.db.executemany("INSERT OR REPLACE INTO edges VALUES (?,?,?,?)", rows)
+
+    def withdraw(self, demo_id):
+        """Mark a demonstration deleted and drop its segments; False if there is none."""
+        with self.transaction() as db:
+            n = db.execute("UPDATE demonstrations SET deleted=1 WHERE id=? AND deleted=0",
+                           (demo_id,)).rowcount
+            if n:
+                db.execute("DELETE FROM segments WHERE demo_id=?", (demo_id,))
+        return bool(n)
 
     def library_bytes(self):
         """Payload of the knowledge tables (cells, segments, edges), in bytes."""
@@ -155,6 +223,50 @@ class Store:
         size = self.db.execute("PRAGMA page_size").fetchone()[0]
         free = self.db.execute("PRAGMA freelist_count").fetchone()[0]
         return (page - free) * size
+
+
+def has_library(path):
+    """Whether ``path`` holds a crowdskill library (an SQLite file with our schema)."""
+    try:
+        db = sqlite3.connect(f"file:{path}?mode=ro", uri=True)
+        try:
+            row = db.execute("SELECT value FROM meta WHERE key='schema_version'").fetchone()
+        finally:
+            db.close()
+    except sqlite3.DatabaseError as e:
+        if "no such table" in str(e):
+            return False
+        raise ValueError(f"{path}: not a crowdskill library ({e})") from e
+    return row is not None
+
+
+def load_index(Z, cell_size, snapshot=None, **index_params):
+    """The cell index of the encoded cell centres ``Z`` (n, E): the snapshot's if it
+    holds a prefix of them at this cell size, with the newer cells inserted; else
+    rebuilt from ``Z``."""
+    n = len(Z)
+    index = None
+    if snapshot and os.path.exists(snapshot):
+        try:
+            index = DualGraphIndex.load(snapshot)
+            k = len(index)
+            if (k > n or index.dim != Z.shape[1] or index.cell_size != cell_size
+                    or not np.array_equal(index.centres, Z[:k])):
+                index = None
+        except ValueError:
+            index = None
+    if index is None:
+        index = DualGraphIndex(Z.shape[1], cell_size, capacity=max(n, 1024), **index_params)
+    if len(index) < n:
+        index.insert_batch(Z[len(index):])
+    return index
+
+
+def save_index(index, snapshot):
+    """Write the index snapshot atomically."""
+    tmp = snapshot + ".tmp"
+    index.save(tmp)
+    os.replace(tmp, snapshot)
 
 
 class _Transaction:

@@ -1,0 +1,369 @@
+"""The knowledge library: demonstrations -> segments -> cells -> routing edges, on disk
+and bounded.
+
+``add(demo)`` is one pass: validate, allocate or merge the cells of the segment
+boundaries (:mod:`crowdskill.cells`), cut the segments, let the archive admit them
+(:mod:`.archive`, under the :mod:`.policy`), and commit everything in one transaction
+(:mod:`.store`). Every accepted demonstration is also kept whole in an append-only log,
+from which :meth:`~KnowledgeLibrary.rebuild` makes a library with other parameters.
+Routes are planned by :class:`.router.Router`.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..cells import CellAllocator
+from ..demonstrations import Demonstration
+from ..index import ExactIndex
+from ..routing import NoRoute
+from ..space import StateSpace
+from .archive import SegmentArchive, Segment, cut_segments
+from .policy import CrowdPolicy
+from .router import Route, Router
+from .store import Store, has_library, load_index, save_index, unpack_points
+
+
+_SIZES = ("cell_size", "segment_points", "max_segments_per_edge", "max_segments_per_cell")
+
+
+@dataclass
+class AddResult:
+    demo_id: int
+    new_cells: int
+    segments: int
+    dropped: int
+    duplicate: bool = False
+
+
+class KnowledgeLibrary:
+    """A bounded knowledge library, persisted in one SQLite file.
+
+    Parameters
+    ----------
+    space : StateSpace
+        The states' names, units and ranges.
+    controls : StateSpace
+        The controls' names, units and ranges (no periodic dimensions).
+    cell_size : float
+        Cell size t, in normalised units (1 = a dimension's whole range).
+    segment_points : int
+        Data points per segment.
+    max_segments_per_edge : int
+        K, the most segments an edge keeps.
+    max_segments_per_cell : int
+        The most segments leaving one cell, over all its edges (default 2 K).
+    path : str or Path, optional
+        The SQLite file; created if missing. Default: in memory.
+    index_params : dict
+        Passed to :class:`~crowdskill.index.DualGraphIndex`.
+    preallocated : array (n, D), optional
+        The earlier method (paper ref. [23]) instead of cells from the data: these fixed
+        cell centres (states, e.g. a grid or a Sobol sequence over the box), located by
+        exact search; every boundary state joins its nearest cell.
+    policy : optional
+        Which demonstrations are routed and which segments a full edge keeps
+        (:class:`~.policy.CrowdPolicy` by default: the robot's failed practice is logged,
+        not routed).
+    """
+
+    def __init__(self, space, controls, cell_size=0.05, segment_points=10,
+                 max_segments_per_edge=8, max_segments_per_cell=None, path=None,
+                 index_params=None, preallocated=None, policy=None, _store=None):
+        if not isinstance(space, StateSpace) or not isinstance(controls, StateSpace):
+            raise TypeError("space and controls must be StateSpace objects")
+        if controls.periodic.any():
+            raise ValueError("controls cannot be periodic")
+        if int(max_segments_per_edge) < 1:
+            raise ValueError("max_segments_per_edge must be >= 1")
+        self.space, self.controls = space, controls
+        self.cell_size = float(cell_size)
+        self.segment_points = int(segment_points)
+        self.max_segments_per_edge = int(max_segments_per_edge)
+        self.max_segments_per_cell = int(max_segments_per_cell or 2 * max_segments_per_edge)
+        if self.max_segments_per_cell < self.max_segments_per_edge:
+            raise ValueError("max_segments_per_cell must be >= max_segments_per_edge")
+        self.index_params = dict(index_params or {})
+        self.preallocated = (None if preallocated is None
+                             else np.asarray(preallocated, np.float64).reshape(-1, space.dim))
+        self.policy = policy or CrowdPolicy()
+        self.path = None if path is None else str(path)
+        self._router = Router(self)
+        if _store is None:
+            self._create()
+        else:  # KnowledgeLibrary.open
+            self._store = _store
+
+    # -- parameters and opening --------------------------------------------------------
+    def _sizes(self):
+        return {k: getattr(self, k) for k in _SIZES}
+
+    def params(self):
+        """What the file stores about this library: the constructor's parameters (spaces
+        as dicts, and whether the cells were pre-allocated)."""
+        return {"space": self.space.to_dict(), "controls": self.controls.to_dict(),
+                **self._sizes(), "index_params": self.index_params,
+                "preallocated": self.preallocated is not None}
+
+    def _create(self):
+        if self.path is not None and Path(self.path).exists() and has_library(self.path):
+            raise FileExistsError(f"{self.path}: a library exists here; use "
+                                  f"KnowledgeLibrary.open()")
+        self._store = Store(self.path or ":memory:", create_params=self.params())
+        if self.preallocated is not None:
+            with self._store.transaction():
+                self._store.insert_cells(range(len(self.preallocated)), 0, self.preallocated)
+        self._load()
+
+    @classmethod
+    def open(cls, path, create=None):
+        """Reopen the library at ``path`` (index from its snapshot plus the cells added
+        since, or rebuilt from the stored cells). ``create``: parameters for a new
+        library if none exists there."""
+        path = str(path)
+        if not Path(path).exists() or not has_library(path):
+            if create is None:
+                raise FileNotFoundError(f"{path}: no crowdskill library here")
+            return cls(**create, path=path)
+        store = Store(path)
+        p = store.get("params")
+        if p.get("cost", "duration") != "duration":
+            raise ValueError(f"{path}: made with edge cost {p['cost']!r}, which this version "
+                             "no longer offers (routes cost duration)")
+        lib = cls(StateSpace.from_dict(p["space"]), StateSpace.from_dict(p["controls"]),
+                  **{k: p.get(k) for k in _SIZES}, index_params=p.get("index_params"),
+                  path=path, _store=store)
+        if p.get("preallocated"):
+            lib.preallocated = np.array(store.cells()[1]).reshape(-1, lib.space.dim)
+        lib._load()
+        return lib
+
+    def _load(self):
+        """Memory (cells, index, archive) from the store."""
+        ids, states = self._store.cells()
+        S = np.array(states).reshape(len(states), self.space.dim)
+        if ids and ids != list(range(len(ids))):
+            raise ValueError(f"{self.path}: cell ids are not contiguous")
+        self._cell_states = S
+        Z = (self.space.encode(S).astype(np.float32) if len(S)
+             else np.zeros((0, self.space.encoded_dim), np.float32))
+        self._alloc = CellAllocator(self.space, self.cell_size, self.segment_points,
+                                    index=self._index_of(Z), **self.index_params)
+        self._archive = SegmentArchive(self.space, self.max_segments_per_edge,
+                                       self.max_segments_per_cell, self.policy)
+        for row in self._store.segments():
+            sid, demo_id, src, dst, start, dur, outcome, blob, mentor, source = row
+            t, x, u = unpack_points(blob, self.space.dim, self.controls.dim)
+            self._archive.restore(Segment(sid, demo_id, src, dst, start, t, x, u, outcome,
+                                          mentor, source))
+        self._archive.restore(None, self._store.edges())
+        self._n_demos = len(self._store.demonstration_ids())
+        self._router.invalidate()
+
+    def _snapshot_path(self):
+        return None if self.path is None else self.path + ".index.npz"
+
+    def _index_of(self, Z):
+        if self.preallocated is not None:
+            return ExactIndex.preallocated(Z, self.cell_size)
+        return load_index(Z, self.cell_size, self._snapshot_path(), **self.index_params)
+
+    def checkpoint(self):
+        """Write the index snapshot (makes the next open fast)."""
+        snap = self._snapshot_path()
+        if snap and self.preallocated is None:
+            save_index(self._alloc.index, snap)
+
+    def close(self):
+        self.checkpoint()
+        self._store.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    # -- adding demonstrations ---------------------------------------------------------
+    def add(self, demo: Demonstration, idempotency_key=None) -> AddResult:
+        """Validate and add one demonstration in one transaction. A rejected or failed
+        demonstration changes nothing. With an ``idempotency_key`` already seen, nothing
+        is added and the earlier result is returned (``duplicate=True``)."""
+        if idempotency_key is not None:
+            prior = self._store.find_idempotent(str(idempotency_key))
+            if prior is not None:
+                row = self._store.demonstration(prior)
+                return AddResult(prior, row[8], 0, 0, duplicate=True)
+        demo = demo.validated(self.space, self.controls)
+        try:
+            return self._add(demo, idempotency_key)
+        except BaseException:
+            # the index may hold cells the database never got: reload what was committed
+            self._load()
+            raise
+
+    def _add(self, demo, idempotency_key):
+        if self.policy.routes(demo):
+            bounds, cells, created = self._alloc.allocate(demo.states)
+            new_ids = np.flatnonzero(created)
+            segs = cut_segments(self.space, demo, bounds, cells)
+        else:  # logged only
+            bounds = cells = new_ids = np.zeros(0, np.int64)
+            segs = []
+        st = self._store
+        with st.transaction():
+            demo_id = st.insert_demonstration(demo, idempotency_key, len(new_ids))
+            st.insert_cells(cells[new_ids], demo_id, demo.states[bounds[new_ids]])
+            kept, dropped, touched = self._archive.admit(segs, demo_id)
+            st.insert_segments(demo_id, kept)
+            new_seg_ids = {s.id for s in segs}
+            st.delete_segments([sid for sid in dropped if sid not in new_seg_ids])
+            st.put_edges(self._archive.edge_counters(touched))
+        self._cell_states = np.vstack([self._cell_states, demo.states[bounds[new_ids]]])
+        self._n_demos += 1
+        self._router.invalidate()
+        return AddResult(demo_id, int(len(new_ids)), len(kept), len(dropped))
+
+    # -- cells and segments ------------------------------------------------------------
+    def __len__(self):
+        return len(self._alloc)
+
+    @property
+    def n_cells(self):
+        return len(self._alloc)
+
+    @property
+    def index(self):
+        """The cell index (encoded centres, neighbours, locate)."""
+        return self._alloc.index
+
+    @property
+    def cell_states(self):
+        """Cell centres as states (n_cells, D), in the space's units."""
+        return self._cell_states
+
+    def locate(self, state, hint=-1):
+        """``(cell, distance)`` of a state, the distance in units of the cell size t
+        (above 1: farther than t from every cell, i.e. off-library)."""
+        s = np.asarray(state, np.float64)
+        if s.shape != (self.space.dim,):
+            raise ValueError(f"state must have shape ({self.space.dim},), got {s.shape}")
+        if not np.isfinite(s).all():
+            raise ValueError("state contains NaN or inf")
+        if len(self) == 0:
+            raise NoRoute(0, "the library is empty")
+        return self._alloc.locate(self.space.wrap(s), hint)
+
+    def segment(self, sid) -> Segment:
+        return self._archive[sid]
+
+    def segment_ids(self):
+        """Ids of every archived segment, oldest first."""
+        return self._archive.ids()
+
+    def segments(self):
+        """Every archived segment, oldest first."""
+        return list(self._archive.values())
+
+    def edges(self):
+        """The ``(src, dst)`` cell pairs that hold archived segments (self-loops too)."""
+        return list(self._archive.edges())
+
+    def edge_segments(self, src, dst):
+        """Ids of the segments archived on the edge ``src -> dst`` (empty if none)."""
+        return self._archive.edge(src, dst)
+
+    def segments_from(self, cell):
+        """Ids of the archived segments that start in ``cell``."""
+        return self._archive.from_cell(cell)
+
+    def edge_stats(self, src, dst):
+        """How many segments the edge has seen, how many were successes, how many kept."""
+        return self._archive.edge_stats(src, dst)
+
+    # -- routing -------------------------------------------------------------------------
+    def graph(self):
+        """The routing graph (rebuilt after changes)."""
+        return self._router.graph()
+
+    def target_cells(self, goal):
+        """Cells a goal (a state or a :class:`~crowdskill.goals.Region`) accepts."""
+        return self._router.target_cells(goal)
+
+    def route(self, start, goal, via=()) -> Route:
+        """Synthesize a route from state ``start`` to ``goal`` (a state or a
+        :class:`~crowdskill.goals.Region`) through the ordered key states ``via``, with
+        Dijkstra on the routing graph. Raises :class:`NoRoute` naming the leg that cannot
+        be done."""
+        s_cell, s_dist = self.locate(start)
+        return self._router.route_from_cell(s_cell, goal, via, start_distance=s_dist)
+
+    def route_from_cell(self, cell, goal, via=(), start_distance=0.0, targets=None,
+                        weights=None) -> Route:
+        """:meth:`route` from a cell; ``targets`` may give the goal's cells, precomputed;
+        ``weights`` replaces the routing graph's arc costs (see :meth:`graph`)."""
+        return self._router.route_from_cell(cell, goal, via, start_distance, targets, weights)
+
+    def stitch(self, seg_ids):
+        """The state/control sequence of consecutive segments, re-timed from 0."""
+        return self._router.stitch(seg_ids)
+
+    def stats(self):
+        pts = sum(len(s.t) for s in self._archive.values())
+        keys = list(self._archive.edges())
+        pairs = [k for k in keys if k[0] != k[1]]
+        return {"cells": len(self), "edges": len(pairs), "self_loops": len(keys) - len(pairs),
+                "segments": len(self._archive), "points": pts, "demonstrations": self._n_demos,
+                "bytes": self._store.library_bytes(), "log_bytes": self._store.log_bytes(),
+                "file_bytes": self._store.bytes(), "cell_size": self.cell_size,
+                "segment_points": self.segment_points,
+                "max_segments_per_edge": self.max_segments_per_edge,
+                "index": self.index.stats()}
+
+    # -- the raw log -------------------------------------------------------------------
+    def demonstration(self, demo_id) -> Demonstration:
+        """One logged demonstration, whole (its id in ``meta["_id"]``)."""
+        d = self._store.load_demonstration(demo_id, self.space.dim, self.controls.dim)
+        if d is None:
+            raise KeyError(f"no demonstration {demo_id}")
+        return d
+
+    def demonstrations(self, mentor=None):
+        """Summaries of the logged demonstrations (not deleted), optionally one mentor's."""
+        return self._store.demonstration_summaries(mentor)
+
+    def delete_demonstration(self, demo_id):
+        """Withdraw a demonstration: its archived segments leave the library, its row is
+        marked deleted in the log (kept, so ids stay stable). Cells stay."""
+        if not self._store.withdraw(demo_id):
+            raise KeyError(f"no demonstration {demo_id}")
+        self._archive.remove_demonstration(demo_id)
+        self._n_demos -= 1
+        self._router.invalidate()
+
+    def rebuild(self, path=None, progress=None, order_seed=None, **changes):
+        """A new library from this one's raw log, with parameters changed (e.g.
+        ``cell_size=0.03``), at ``path`` (default in memory). The crowd is not asked
+        again: every logged demonstration is re-added, in its original order, or shuffled
+        by ``order_seed`` (cells are allocated in the order data arrive, so another order
+        is another partition of the same data)."""
+        kw = dict(space=self.space, controls=self.controls, **self._sizes(),
+                  index_params=self.index_params, preallocated=self.preallocated,
+                  policy=self.policy)
+        unknown = set(changes) - set(kw)
+        if unknown:
+            raise ValueError(f"cannot change {sorted(unknown)}")
+        kw.update(changes)
+        new = KnowledgeLibrary(path=path, **kw)
+        ids = list(self._store.demonstration_ids())
+        if order_seed is not None:
+            ids = [ids[i] for i in np.random.default_rng(order_seed).permutation(len(ids))]
+        for demo_id in ids:
+            d = self.demonstration(demo_id)
+            d.meta.pop("_id", None)
+            new.add(d)
+            if progress:
+                progress(1)
+        return new

@@ -1,0 +1,128 @@
+"""Routing over a library: goal regions to cells, Dijkstra over the archived segments
+(:class:`~crowdskill.routing.RoutingGraph`), and the stitched plan (:class:`Route`).
+
+Edge cost is a segment's duration (seconds): routes prefer the fastest archived motion,
+the paper's choice.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..goals import Region
+from ..routing import NoRoute, RoutingGraph
+
+
+@dataclass
+class Route:
+    """A synthesized skill plan. ``cells`` visited in order, the archived ``segments``
+    between them (ids), the stitched sequence ``t`` (s, from 0), ``states``,
+    ``controls``, and its total ``cost``. ``legs[i]`` is the slice of ``cells`` for leg
+    i (start -> key state 1 -> ... -> goal)."""
+    cells: list
+    segments: list
+    t: np.ndarray
+    states: np.ndarray
+    controls: np.ndarray
+    cost: float
+    legs: list = field(default_factory=list)
+    start_distance: float = 0.0
+
+    @property
+    def duration(self):
+        return float(self.t[-1]) if len(self.t) else 0.0
+
+    def to_dict(self):
+        return {"cells": self.cells, "segments": self.segments, "cost": self.cost,
+                "duration": self.duration, "start_distance": self.start_distance,
+                "legs": self.legs, "t": self.t.tolist(), "states": self.states.tolist(),
+                "controls": self.controls.tolist()}
+
+
+class Router:
+    """Routes over one library, through its public queries (cells, segments, locate).
+    The routing graph is cached until :meth:`invalidate`."""
+
+    def __init__(self, library):
+        self.lib = library
+        self._graph = None
+
+    def invalidate(self):
+        self._graph = None
+
+    def graph(self):
+        if self._graph is None:
+            lib = self.lib
+            ids = np.asarray(lib.segment_ids(), np.int64)
+            segs = [lib.segment(i) for i in ids]
+            self._graph = RoutingGraph(lib.n_cells, [s.src for s in segs], [s.dst for s in segs],
+                                       [s.duration for s in segs], ids)
+        return self._graph
+
+    def target_cells(self, goal):
+        """Cells a goal accepts. For a Region: the cells whose centre, or a state
+        registered to them (a segment's first or last point), lies in it; for a goal
+        state: its cell and every cell whose centre is within t of it."""
+        lib = self.lib
+        if not isinstance(goal, Region):
+            c, _ = lib.locate(goal)
+            z = lib.space.encode(lib.space.wrap(np.asarray(goal, np.float64)))
+            d2 = ((lib.index.centres - z) ** 2).sum(1)
+            return np.union1d([c], np.flatnonzero(d2 <= lib.cell_size ** 2))
+        if not lib.n_cells:
+            return np.zeros(0, int)
+        hit = set(np.flatnonzero(goal.contains(lib.cell_states)).tolist())
+        segs = [lib.segment(i) for i in lib.segment_ids()]
+        if segs:
+            first = goal.contains(np.array([s.states[0] for s in segs]))
+            last = goal.contains(np.array([s.states[-1] for s in segs]))
+            hit.update(s.src for s, f in zip(segs, first) if f)
+            hit.update(s.dst for s, f in zip(segs, last) if f)
+        return np.array(sorted(hit), int)
+
+    def route_from_cell(self, cell, goal, via=(), start_distance=0.0, targets=None,
+                        weights=None) -> Route:
+        """The cheapest route from ``cell`` through the key states ``via`` to ``goal``;
+        ``targets``: the goal's cells, precomputed; ``weights``: arc costs replacing the
+        graph's. Raises :class:`NoRoute` naming the leg that cannot be done."""
+        g = self.graph()
+        stops = [np.array([self.lib.locate(v)[0]]) for v in via] + [
+            self.target_cells(goal) if targets is None else np.asarray(targets)]
+        cells, arcs, cost, legs = [int(cell)], [], 0.0, []
+        for leg, targets in enumerate(stops):
+            if len(targets) == 0:
+                raise NoRoute(leg, f"leg {leg}: no cell of the library lies in the goal "
+                                   f"{goal!r}")
+            if cells[-1] in set(targets.tolist()):
+                legs.append([len(cells) - 1, len(cells) - 1])
+                continue
+            found = g.shortest([cells[-1]], targets, weights)
+            if found is None:
+                what = "the goal" if leg == len(stops) - 1 else f"key state {leg + 1}"
+                raise NoRoute(leg, f"leg {leg}: no archived segments lead from cell "
+                                   f"{cells[-1]} to {what}")
+            c, a, co = found
+            legs.append([len(cells) - 1, len(cells) - 1 + len(a)])
+            cells.extend(c[1:])
+            arcs.extend(a)
+            cost += co
+        seg_ids = [int(g.segment[a]) for a in arcs]
+        t, x, u = self.stitch(seg_ids)
+        return Route(cells, seg_ids, t, x, u, cost, legs, float(start_distance))
+
+    def stitch(self, seg_ids):
+        """The state/control sequence of consecutive segments, re-timed from 0."""
+        lib = self.lib
+        if not seg_ids:
+            return np.zeros(0), np.zeros((0, lib.space.dim)), np.zeros((0, lib.controls.dim))
+        ts, xs, us, t0 = [], [], [], 0.0
+        for k, sid in enumerate(seg_ids):
+            s = lib.segment(sid)
+            last = k == len(seg_ids) - 1
+            sl = slice(None) if last else slice(0, -1)
+            ts.append(s.t[sl] + t0)
+            xs.append(s.states[sl])
+            us.append(s.controls[sl])
+            t0 += s.duration
+        return np.concatenate(ts), np.vstack(xs), np.vstack(us)

@@ -1,0 +1,11 @@
+"""Skill synthesis: the online re-synthesis controller and its parts.
+
+- :mod:`.controller`: :class:`SkillController` (locate, route, fit, act, every period).
+- :mod:`.training`: which archived data train the local GP, as which rows.
+- :mod:`.targets`: the target state the GP is asked to reach.
+- :mod:`.recovery`: stalled routes, cells without a route, states off the library.
+"""
+from .controller import Decision, SkillController
+from .training import fit_hyperparameters, pairs, relative_mask
+
+__all__ = ["SkillController", "Decision", "pairs", "relative_mask", "fit_hyperparameters"]

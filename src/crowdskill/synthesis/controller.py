@@ -1,0 +1,247 @@
+"""The online re-synthesis controller (paper §2, §5).
+
+``SkillController(library, goal)`` is called every control period with the measured
+state. It locates the state's cell, routes from it to the goal through the archived
+segments (Dijkstra), fits a local Gaussian process on the data points of the segments
+along the next stretch of the route (:mod:`.training`), and returns the control the GP
+infers for (actual state, target state a few points ahead on the route,
+:mod:`.targets`). It re-synthesizes (locate + route + refit) every ``replan_period``
+seconds, and at once when the state leaves the route's cells, so the plan follows the
+system's actual response: this is what makes open-loop-unstable skills work. What it
+does when the plan does not hold is :mod:`.recovery`.
+"""
+from __future__ import annotations
+
+import time
+import warnings
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..gp import LocalGP
+from ..goals import Region
+from ..routing import NoRoute
+from .recovery import Approach, Reachability, StallWatch
+from .targets import TargetSelector
+from .training import (TrainingRows, fit_hyperparameters, hold_segments, model_input,
+                       nearest_rows, relative_mask, route_segments)
+
+
+def _single_thread_blas():
+    """Small dense algebra (a few hundred points) is fastest and steadiest on one
+    thread; multi-threaded BLAS makes each factorisation several times slower here."""
+    try:
+        from threadpoolctl import threadpool_limits
+        threadpool_limits(1, user_api="blas")
+    except ImportError:  # pragma: no cover
+        pass
+
+
+@dataclass
+class Decision:
+    """Why the controller acted as it did at the last call."""
+    cell: int = -1
+    distance: float = 0.0          # to the cell's centre, in units of the cell size t
+    off_library: bool = False      # farther than t from every cell
+    route_cells: list = field(default_factory=list)
+    route_cost: float = float("nan")
+    mode: str = "idle"             # "route", "hold" (at the goal), "approach" (off the
+    #                                library: toward the nearest cell), "fallback" (no route)
+    reason: str | None = None      # why a fallback: "no route", "goal has no cell"
+    variance: float = float("nan")  # GP predictive variance, as a fraction of the prior
+    replanned: bool = False
+    target: np.ndarray | None = None
+
+
+class SkillController:
+    """A closed-loop controller synthesized from a knowledge library.
+
+    Parameters
+    ----------
+    library : KnowledgeLibrary
+    goal : state (D,) or Region
+    via : optional list of key states, visited in order
+    replan_period : float
+        Seconds between re-syntheses (0: every call).
+    lookahead : int
+        How many data points ahead on the route the GP's target state lies.
+    horizon : int
+        Route edges ahead whose archived segments train the local GP.
+    max_points : int
+        Most data points in the local GP.
+    relative : sequence of state names
+        Dimensions whose value the skill does not depend on (the bottle's tool-frame yaw:
+        the puzzle is symmetric about the bottle's axis). They are left out of the GP's
+        state input, and the target there is the state's own value plus the archived
+        change: mentors' absolute values differ there, and steering toward another
+        mentor's value would spin the tool.
+    min_step : float
+        Targets come only from archived points that move at least this far (normalised
+        state, over ``lookahead`` points; see :mod:`.targets`). 0: any point.
+    stall_seconds : float, optional
+        Stalled routes give way after this long (:class:`~.recovery.StallWatch`).
+        None: off.
+    hyper : GPHyperparameters, optional
+        Fitted on a sample of the library when not given.
+    fallback_distance : float
+        Farther than this many cell sizes from every cell the controller approaches the
+        nearest cell (mode "approach", :class:`~.recovery.Approach`); closer, it is
+        controlled along the route of the nearest cell (the GP's variance says how far it
+        extrapolates). Where a cell has no route, the route of the nearest cell that has
+        one is joined (:class:`~.recovery.Reachability`).
+    """
+
+    def __init__(self, library, goal, via=(), replan_period=0.0, lookahead=3, horizon=4,
+                 max_points=250, hyper=None, fallback_distance=2.0, relative=(),
+                 min_step=0.0, stall_seconds=None, seed=0):
+        if replan_period is None or not replan_period >= 0:
+            raise ValueError("replan_period must be >= 0 seconds (open-loop playback is "
+                             "crowdskill.baselines.OpenLoopRoute)")
+        _single_thread_blas()
+        self.lib = library
+        self.goal = goal
+        self.via = list(via)
+        self.replan_period = float(replan_period)
+        self.lookahead = int(lookahead)
+        self.horizon = int(horizon)
+        self.max_points = int(max_points)
+        self.fallback_distance = float(fallback_distance)
+        self.stall_seconds = stall_seconds
+        self.min_step = float(min_step)
+        self.seed = seed
+        self._target_cells = library.target_cells(goal)
+        self.targets = set(self._target_cells.tolist())
+        self.no_route = None
+        self._fallback_reason = None
+        if not len(self._target_cells):
+            self.no_route = self._no_goal_message(library, goal)
+            warnings.warn(self.no_route, stacklevel=2)
+        self.rel = relative_mask(library.space, relative)
+        self.hyper = hyper or fit_hyperparameters(library, lookahead, self.rel, seed=seed)
+        self.gp = LocalGP(self.hyper)
+        self.rows = TrainingRows(library, lookahead, self.rel)
+        self.select = TargetSelector(library.space, goal, self.rel, min_step)
+        self.reach = Reachability(library, self._target_cells)
+        self.approach = Approach(library, self.hyper, self.rows, self.rel, max_points)
+        self.stall = None if stall_seconds is None else StallWatch(stall_seconds)
+        self.replans = 0
+        self.resynth_seconds = []
+        self.reset()
+
+    @staticmethod
+    def _no_goal_message(lib, goal):
+        """Why no cell accepts the goal, with how far the nearest archived state is."""
+        msg = "no demonstration reaches the goal region"
+        pts = [s.states for s in lib.segments()]
+        if pts and isinstance(goal, Region):
+            d = goal.distance(np.vstack(pts))
+            msg += (f"; nearest archived state is {d.min():.3g} away (normalised units; "
+                    f"{d.min() / lib.cell_size:.1f} cell sizes)")
+        return msg
+
+    # -- control -----------------------------------------------------------------------
+    def reset(self, start=None):
+        """Start an episode (from ``start``, which this controller does not need); the
+        same start then gives the same episode."""
+        self.rng = np.random.default_rng(self.seed)
+        self.route = None
+        self.t_plan = -np.inf
+        self.cell = -1
+        self.decision = Decision()
+        self.approach.reset()
+        if self.stall is not None:
+            self.stall.reset()
+        self._replan_now = False
+        self._defer = False
+
+    def __call__(self, state, t):
+        x = np.asarray(state, np.float64)
+        d = Decision()
+        cell, dist = self.lib.locate(x, self.cell)
+        d.cell, d.distance, d.off_library = int(cell), float(dist), bool(dist > 1.0)
+        z = self.lib.space.encode(x)
+        periodic = not self._defer and t - self.t_plan >= self.replan_period - 1e-9
+        self._defer = False
+        due = self.route is None or self._replan_now or periodic
+        left = self.route is not None and cell not in self._route_cells
+        if due or left:
+            self.resynthesize(cell, t, z)
+            d.replanned = True
+        if self.stall is not None and self._mode == "route" and self.stall.stalled(self.route, t):
+            self._replan_now = True
+        d.mode = self._mode
+        d.route_cells = list(self.route.cells) if self.route is not None else []
+        d.route_cost = self.route.cost if self.route is not None else float("nan")
+        if self._mode == "fallback" or d.distance > self.fallback_distance:
+            u = self.approach(x, int(cell), self.rng)
+            if self._mode == "fallback":
+                d.reason = self._fallback_reason
+            else:
+                d.mode = "approach"
+        else:
+            target = self.select(z)
+            d.target = target
+            u, var = self.gp.predict(model_input(z, target, self.rel))
+            d.variance = float(var)
+        self.cell = int(cell)
+        self.decision = d
+        return np.clip(u, self.lib.controls.low, self.lib.controls.high)
+
+    def defer(self):
+        """Skip the periodic re-synthesis at the next call (it still re-plans when the
+        state leaves the route, stalls or has no route): an ensemble of controllers
+        re-synthesizes its members in turn."""
+        self._defer = True
+
+    def _route_from(self, cell):
+        w = None if self.stall is None else self.stall.weights(self.lib.graph())
+        return self.lib.route_from_cell(cell, self.goal, self.via, targets=self._target_cells,
+                                        weights=w)
+
+    def resynthesize(self, cell, t, z=None):
+        """Plan anew from ``cell`` at time ``t`` (``z``: the normalised state, by default
+        the cell's centre): route, training data, GP fit, target data."""
+        t0 = time.perf_counter()
+        self._replan_now = False
+        self.replans += 1
+        self.t_plan = t
+        segs = []
+        self.route, self._route_cells = None, set()
+        start = cell
+        if cell not in self.targets:
+            try:
+                self.route = self._route_from(cell)
+            except NoRoute as e:
+                self.no_route = str(e)
+                start = self.reach.nearest(cell)
+                if start is not None and start not in self.targets:
+                    self.route = self._route_from(start)
+        if self.route is not None:
+            self._mode = "route"
+            self._route_cells = set(self.route.cells) | {cell}
+            segs = route_segments(self.lib, self.route, cell, self.horizon)
+        elif start is not None:
+            segs = hold_segments(self.lib, start, self.goal, self.targets)
+            self._mode = "hold" if segs else "fallback"
+            self._fallback_reason = "no data at the goal"
+        else:
+            self._mode = "fallback"
+            self._fallback_reason = ("goal has no cell" if not len(self._target_cells)
+                                     else "no route")
+        if self._mode != "fallback":
+            X, U = self.rows(segs)
+            X, U = nearest_rows(X, U, self.lib.index.centres[cell] if z is None else z,
+                                self.rel, self.max_points)
+            self.gp.fit(X, U)
+            self.select.fit(X, holding=self._mode == "hold")
+        self.resynth_seconds.append(time.perf_counter() - t0)
+
+    def cost_to_go(self):
+        """Route cost from every cell to the goal (inf where unreachable)."""
+        return self.reach.cost_to_go()
+
+    def stats(self):
+        r = np.array(self.resynth_seconds) * 1e3
+        return {"replans": self.replans,
+                "resynth_p50_ms": float(np.median(r)) if len(r) else None,
+                "resynth_p99_ms": float(np.percentile(r, 99)) if len(r) else None}

@@ -1,0 +1,85 @@
+"""Where the controller steers next: a target state taken from the GP's own data.
+
+Along a route the target is the future (``lookahead`` points on, in its own segment) of
+the nearest archived point that moves at least ``min_step``: the nearest point is often
+in a mentor's pause, and steering toward its future asks for no motion, so a tool at
+rest would stay at rest. At the goal (holding) it is, of the demonstrated motions from
+the nearest states, the one that ends closest to the goal's centre. The step toward
+the target is clipped to the largest change the local data show: a target across a jump
+between stitched segments would otherwise demand forces nobody applied.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ..goals import Region
+
+
+class TargetSelector:
+    """Targets from the training rows of the last fit.
+
+    Parameters
+    ----------
+    space : StateSpace
+    goal : state (D,) or Region
+    rel : bool array (E,)
+        The relative columns: the target there is the state's own value plus the
+        archived change.
+    min_step : float
+        Normalised distance over ``lookahead`` points a target's source must move.
+    hold_candidates : int
+        Nearest archived states whose motions compete when holding.
+    """
+
+    def __init__(self, space, goal, rel, min_step=0.0, hold_candidates=8):
+        self.space, self.goal, self.rel = space, goal, rel
+        self.min_step = float(min_step)
+        self.hold_candidates = int(hold_candidates)
+
+    def fit(self, X, holding):
+        """Learn from the GP's training inputs ``X`` (n, 2E): ``[z, dz]`` rows."""
+        E = self.space.encoded_dim
+        self.dz_max_ = np.abs(X[:, E:2 * E]).max(0) + 1e-12
+        moving = np.sqrt((X[:, E:2 * E] ** 2).sum(1)) >= self.min_step
+        self.route_ref_ = X[moving] if moving.any() else X
+        self.holding_ = bool(holding)
+        if holding:
+            self.hold_ref_ = self._in_goal(X[:, :2 * E])
+        return self
+
+    def __call__(self, z):
+        """The (clipped) target for normalised state ``z`` (E,)."""
+        return z + np.clip(self._target(z) - z, -self.dz_max_, self.dz_max_)
+
+    def _target(self, z):
+        E = len(z)
+        zq = np.where(self.rel, 0.0, z)      # how the GP's data hold the state
+        own = np.where(self.rel, z, 0.0)     # the relative dimensions' own values
+        if self.holding_:
+            H = self.hold_ref_
+            near = np.argsort(((H[:, :E] - zq) ** 2).sum(1))[:self.hold_candidates]
+            F = H[near, :E] + H[near, E:] + own
+            c = self._goal_centre(z)
+            return F[int(np.argmin(((F - c) ** 2).sum(1)))]
+        H = self.route_ref_
+        i = int(np.argmin(((H[:, :E] - zq) ** 2).sum(1)))
+        return H[i, :E] + H[i, E:2 * E] + own
+
+    def _in_goal(self, X):
+        """Rows ``[z, dz]`` whose future state lies in the goal region (all of them when
+        none does or the goal is a state)."""
+        if not isinstance(self.goal, Region):
+            return X
+        E = X.shape[1] // 2
+        inside = self.goal.contains(self.space.decode(X[:, :E] + X[:, E:]))
+        return X[inside] if inside.any() else X
+
+    def _goal_centre(self, z):
+        """The goal state nearest in spirit to z: for a region, the box centre in the
+        dimensions it bounds and z's own values elsewhere (normalised)."""
+        if not isinstance(self.goal, Region):
+            return self.space.encode(self.goal)
+        x = self.space.decode(z[None])[0]
+        for k, (lo, hi) in self.goal.bounds.items():
+            x[self.space.names.index(k)] = 0.5 * (lo + hi)
+        return self.space.encode(x)

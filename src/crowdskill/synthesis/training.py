@@ -1,0 +1,121 @@
+"""Which data train the controller's local GP, and as what.
+
+A training row is ``[x, target - x] -> u``: the normalised state of an archived point
+(the ``relative`` columns zeroed), the change to the point ``lookahead`` on in its own
+segment, and the control the mentor applied. The GP learns from the segments the route
+chose, not from all data near the state: mentors' controls for one (state, change)
+differ with what they meant to do (docs/design.md, "Control").
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ..gp import GPHyperparameters
+
+
+def relative_mask(space, names):
+    """Encoded columns of the ``relative`` state dimensions (non-periodic ones)."""
+    mask = np.zeros(space.encoded_dim, bool)
+    lin = [n for n, p in zip(space.names, space.periodic) if not p]
+    for n in names:
+        if n not in lin:
+            raise ValueError(f"relative dimension {n!r} is not a non-periodic state name")
+        mask[lin.index(n)] = True
+    return mask
+
+
+def pairs(lib, segments, lookahead, rel=None):
+    """GP inputs ``[x, target - x]`` (n, 2E), normalised, the ``rel`` columns of x zeroed,
+    and outputs u (n, C) from the points of ``segments``; the target of point i is point
+    i + ``lookahead`` of the same segment (its last point for the last ones)."""
+    X, U = [], []
+    for s in segments:
+        z = lib.space.encode(s.states)
+        n = len(z)
+        j = np.minimum(np.arange(n) + lookahead, n - 1)
+        keep = np.arange(n - 1) if n > 1 else np.arange(n)
+        here = z[keep]
+        if rel is not None and rel.any():
+            here = here.copy()
+            here[:, rel] = 0.0
+        X.append(np.hstack([here, z[j[keep]] - z[keep]]))
+        U.append(s.controls[keep])
+    if not X:
+        return np.zeros((0, 2 * lib.space.encoded_dim)), np.zeros((0, lib.controls.dim))
+    return np.vstack(X), np.vstack(U)
+
+
+class TrainingRows:
+    """:func:`pairs` of segments, each segment's rows computed once (re-synthesis refits
+    on mostly the same segments every control period)."""
+
+    def __init__(self, lib, lookahead, rel):
+        self.lib, self.lookahead, self.rel = lib, int(lookahead), rel
+        self._rows = {}
+
+    def __call__(self, segments):
+        rows = []
+        for s in segments:
+            key = (s.id, s.demo_id, s.start)
+            if key not in self._rows:
+                self._rows[key] = pairs(self.lib, [s], self.lookahead, self.rel)
+            rows.append(self._rows[key])
+        if not rows:
+            return pairs(self.lib, [], self.lookahead, self.rel)
+        return np.vstack([r[0] for r in rows]), np.vstack([r[1] for r in rows])
+
+
+def nearest_rows(X, U, z, rel, max_points):
+    """At most ``max_points`` rows, those whose state is nearest to ``z`` (E,)."""
+    if len(X) <= max_points:
+        return X, U
+    zc = np.where(rel, 0.0, z)
+    keep = np.argsort(((X[:, :len(zc)] - zc) ** 2).sum(1))[:max_points]
+    return X[keep], U[keep]
+
+
+def fit_hyperparameters(lib, lookahead, rel=None, n_sample=400, seed=0):
+    """GP hyperparameters fitted on the rows of up to 300 randomly chosen segments."""
+    ids = lib.segment_ids()
+    rng = np.random.default_rng(seed)
+    pick = rng.choice(len(ids), min(len(ids), 300), replace=False)
+    X, U = pairs(lib, [lib.segment(ids[i]) for i in pick], lookahead, rel)
+    return GPHyperparameters.fit(X, U, n_sample=n_sample, seed=seed)
+
+
+def route_segments(lib, route, cell, horizon):
+    """The segments that train the GP along ``route`` from ``cell``: every segment archived
+    on the route's first ``horizon`` edges, after the dwelling in ``cell`` (its self-loops)
+    of the mentors who took the route's way out: without it the plan runs ahead of what
+    they did here."""
+    segs = []
+    for sid in route.segments[:horizon]:
+        s = lib.segment(sid)
+        segs.extend(lib.segment(k) for k in lib.edge_segments(s.src, s.dst))
+    if route.segments:
+        first = lib.segment(route.segments[0])
+        who = {lib.segment(k).demo_id for k in lib.edge_segments(first.src, first.dst)}
+        segs = [lib.segment(k) for k in lib.edge_segments(cell, cell)
+                if lib.segment(k).demo_id in who] + segs
+    return segs
+
+
+def hold_segments(lib, cell, goal, targets):
+    """At the goal: the segments from ``cell`` and its dual-graph neighbours that end in
+    the goal (the mentors' motions that keep it); all of those segments if none does."""
+    from ..goals import Region
+    near = [cell] + lib.index.neighbours(cell).tolist()
+    out = []
+    for c in near:
+        out.extend(lib.segment(s) for s in lib.segments_from(c))
+    if isinstance(goal, Region):
+        ends = goal.contains(np.array([s.states[-1] for s in out])) if out else []
+        stay = [s for s, e in zip(out, ends) if e and s.src in targets]
+    else:
+        stay = [s for s in out if s.dst in targets and s.src in targets]
+    return stay or out
+
+
+def model_input(z, target, rel):
+    """The GP's input for state ``z`` and ``target`` (both normalised, (E,))."""
+    return np.concatenate([np.where(rel, 0.0, z), target - z])
