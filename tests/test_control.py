@@ -237,3 +237,25 @@ def test_open_loop_route_plays_the_first_route_by_time_whatever_the_state(block_
                                   np.zeros(lib.controls.dim))
     with pytest.raises(ValueError, match="OpenLoopRoute"):
         SkillController(lib, goal, replan_period=None)
+
+
+def test_reachability_follows_a_library_that_grows_under_the_controller():
+    # self-practice adds the robot's attempts to the library a controller runs on: the
+    # cost to go must cover the new cells (it once kept the old size: IndexError)
+    from crowdskill.synthesis.recovery import Reachability
+    env = BlockEnv()
+    rng = np.random.default_rng(3)
+    lib = KnowledgeLibrary(env.state_space(), env.control_space(), cell_size=0.05,
+                           segment_points=5)
+    for i in range(6):
+        lib.add(record(env, pd_mentor(0.8, kp=5, kd=3, noise=0.2, rng=rng), [0.2, 0.0], 100,
+                       seed=i))
+    goal = Region(lib.space, {"x": (0.77, 0.83), "v": (-0.05, 0.05)})
+    reach = Reachability(lib, lib.target_cells(goal))
+    assert len(reach.cost_to_go()) == lib.n_cells
+    before = lib.n_cells
+    lib.add(record(env, pd_mentor(0.1, kp=5, kd=3, noise=0.2, rng=rng), [0.9, 0.0], 100, seed=9))
+    assert lib.n_cells > before
+    assert len(reach.cost_to_go()) == lib.n_cells
+    new = lib.n_cells - 1
+    assert reach.nearest(new) is None or 0 <= reach.nearest(new) < lib.n_cells

@@ -49,20 +49,23 @@ class StallWatch:
 
 class Reachability:
     """Cost to the goal from every cell, and for a cell with no route the nearest cell
-    (dual-graph neighbours, two hops, first; then any cell) that has one. Computed once:
-    the library does not change under a controller."""
+    (dual-graph neighbours, two hops, first; then any cell) that has one. Both are kept
+    for as long as the library's routing graph is the same (the robot's practice may
+    add cells and segments under a running controller)."""
 
     def __init__(self, lib, target_cells):
         self.lib, self.target_cells = lib, np.asarray(target_cells)
-        self._ctg, self._nearest = None, {}
+        self._graph, self._ctg, self._nearest = None, None, {}
 
     def cost_to_go(self):
         """(n_cells,) route cost to the goal, inf where unreachable (Dijkstra on the
         reversed routing graph from the goal's cells)."""
+        g = self.lib.graph()
+        if g is not self._graph:
+            self._graph, self._ctg, self._nearest = g, None, {}
         if self._ctg is None:
             from scipy.sparse import csr_matrix
             from scipy.sparse.csgraph import dijkstra
-            g = self.lib.graph()
             A = csr_matrix((g.weights + 1e-12, (g.dst, g.src)), shape=(g.n, g.n))
             if len(self.target_cells):
                 self._ctg = dijkstra(A, directed=True, indices=self.target_cells, min_only=True)
@@ -72,6 +75,7 @@ class Reachability:
 
     def nearest(self, cell):
         """The reachable cell nearest to ``cell`` (not itself), or None."""
+        self.cost_to_go()  # drops what an older graph gave
         if cell not in self._nearest:
             self._nearest[cell] = self._search(cell)
         return self._nearest[cell]
