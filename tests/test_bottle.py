@@ -243,3 +243,22 @@ def test_crowdskill_bottle_parameters_are_the_tuning_output():
     if ev is not None:
         assert ev["params"] == r["chosen"]
         assert all(s >= 10_000 for s in ev["plan"]["crowd_seeds"])
+
+
+def test_a_failing_crowd_leaves_the_others_written(tmp_path, monkeypatch):
+    import json
+
+    from crowdskill.cli import main
+    from crowdskill.jobs import bottle_eval
+    real = bottle_eval._crowd_job
+
+    def flaky(seed, plan, out, show):
+        if seed == 1:
+            raise RuntimeError("boom")
+        return real(seed, plan, out, False)
+    monkeypatch.setattr(bottle_eval, "_crowd_job", flaky)
+    js = tmp_path / "r.json"
+    with pytest.raises(SystemExit, match="crowds failed: {1: 'RuntimeError: boom'}"):
+        main(["eval", "bottle", "--quick", "--starts", "1", "--no-baselines", "--rounds", "0",
+              "--crowd-seeds", "1", "2", "--out", str(tmp_path), "--json", str(js)])
+    assert [c["seed"] for c in json.loads(js.read_text())["crowds"]] == [2]

@@ -314,15 +314,30 @@ def run(args):
         crowds.sort(key=lambda c: plan["crowd_seeds"].index(c["seed"]))
         write_result(js, _aggregate(crowds, plan), prov)
 
+    failed = {}
+
+    def attempt(seed, result):
+        """One crowd's result, or its error (the other crowds go on: a long run keeps
+        what it finished, and --resume redoes only the failed)."""
+        try:
+            finished(result())
+        except Exception as e:  # noqa: BLE001 - reported below, then raised
+            import traceback
+            traceback.print_exc()
+            failed[seed] = f"{type(e).__name__}: {e}"
+
     if getattr(args, "jobs", 1) > 1 and len(todo) > 1:
         from concurrent.futures import ProcessPoolExecutor, as_completed
         with ProcessPoolExecutor(max_workers=args.jobs) as pool:
-            futs = [pool.submit(_crowd_job, s, plan, str(out), s == first) for s in todo]
+            futs = {pool.submit(_crowd_job, s, plan, str(out), s == first): s for s in todo}
             for f in as_completed(futs):
-                finished(f.result())
+                attempt(futs[f], f.result)
     else:
         for s in todo:
-            finished(_crowd_job(s, plan, str(out), s == first))
+            attempt(s, lambda s=s: _crowd_job(s, plan, str(out), s == first))
+    if failed:
+        raise SystemExit(f"crowds failed: {failed}; the others are in {js} (--resume "
+                         "redoes only the failed ones)")
     task = BottleTask(FRAME)
     report = write_result(js, _aggregate(crowds, plan), prov)
     bottle_report.print_table(report)
