@@ -1,6 +1,8 @@
 """Baselines trained on the same demonstrations: behaviour cloning (an MLP), k-nearest
-neighbour action regression (VINN-style), replay of the nearest demonstration, and
-crowdskill's own first route played open loop (:class:`OpenLoopRoute`).
+neighbour action regression (VINN-style), replay of the nearest demonstration,
+crowdskill's own first route played open loop (:class:`OpenLoopRoute`), and for goals
+that change per episode plain graph search on crowdskill's cells (:class:`GraphSearch`)
+and goal-conditioned BC (:class:`GoalConditionedBC`).
 
 Each sees the same features as crowdskill: the encoded state with the ``ignore``
 dimensions left out (crowdskill's ``relative`` dimensions, e.g. the bottle's tool-frame
@@ -148,3 +150,107 @@ class OpenLoopRoute:
         if k >= len(route.t) - 1:
             return np.zeros(ctrl.lib.controls.dim)
         return route.controls[max(k, 0)]
+
+
+def goal_state(space, goal):
+    """A goal as one state: a state itself, or a Region's box centre in the dimensions it
+    bounds (the middle of the range in the others)."""
+    from .goals import Region
+    if not isinstance(goal, Region):
+        return np.asarray(goal, np.float64)
+    x = 0.5 * (space.low + space.high)
+    for k, (lo, hi) in goal.bounds.items():
+        x[space.names.index(k)] = 0.5 * (lo + hi)
+    return x
+
+
+class GraphSearch:
+    """Plain graph search on crowdskill's cells, no GP: Dijkstra from the state's cell to
+    the goal's cells, then the control ``gain * (next cell's centre - state)`` (clipped;
+    in a goal cell, toward the goal's centre). For a velocity-commanded system, whose
+    controls are its state's rates (as many controls as state dimensions)."""
+
+    def __init__(self, library, gain=5.0):
+        if library.controls.dim != library.space.dim:
+            raise ValueError("graph search steers the state directly: it needs as many "
+                             "controls as state dimensions")
+        self.lib, self.gain = library, float(gain)
+
+    def set_goal(self, goal):
+        self.goal = goal
+        self.targets_ = self.lib.target_cells(goal)
+        self._in_goal = set(self.targets_.tolist())
+        self._aim_goal = goal_state(self.lib.space, goal)
+        self._next = {}
+
+    def reset(self, start=None):
+        from .synthesis import Decision
+        self.decision = Decision()
+
+    def __call__(self, state, t=0.0):
+        from .routing import NoRoute
+        from .synthesis import Decision
+        x = np.asarray(state, np.float64)
+        cell, dist = self.lib.locate(x)
+        d = Decision(cell=int(cell), distance=float(dist), off_library=bool(dist > 1.0))
+        if cell in self._in_goal:
+            aim, d.mode = self._aim_goal, "hold"
+        else:
+            if cell not in self._next:
+                try:
+                    r = self.lib.route_from_cell(cell, self.goal, targets=self.targets_)
+                    self._next[cell] = r.cells[1]
+                except NoRoute:
+                    self._next[cell] = -1
+            nxt = self._next[cell]
+            if nxt < 0:
+                d.mode, d.reason = "fallback", "no route"
+                self.decision = d
+                return np.zeros(self.lib.controls.dim)
+            aim, d.mode = self.lib.cell_states[nxt], "route"
+        self.decision = d
+        u = self.gain * self.lib.space.difference(aim, x)
+        return np.clip(u, self.lib.controls.low, self.lib.controls.high)
+
+
+class GoalConditionedBC:
+    """Goal-conditioned behaviour cloning (GCBC, the OGBench paper's first baseline): an
+    MLP from (state features, goal features) to the control, trained with hindsight
+    goals: each sampled point's goal is a later state of its own episode, uniformly
+    drawn. ``samples``: training points drawn (with replacement) from all episodes."""
+
+    def __init__(self, space, controls, hidden=(256, 256), alpha=1e-4, max_iter=30,
+                 samples=200_000, ignore=(), seed=0):
+        self.space, self.controls = space, controls
+        self.hidden, self.alpha, self.max_iter = tuple(hidden), float(alpha), int(max_iter)
+        self.samples, self.ignore, self.seed = int(samples), tuple(ignore), seed
+
+    def fit(self, demos):
+        from sklearn.neural_network import MLPRegressor
+        from sklearn.preprocessing import StandardScaler
+        self.features_ = Features(self.space, self.ignore)
+        rng = np.random.default_rng(self.seed)
+        n = np.array([len(d) for d in demos])
+        which = rng.choice(len(demos), self.samples, p=n / n.sum())
+        i = (rng.random(self.samples) * (n[which] - 1)).astype(int)
+        f = i + (rng.random(self.samples) * (n[which] - i)).astype(int)
+        S = np.array([demos[w].states[k] for w, k in zip(which, i)])
+        G = np.array([demos[w].states[k] for w, k in zip(which, f)])
+        U = np.array([demos[w].controls[k] for w, k in zip(which, i)])
+        X = np.hstack([self.features_(S), self.features_(G)])
+        self.scaler_ = StandardScaler().fit(X)
+        self.model_ = MLPRegressor(hidden_layer_sizes=self.hidden, alpha=self.alpha,
+                                   early_stopping=True, max_iter=self.max_iter,
+                                   random_state=self.seed).fit(self.scaler_.transform(X), U)
+        return self
+
+    def set_goal(self, goal):
+        self._g = self.features_(goal_state(self.space, goal))
+
+    def reset(self, start=None):
+        pass
+
+    def __call__(self, state, t=0.0):
+        x = np.hstack([self.features_(state), self._g])
+        u = self.model_.predict(self.scaler_.transform(x)).reshape(-1)
+        return np.clip(u, self.controls.low, self.controls.high)

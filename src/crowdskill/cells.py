@@ -108,6 +108,20 @@ def data_scale(space, demonstrations, segment_points, quantile=0.9):
     return float(np.quantile(near, quantile))
 
 
+def segment_scale(space, demonstrations, segment_points, quantile=0.5):
+    """How far a segment reaches: the ``quantile`` of the distance (normalised) between
+    consecutive segment boundaries of each demonstration (state arrays). For a dense
+    dataset (thousands of demonstrations over the same states) :func:`data_scale` falls
+    toward zero as data grow, and cells that small cut every route into crumbs; cells
+    about a segment's reach connect each cell to the next along the motions."""
+    d = [np.sqrt((np.diff(space.encode(np.asarray(s)[segment_bounds(len(s), segment_points)]),
+                          axis=0) ** 2).sum(1)) for s in demonstrations]
+    d = np.concatenate(d) if d else np.zeros(0)
+    if not len(d):
+        raise ValueError("the segment scale needs at least one demonstration")
+    return float(np.quantile(d, quantile))
+
+
 def suggest_cell_sizes(space, demonstrations, segment_points, factors=CELL_SIZE_FACTORS):
     """The candidate cell sizes of the documented rule: the :func:`data_scale` times
     ``factors`` (1, sqrt 2, 2, 2 sqrt 2). Tuning rollouts choose among them."""

@@ -45,10 +45,17 @@ def register_all(sub):
     _, esub = _group(sub, "eval", "evaluate synthesized skills against baselines")
     gym_eval.register(esub)
     bottle_eval.register_eval(esub)
+    from .jobs import ogbench_data, ogbench_eval
+    ogbench_eval.register(esub)
+    _, datasub = _group(sub, "data", "generate a benchmark's dataset from its published recipe")
+    _, impsub = _group(sub, "import", "read a benchmark's dataset file into a knowledge library")
+    ogbench_data.register(datasub, impsub)
     from .jobs import bottle_tune
     _, tsub = _group(sub, "tune", "choose a task's parameters on its tuning split "
                                   "(the same budget of validation episodes for every method)")
     bottle_tune.register(tsub)
+    from .jobs import ogbench_tune
+    ogbench_tune.register(tsub)
     bt = dsub.add_parser("bottle", help="the bottle puzzle end to end: crowd -> library -> "
                                         "autonomous solves -> report (the main job)")
     bottle_eval._args(bt)

@@ -5,7 +5,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-SOURCES = ("human", "self-practice", "scripted")
+SOURCES = ("human", "self-practice", "scripted", "dataset")
 OUTCOMES = ("success", "failure", "unknown")
 
 
@@ -16,6 +16,7 @@ class DemonstrationError(ValueError):
     def __init__(self, field, message, row=None):
         self.field = field
         self.row = row
+        self.message = message
         where = f" (row {row})" if row is not None else ""
         super().__init__(f"{field}{where}: {message}")
 

@@ -9,6 +9,8 @@ A *task* says how to run an episode of its environment:
 ``make_env()``, ``reset(env, start, seed) -> state``,
 ``step(env, u) -> (state, reward, terminated, truncated, info)``,
 ``success(states, terminated, truncated, info) -> bool``, ``dt(env)`` and ``max_steps``.
+A task whose goal changes per episode also has ``episode_goal(env)``; a policy that
+takes a new goal (``set_goal(goal)``) is given it after each reset.
 Terminated means a terminal state (reached or lost), truncated a time limit; which
 end it was is the task's ``success``, never ``terminated`` itself.
 """
@@ -50,6 +52,9 @@ def run_episode(task, env, policy, start, seed=None, record_every=0, render=None
     """Run ``policy`` from ``start`` until the task terminates or ``task.max_steps``.
     ``record_every`` > 0 keeps a frame (``render()``) every that many steps."""
     state = task.reset(env, start, seed)
+    goal_of = getattr(task, "episode_goal", None)
+    if goal_of is not None and hasattr(policy, "set_goal"):
+        policy.set_goal(goal_of(env))
     policy.reset(state)
     dt = task.dt(env)
     low, high = task.controls.low, task.controls.high

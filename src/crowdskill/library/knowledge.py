@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from ..cells import CellAllocator
-from ..demonstrations import Demonstration
+from ..demonstrations import Demonstration, DemonstrationError
 from ..index import ExactIndex
 from ..routing import NoRoute
 from ..space import StateSpace
@@ -198,13 +198,40 @@ class KnowledgeLibrary:
                 return AddResult(prior, row[8], 0, 0, duplicate=True)
         demo = demo.validated(self.space, self.controls)
         try:
-            return self._add(demo, idempotency_key)
+            with self._store.transaction():
+                return self._add(demo, idempotency_key)
         except BaseException:
             # the index may hold cells the database never got: reload what was committed
             self._load()
             raise
 
+    def add_many(self, demos, progress=None, chunk=256):
+        """Add many demonstrations (a dataset): every one is validated before any is
+        added (a malformed one raises, naming its index and field, and nothing changes),
+        then they are added in order, ``chunk`` per transaction. Returns the
+        :class:`AddResult` of each."""
+        checked = []
+        for i, d in enumerate(demos):
+            try:
+                checked.append(d.validated(self.space, self.controls))
+            except DemonstrationError as e:
+                raise DemonstrationError(e.field, f"{e.message} (demonstration {i})",
+                                         e.row) from None
+        out = []
+        for k in range(0, len(checked), chunk):
+            part = checked[k:k + chunk]
+            try:
+                with self._store.transaction():
+                    out.extend(self._add(d, None) for d in part)
+            except BaseException:
+                self._load()
+                raise
+            if progress:
+                progress(len(part))
+        return out
+
     def _add(self, demo, idempotency_key):
+        """One demonstration's pass, inside the caller's transaction."""
         if self.policy.routes(demo):
             bounds, cells, created = self._alloc.allocate(demo.states)
             new_ids = np.flatnonzero(created)
@@ -213,14 +240,13 @@ class KnowledgeLibrary:
             bounds = cells = new_ids = np.zeros(0, np.int64)
             segs = []
         st = self._store
-        with st.transaction():
-            demo_id = st.insert_demonstration(demo, idempotency_key, len(new_ids))
-            st.insert_cells(cells[new_ids], demo_id, demo.states[bounds[new_ids]])
-            kept, dropped, touched = self._archive.admit(segs, demo_id)
-            st.insert_segments(demo_id, kept)
-            new_seg_ids = {s.id for s in segs}
-            st.delete_segments([sid for sid in dropped if sid not in new_seg_ids])
-            st.put_edges(self._archive.edge_counters(touched))
+        demo_id = st.insert_demonstration(demo, idempotency_key, len(new_ids))
+        st.insert_cells(cells[new_ids], demo_id, demo.states[bounds[new_ids]])
+        kept, dropped, touched = self._archive.admit(segs, demo_id)
+        st.insert_segments(demo_id, kept)
+        new_seg_ids = {s.id for s in segs}
+        st.delete_segments([sid for sid in dropped if sid not in new_seg_ids])
+        st.put_edges(self._archive.edge_counters(touched))
         self._cell_states = np.vstack([self._cell_states, demo.states[bounds[new_ids]]])
         self._n_demos += 1
         self._router.invalidate()

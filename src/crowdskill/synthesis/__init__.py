@@ -4,8 +4,11 @@
 - :mod:`.training`: which archived data train the local GP, as which rows.
 - :mod:`.targets`: the target state the GP is asked to reach.
 - :mod:`.recovery`: stalled routes, cells without a route, states off the library.
+- :mod:`.goal_conditioned`: a new goal per episode without refitting.
 """
 from .controller import Decision, SkillController
+from .goal_conditioned import GoalConditioned
 from .training import fit_hyperparameters, pairs, relative_mask
 
-__all__ = ["SkillController", "Decision", "pairs", "relative_mask", "fit_hyperparameters"]
+__all__ = ["SkillController", "Decision", "GoalConditioned", "pairs", "relative_mask",
+           "fit_hyperparameters"]

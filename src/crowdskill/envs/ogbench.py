@@ -1,0 +1,183 @@
+"""OGBench (Park, Frans, Eysenbach, Levine, ICLR 2025) environments as crowdskill tasks.
+
+The environments come from the ``ogbench`` package and run offline; only their datasets
+are normally downloaded, so :mod:`crowdskill.jobs.ogbench_data` generates them from the
+published recipe. Pointmaze: the state is the point's (x, y) in maze units (cells are
+``maze_unit`` = 4 wide), the control its 2-D step command in [-1, 1] (the point moves
+0.2 units per unit of command). The goal a policy may use is the reset's
+``info["goal"]``; success is the environment's own ``info["success"]`` (the point within
+1.0 of the goal).
+
+Seeds: OGBench jitters starts and goals with the global ``np.random``, so
+``env.reset(seed=...)`` does not reproduce an episode; :meth:`OGBenchTask.reset` seeds
+the global stream around each reset and restores it.
+"""
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..goals import Region
+from ..space import StateSpace
+
+
+@dataclass(frozen=True)
+class DatasetSpec:
+    """How a dataset is made: its environment, kind, episodes and steps per episode."""
+    env_id: str
+    kind: str          # "stitch" or "navigate"
+    episodes: int
+    steps: int
+
+
+DATASETS = {
+    "pointmaze-medium-stitch-v0": DatasetSpec("pointmaze-medium-v0", "stitch", 5000, 201),
+    "pointmaze-large-stitch-v0": DatasetSpec("pointmaze-large-v0", "stitch", 5000, 201),
+    "pointmaze-giant-stitch-v0": DatasetSpec("pointmaze-giant-v0", "stitch", 5000, 201),
+    "pointmaze-medium-navigate-v0": DatasetSpec("pointmaze-medium-v0", "navigate", 1000, 1001),
+    "pointmaze-large-navigate-v0": DatasetSpec("pointmaze-large-v0", "navigate", 1000, 1001),
+    "pointmaze-giant-navigate-v0": DatasetSpec("pointmaze-giant-v0", "navigate", 500, 2001),
+}
+
+# OGBench paper main table and two later methods (success, fraction of 1)
+PUBLISHED = {
+    "pointmaze-medium-stitch-v0": {"GCBC": .23, "GCIVL": .70, "GCIQL": .21, "QRL": .80,
+                                   "CRL": .0, "HIQL": .74, "GCIQL + graph search (TTGS)": .44,
+                                   "CompDiffuser": 1.0},
+    "pointmaze-large-stitch-v0": {"GCBC": .07, "GCIVL": .12, "GCIQL": .31, "QRL": .84,
+                                  "CRL": .0, "HIQL": .13, "GCIQL + graph search (TTGS)": .29,
+                                  "CompDiffuser": 1.0},
+    "pointmaze-giant-stitch-v0": {"GCBC": .0, "GCIVL": .0, "GCIQL": .0, "QRL": .50, "CRL": .0,
+                                  "HIQL": .0, "GCIQL + graph search (TTGS)": .98,
+                                  "CompDiffuser": .68},
+    "pointmaze-giant-navigate-v0": {"GCBC": .01, "GCIVL": .0, "GCIQL": .0, "QRL": .68,
+                                    "CRL": .27, "HIQL": .46,
+                                    "GCIQL + graph search (TTGS)": .92},
+}
+
+
+def spec(dataset):
+    try:
+        return DATASETS[dataset]
+    except KeyError:
+        raise KeyError(f"no OGBench dataset {dataset!r} here (known: "
+                       f"{', '.join(sorted(DATASETS))})") from None
+
+
+def make_env(env_id, **kwargs):
+    """An OGBench environment (registering OGBench's environments on first use)."""
+    import gymnasium as gym
+    import ogbench  # noqa: F401  (registers the environments)
+    return gym.make(env_id, **kwargs)
+
+
+# -- the maze as a grid ------------------------------------------------------------------
+def free_cells(maze_map):
+    """(i, j) of every free maze cell, row by row."""
+    return [(int(i), int(j)) for i, j in zip(*np.nonzero(np.asarray(maze_map) == 0))]
+
+
+def grid_distances(maze_map, source):
+    """Breadth-first search steps from cell ``source`` to every cell (-1: unreachable)."""
+    m = np.asarray(maze_map)
+    dist = np.full(m.shape, -1, int)
+    dist[source] = 0
+    queue = deque([source])
+    while queue:
+        i, j = queue.popleft()
+        for di, dj in ((-1, 0), (0, -1), (1, 0), (0, 1)):
+            n = (i + di, j + dj)
+            if 0 <= n[0] < m.shape[0] and 0 <= n[1] < m.shape[1] and m[n] == 0 and dist[n] < 0:
+                dist[n] = dist[i, j] + 1
+                queue.append(n)
+    return dist
+
+
+def is_hallway(maze_map, cell):
+    """A free cell with free cells on two opposite sides and walls on the other two."""
+    m = np.asarray(maze_map)
+    i, j = cell
+    free = lambda a, b: 0 <= a < m.shape[0] and 0 <= b < m.shape[1] and m[a, b] == 0
+    ns, ew = free(i - 1, j) and free(i + 1, j), free(i, j - 1) and free(i, j + 1)
+    ns_wall = not free(i - 1, j) and not free(i + 1, j)
+    ew_wall = not free(i, j - 1) and not free(i, j + 1)
+    return (ns and ew_wall) or (ew and ns_wall)
+
+
+class SeededGlobalRandom:
+    """``with SeededGlobalRandom(seed):`` the global ``np.random`` stream seeded, and
+    restored afterwards (OGBench draws its jitter from it)."""
+
+    def __init__(self, seed):
+        self.seed = seed
+
+    def __enter__(self):
+        self._saved = np.random.get_state()
+        np.random.seed(self.seed)
+
+    def __exit__(self, *exc):
+        np.random.set_state(self._saved)
+        return False
+
+
+# -- the task ----------------------------------------------------------------------------
+class OGBenchTask:
+    """A pointmaze dataset's environment as an evaluation task (the harness's task
+    protocol, :mod:`crowdskill.evaluation.episodes`). A start is a task id (1-5, the
+    official evaluation tasks) or ``{"init_ij", "goal_ij"}`` (tasks of our own drawing,
+    for tuning); ``episode_goal(env)`` is the goal the last reset gave, as a
+    :class:`Region`."""
+
+    def __init__(self, dataset):
+        self.dataset = dataset
+        self.spec = spec(dataset)
+        env = make_env(self.spec.env_id)
+        u = env.unwrapped
+        self.maze_map = np.asarray(u.maze_map)
+        self.unit = float(u._maze_unit)
+        self.goal_tolerance = float(u._goal_tol)
+        rows, cols = self.maze_map.shape
+        lo = np.array(u.ij_to_xy((0, 0))) - self.unit / 2
+        hi = np.array(u.ij_to_xy((rows - 1, cols - 1))) + self.unit / 2
+        self.space = StateSpace(["x", "y"], lo, hi, units=["maze unit", "maze unit"])
+        self.controls = StateSpace(["ax", "ay"], [-1.0, -1.0], [1.0, 1.0])
+        self.max_steps = int(env.spec.max_episode_steps)
+        self._dt = float(u.dt)
+        self.goal = None
+        env.close()
+
+    def make_env(self):
+        return make_env(self.spec.env_id)
+
+    def reset(self, env, start, seed=None):
+        opts = ({"task_id": int(start)} if np.isscalar(start)
+                else {"task_info": {k: tuple(v) for k, v in start.items()}})
+        with SeededGlobalRandom(seed):
+            ob, info = env.reset(seed=seed, options=opts)
+        self.goal_xy = np.asarray(info["goal"], np.float64)[:2]
+        self.goal = self.goal_region(self.goal_xy)
+        return np.asarray(ob, np.float64)[:2]
+
+    def episode_goal(self, env=None):
+        return self.goal
+
+    def goal_region(self, xy):
+        """The success region around goal ``xy``: within the goal tolerance (a circle)."""
+        r = self.goal_tolerance
+        c = np.asarray(xy, np.float64)
+        return Region(self.space, {"x": (c[0] - r, c[0] + r), "y": (c[1] - r, c[1] + r)},
+                      predicate=lambda S: ((S[:, :2] - c) ** 2).sum(1) <= r * r,
+                      name=f"within {r:g} of ({c[0]:.2f}, {c[1]:.2f})")
+
+    def step(self, env, u):
+        ob, r, term, trunc, info = env.step(np.asarray(u, np.float32))
+        return np.asarray(ob, np.float64)[:2], r, term, trunc, info
+
+    @staticmethod
+    def success(states, terminated, truncated, info):
+        return bool(info.get("success", False))
+
+    def dt(self, env=None):
+        return self._dt

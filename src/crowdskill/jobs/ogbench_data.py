@@ -1,0 +1,155 @@
+"""``crowdskill data ogbench`` and ``crowdskill import ogbench``: OGBench datasets made
+from the published recipe with our own code, and any dataset file (ours or a user's
+official one) read into a knowledge library.
+
+Pointmaze recipe: at each step the action is the unit vector from the point toward the
+environment's oracle subgoal (the next cell centre on the breadth-first path to the
+current goal) plus Gaussian noise of standard deviation 0.5, clipped to [-1, 1].
+*Stitch*: episodes of 201 steps from a uniformly drawn free cell to a cell exactly 4
+search steps away, no termination at the goal. *Navigate*: episodes of 1,001 steps (giant:
+2,001) from a free cell, the goal a uniformly drawn free cell that is no straight hallway,
+a new one each time the current one is reached. Starts and goals are jittered by the
+environment's reset. Files: ``NAME.npz`` (training) and ``NAME-val.npz`` (10 % more
+episodes from another stream), keys ``observations``, ``actions``, ``terminals`` (1 on
+each episode's last row), ``qpos``, ``qvel``.
+"""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .. import progress
+from ..demonstrations import Demonstration
+from ..envs.ogbench import (SeededGlobalRandom, free_cells, grid_distances, is_hallway,
+                            make_env, spec)
+from ..evaluation import Provenance
+
+NOISE = 0.5
+SPLITS = {"train": 0, "val": 1}
+
+
+def register(sub_data, sub_import):
+    d = sub_data.add_parser("ogbench", help="generate an OGBench dataset from its published "
+                                            "recipe (loads with ogbench.make_env_and_datasets)")
+    d.add_argument("dataset")
+    d.add_argument("--out", default="crowdskill-data/ogbench")
+    d.add_argument("--episodes", type=int, default=None,
+                   help="training episodes (default the official number; validation: 10 %%)")
+    d.add_argument("--seed", type=int, default=0)
+    d.set_defaults(func=_generate_cmd)
+    i = sub_import.add_parser("ogbench", help="read an OGBench .npz (ours or the official "
+                                              "file) into a knowledge library")
+    i.add_argument("path")
+    i.add_argument("--library", default=None,
+                   help="SQLite file (default crowdskill-data/ogbench/NAME.sqlite)")
+    i.add_argument("--cell-size", type=float, default=None,
+                   help="normalised units (default: the tuned factor times the data's "
+                        "segment scale)")
+    i.set_defaults(func=_import_cmd)
+
+
+def generate(dataset, episodes=None, seed=0, split="train", bar=None):
+    """One split of ``dataset`` as a dict of arrays (see the module docstring)."""
+    sp = spec(dataset)
+    n = episodes if episodes is not None else sp.episodes
+    if split == "val":
+        n = max(1, n // 10)
+    env = make_env(sp.env_id, terminate_at_goal=False, max_episode_steps=sp.steps)
+    u = env.unwrapped
+    maze = np.asarray(u.maze_map)
+    free = free_cells(maze)
+    goals = [c for c in free if not is_hallway(maze, c)]
+    rng = np.random.default_rng([seed, SPLITS[split]])
+    cols = {k: [] for k in ("observations", "actions", "terminals", "qpos", "qvel")}
+    for ep in range(n):
+        init, goal = _task(sp.kind, maze, free, goals, rng)
+        with SeededGlobalRandom(int(rng.integers(2 ** 31))):
+            ob, info = env.reset(options={"task_info": {"init_ij": init, "goal_ij": goal}})
+            for k in range(sp.steps):
+                xy = u.get_xy()
+                sub = u.get_oracle_subgoal(xy, u.cur_goal_xy)[0]
+                d = np.asarray(sub, np.float64) - xy
+                a = d / max(np.linalg.norm(d), 1e-6) + rng.normal(0.0, NOISE, 2)
+                a = np.clip(a, -1.0, 1.0)
+                cols["observations"].append(np.asarray(ob, np.float32))
+                cols["actions"].append(a.astype(np.float32))
+                cols["terminals"].append(float(k == sp.steps - 1))
+                cols["qpos"].append(u.data.qpos.astype(np.float32).copy())
+                cols["qvel"].append(u.data.qvel.astype(np.float32).copy())
+                ob, _, _, _, info = env.step(a)
+                if sp.kind == "navigate" and info.get("success"):
+                    u.set_goal(goal_ij=goals[int(rng.integers(len(goals)))])
+        if bar is not None:
+            bar.update(1)
+    env.close()
+    return {k: np.asarray(v, np.float32) for k, v in cols.items()}
+
+
+def _task(kind, maze, free, goals, rng):
+    while True:
+        init = free[int(rng.integers(len(free)))]
+        if kind == "navigate":
+            return init, goals[int(rng.integers(len(goals)))]
+        dist = grid_distances(maze, init)
+        four = [tuple(int(v) for v in c) for c in np.argwhere(dist == 4)]
+        if four:
+            return init, four[int(rng.integers(len(four)))]
+
+
+def write(out, dataset, episodes=None, seed=0):
+    """``out/NAME.npz`` and ``out/NAME-val.npz``; returns their paths."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    sp = spec(dataset)
+    n = episodes if episodes is not None else sp.episodes
+    paths = []
+    for split, name in (("train", f"{dataset}.npz"), ("val", f"{dataset}-val.npz")):
+        m = n if split == "train" else max(1, n // 10)
+        with progress.bar(total=m, desc=f"{dataset} {split}", unit="ep") as bar:
+            data = generate(dataset, n, seed, split, bar)
+        np.savez(out / name, **data)
+        paths.append(out / name)
+    return paths
+
+
+def episodes_of(data):
+    """Split a dataset's rows into episodes at its terminals: a list of (start, stop)."""
+    ends = np.flatnonzero(np.asarray(data["terminals"]) > 0.5) + 1
+    starts = np.concatenate([[0], ends[:-1]])
+    return list(zip(starts.tolist(), ends.tolist()))
+
+
+def demonstrations(data, dataset, dt, state_dims=slice(0, 2)):
+    """Every episode of a dataset as a :class:`Demonstration` (mentor: the oracle,
+    source "dataset", task: the dataset's name, outcome unknown: the files carry no
+    task labels)."""
+    X = np.asarray(data["observations"], np.float64)[:, state_dims]
+    U = np.asarray(data["actions"], np.float64)
+    out = []
+    for a, b in episodes_of(data):
+        out.append(Demonstration(np.arange(b - a) * dt, X[a:b], U[a:b], mentor="oracle",
+                                 task=dataset, source="dataset", outcome="unknown"))
+    return out
+
+
+def _generate_cmd(args):
+    t0 = time.time()
+    paths = write(args.out, args.dataset, args.episodes, args.seed)
+    print(f"wrote {', '.join(map(str, paths))} in {time.time() - t0:.0f} s")
+    return 0
+
+
+def _import_cmd(args):
+    from .ogbench_eval import build_library, dataset_name, params_for
+    path = Path(args.path)
+    name = dataset_name(path)
+    lib_path = Path(args.library or Path("crowdskill-data/ogbench") / f"{name}.sqlite")
+    lib_path.parent.mkdir(parents=True, exist_ok=True)
+    factor = params_for(name)["crowdskill"]["cell_size_factor"]
+    lib, info = build_library(name, path, path=lib_path, cell_size=args.cell_size, factor=factor)
+    print(f"{path}: {info['transitions']} transitions -> {lib_path}: {lib.n_cells} cells, "
+          f"{lib.stats()['segments']} segments in {info['build_s']:.1f} s")
+    lib.close()
+    return 0

@@ -1,0 +1,113 @@
+"""``crowdskill tune ogbench``: every method's parameters for an OGBench dataset, chosen on
+tasks of our own drawing on a tuning-seed dataset, the same budget of validation episodes
+for each method (never the five evaluation tasks, never a test-seed dataset).
+
+Tuning tasks (a rule written down before any method ran): the start cell uniform over the
+maze's free cells, the goal cell uniform over the free cells at least half the maze's
+largest breadth-first distance from it; starts and goals jittered by the environment.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from .. import progress
+from ..envs.ogbench import OGBenchTask, free_cells, grid_distances
+from ..evaluation import Provenance, TuningSplit, grid_search, write_result
+from . import ogbench_data
+from .ogbench_eval import DEFAULTS, build_library, load, make_policy
+
+DEFAULT_SEED = 100
+CELL_FACTORS = (1.0, 0.5, 2.0)
+
+
+def register(sub):
+    p = sub.add_parser("ogbench", help="choose every method's parameters for OGBench datasets "
+                                       "on tasks of our own drawing")
+    p.add_argument("--dataset", nargs="+", required=True)
+    p.add_argument("--dataset-seed", type=int, default=DEFAULT_SEED,
+                   help="a tuning-range seed of the generated dataset tuned on")
+    p.add_argument("--tasks", type=int, default=20, help="validation episodes per candidate")
+    p.add_argument("--data", default="crowdskill-data/ogbench")
+    p.add_argument("--json", type=Path, default=Path("benchmarks/results/ogbench-tuning.json"))
+    p.set_defaults(func=run)
+
+
+def candidates():
+    """The same number for every method; the defaults first (ties go to them)."""
+    ours = DEFAULTS["crowdskill"]
+    g = DEFAULTS["graph_search"]
+    b = DEFAULTS["gcbc"]
+    return {
+        "crowdskill": [{**ours, "cell_size_factor": f} for f in CELL_FACTORS] + [
+            {**ours, "min_step": 0.0}, {**ours, "stall_seconds": None},
+            {**ours, "lookahead": 5}],
+        "graph_search": [{**g, "cell_size_factor": f, "gain": k}
+                         for k in (5.0, 2.5) for f in CELL_FACTORS],
+        "gcbc": [{**b, "alpha": a, "samples": n} for n in (200_000, 100_000)
+                 for a in (1e-4, 1e-5, 1e-3)],
+    }
+
+
+def tuning_sampler(maze_map):
+    """``sampler(rng) -> {"init_ij", "goal_ij"}`` by the module's rule."""
+    free = free_cells(maze_map)
+    dist = {c: grid_distances(maze_map, c) for c in free}
+    reach = max(int(d.max()) for d in dist.values())
+
+    def sample(rng):
+        a = free[int(rng.integers(len(free)))]
+        far = [tuple(int(v) for v in c) for c in np.argwhere(dist[a] >= reach / 2)]
+        return {"init_ij": a, "goal_ij": far[int(rng.integers(len(far)))]}
+    return sample
+
+
+def tune(dataset, seed, n_tasks, data_dir, log=print):
+    split = TuningSplit(crowd_seeds=(seed,), start_seed=seed, n_starts=n_tasks)
+    task = OGBenchTask(dataset)
+    npz = Path(data_dir) / f"seed{seed}-{task.spec.episodes}" / f"{dataset}.npz"
+    if not npz.exists():
+        ogbench_data.write(npz.parent, dataset, None, seed)
+    demos = ogbench_data.demonstrations(load(npz), dataset, task.dt())
+    libs = {}
+
+    def library(factor):
+        if factor not in libs:
+            libs[factor] = build_library(dataset, npz, factor=factor)[0]
+        return libs[factor]
+
+    def builder(name):
+        def build(p, ci):
+            lib = library(p.get("cell_size_factor", 1.0))
+            return make_policy(name, lib, demos, p, seed=seed)
+        return build
+
+    chosen, record = {}, {}
+    sampler = tuning_sampler(task.maze_map)
+    for name, cands in candidates().items():
+        best, scores, used = grid_search(task, cands, builder(name), split, sampler, log=log,
+                                         name=f"{dataset} {name}")
+        chosen[name] = best
+        record[name] = {"scores": scores, "episodes": used}
+    for lib in libs.values():
+        lib.close()
+    return chosen, record, split
+
+
+def run(args):
+    prov = Provenance(seeds={"tuning_dataset": args.dataset_seed,
+                             "tuning_tasks": "role_rng('tuning', dataset seed, 0)"})
+    out = {"chosen": {}, "record": {}, "rule": __doc__.split("Tuning tasks")[1].strip()}
+    if args.json.exists():  # keep the other datasets' choices
+        old = json.loads(args.json.read_text())
+        out["chosen"], out["record"] = old.get("chosen", {}), old.get("record", {})
+    for d in args.dataset:
+        chosen, record, split = tune(d, args.dataset_seed, args.tasks, args.data)
+        out["chosen"][d] = chosen
+        out["record"][d] = {**record, "split": split.to_dict(), "commit": prov.commit,
+                            "dirty": prov.dirty}
+        write_result(args.json, out, prov)
+    print(f"wrote {args.json}")
+    return 0

@@ -1,0 +1,110 @@
+"""OGBench's pointmaze end to end: our recipe's dataset loads with OGBench's own loader,
+the library reads it through the one add path, and the official tasks are solved."""
+import json
+
+import numpy as np
+import pytest
+
+from crowdskill.cli import main
+from crowdskill.demonstrations import DemonstrationError
+from crowdskill.envs.ogbench import OGBenchTask, grid_distances, is_hallway
+from crowdskill.jobs import ogbench_data
+
+NAME = "pointmaze-medium-stitch-v0"
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    out = tmp_path_factory.mktemp("og")
+    ogbench_data.write(out, NAME, episodes=1000, seed=3)
+    return out / f"{NAME}.npz"
+
+
+def test_generated_dataset_loads_with_ogbench_and_follows_the_recipe(dataset):
+    import ogbench
+    env, train, val = ogbench.make_env_and_datasets(NAME, dataset_path=str(dataset))
+    assert train["observations"].shape == (1000 * 201 - 1000, 2)  # OGBench drops last rows
+    assert len(val["observations"]) == 100 * 200
+    raw = np.load(dataset)
+    eps = ogbench_data.episodes_of(raw)
+    assert len(eps) == 1000 and all(b - a == 201 for a, b in eps)
+    assert raw["terminals"].sum() == 1000 and raw["terminals"][200] == 1
+    # steps of 0.2 per unit of command, commands in [-1, 1]
+    A = raw["actions"]
+    assert np.abs(A).max() <= 1.0 and (np.abs(A) == 1.0).mean() > 0.05  # clipped noise
+    task = OGBenchTask(NAME)
+    u = env.unwrapped
+    X = raw["observations"]
+    a, b = eps[0]
+    start = u.xy_to_ij(X[a])
+    # a stitch episode heads for a cell exactly 4 search steps away and gets there
+    far = [grid_distances(task.maze_map, start)[u.xy_to_ij(x)] for x in X[a:b]]
+    assert max(far) == 4 and far[-1] >= 3
+
+
+def test_maze_helpers():
+    task = OGBenchTask(NAME)
+    m = task.maze_map
+    d = grid_distances(m, (1, 1))
+    assert d[1, 1] == 0 and (d[m == 1] == -1).all() and d.max() > 8
+    free = np.argwhere(m == 0)
+    hall = [tuple(c) for c in free if is_hallway(m, tuple(c))]
+    assert 0 < len(hall) < len(free)
+
+
+def test_import_reads_every_episode_through_the_library(dataset, tmp_path):
+    lib_path = tmp_path / "lib.sqlite"
+    assert main(["import", "ogbench", str(dataset), "--library", str(lib_path)]) == 0
+    from crowdskill.library import KnowledgeLibrary
+    lib = KnowledgeLibrary.open(lib_path)
+    s = lib.stats()
+    assert s["demonstrations"] == 1000 and s["cells"] > 100
+    d = lib.demonstration(1)
+    assert (d.mentor, d.source, d.outcome, d.task) == ("oracle", "dataset", "unknown", NAME)
+    np.testing.assert_allclose(d.states, np.load(dataset)["observations"][:201], atol=1e-6)
+
+
+def test_add_many_rejects_a_malformed_demonstration_and_changes_nothing(dataset):
+    from crowdskill.jobs.ogbench_eval import build_library
+    lib, _ = build_library(NAME, dataset)
+    demos = ogbench_data.demonstrations(
+        {k: v[:2010] for k, v in np.load(dataset).items()}, NAME, 0.1)
+    bad = demos[3]
+    bad.controls[5, 0] = np.nan
+    before = lib.stats()
+    with pytest.raises(DemonstrationError, match=r"controls.*demonstration 3"):
+        lib.add_many(demos)
+    assert lib.stats() == before
+
+
+def test_eval_quick_solves_the_official_tasks(dataset, tmp_path):
+    js = tmp_path / "r.json"
+    assert main(["eval", "ogbench", "--dataset", NAME, "--dataset-path", str(dataset),
+                 "--tasks", "3", "5", "--episodes-per-task", "3", "--no-baselines",
+                 "--out", str(tmp_path), "--json", str(js)]) == 0
+    r = json.loads(js.read_text())
+    for k in ("provenance", "dataset", "transitions", "cells", "build_s", "tasks",
+              "success_rate", "control_hz", "published", "baselines"):
+        assert k in r
+    assert r["transitions"] == 201_000 and 0 <= r["success_rate"] <= 1
+    assert sum(t["successes"] for t in r["tasks"]) >= 5  # of 6
+    assert all(0 <= v <= 1 for v in r["published"].values())
+    assert r["runs"][0]["goal_seconds_p50"] < 0.1  # a new goal without refitting
+    assert (tmp_path / f"{NAME}.png").exists()
+
+
+def test_the_baselines_act_on_the_same_data(dataset):
+    from crowdskill.evaluation import run_episode
+    from crowdskill.jobs.ogbench_eval import build_library, load, make_policy
+    task = OGBenchTask(NAME)
+    lib, _ = build_library(NAME, dataset, factor=2.0)
+    demos = ogbench_data.demonstrations(load(dataset), NAME, task.dt())
+    env = task.make_env()
+    graph = make_policy("graph_search", lib, demos, {"cell_size_factor": 2.0, "gain": 2.5})
+    gcbc = make_policy("gcbc", lib, demos, {"hidden": [32], "alpha": 1e-4, "max_iter": 3,
+                                            "samples": 5000})
+    for pol in (graph, gcbc):
+        e = run_episode(task, env, pol, 3, 1)
+        assert e.steps > 1 and np.abs(e.controls).max() <= 1.0
+    e = run_episode(task, env, graph, 3, 1)
+    assert e.modes["route"] > 0 and e.success  # task 3 is a short one
