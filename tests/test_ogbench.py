@@ -42,6 +42,14 @@ def test_generated_dataset_loads_with_ogbench_and_follows_the_recipe(dataset):
     assert max(far) == 4 and far[-1] >= 3
 
 
+def test_generation_reproduces_byte_for_byte(tmp_path):
+    a = ogbench_data.generate(NAME, episodes=20, seed=5)
+    b = ogbench_data.generate(NAME, episodes=20, seed=5)
+    c = ogbench_data.generate(NAME, episodes=20, seed=6)
+    assert all(np.array_equal(a[k], b[k]) for k in a)
+    assert not np.array_equal(a["observations"], c["observations"])
+
+
 def test_maze_helpers():
     task = OGBenchTask(NAME)
     m = task.maze_map
@@ -108,3 +116,21 @@ def test_the_baselines_act_on_the_same_data(dataset):
         assert e.steps > 1 and np.abs(e.controls).max() <= 1.0
     e = run_episode(task, env, graph, 3, 1)
     assert e.modes["route"] > 0 and e.success  # task 3 is a short one
+
+
+@pytest.mark.parametrize("name", [NAME, "pointmaze-giant-stitch-v0"])
+def test_our_oracle_is_the_environments(name):
+    from crowdskill.envs.ogbench import Oracle, make_env, spec
+    env = make_env(spec(name).env_id)
+    env.reset(seed=0)
+    u = env.unwrapped
+    rng = np.random.default_rng(0)
+    lo = np.array(u.ij_to_xy((0, 0))) - 2.0
+    hi = np.array(u.ij_to_xy(np.array(u.maze_map.shape) - 1)) + 2.0
+    ours = Oracle(env)
+    for _ in range(300):
+        xy, goal = rng.uniform(lo, hi), rng.uniform(lo, hi)
+        if u.maze_map[u.xy_to_ij(goal)] != 0:
+            continue
+        np.testing.assert_array_equal(ours.subgoal(xy, goal),
+                                      np.asarray(u.get_oracle_subgoal(xy, goal)[0], float))

@@ -95,6 +95,31 @@ def grid_distances(maze_map, source):
     return dist
 
 
+class Oracle:
+    """The recipe's oracle subgoal: the centre of the neighbouring cell (up, left, down,
+    right, the first that is strictly nearer) on the breadth-first path from the point's
+    cell to the goal's cell; the point's own cell when none is nearer. The same rule as
+    the environment's ``get_oracle_subgoal``, with each goal's search done once."""
+
+    def __init__(self, env):
+        self.u = env.unwrapped
+        self.maze = np.asarray(self.u.maze_map)
+        self._dist = {}
+
+    def subgoal(self, xy, goal_xy):
+        g = self.u.xy_to_ij(goal_xy)
+        if g not in self._dist:
+            self._dist[g] = grid_distances(self.maze, g)
+        d = self._dist[g]
+        i, j = best = self.u.xy_to_ij(xy)
+        for di, dj in ((-1, 0), (0, -1), (1, 0), (0, 1)):
+            n = (i + di, j + dj)
+            if (0 <= n[0] < d.shape[0] and 0 <= n[1] < d.shape[1] and self.maze[n] == 0
+                    and d[n] < d[best]):
+                best = n
+        return np.array(self.u.ij_to_xy(best), np.float64)
+
+
 def is_hallway(maze_map, cell):
     """A free cell with free cells on two opposite sides and walls on the other two."""
     m = np.asarray(maze_map)
@@ -154,6 +179,7 @@ class OGBenchTask:
     def reset(self, env, start, seed=None):
         opts = ({"task_id": int(start)} if np.isscalar(start)
                 else {"task_info": {k: tuple(v) for k, v in start.items()}})
+        env.unwrapped.action_space.seed(seed)  # the reset's settling steps sample it
         with SeededGlobalRandom(seed):
             ob, info = env.reset(seed=seed, options=opts)
         self.goal_xy = np.asarray(info["goal"], np.float64)[:2]

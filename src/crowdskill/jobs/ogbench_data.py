@@ -22,8 +22,8 @@ import numpy as np
 
 from .. import progress
 from ..demonstrations import Demonstration
-from ..envs.ogbench import (SeededGlobalRandom, free_cells, grid_distances, is_hallway,
-                            make_env, spec)
+from ..envs.ogbench import (Oracle, SeededGlobalRandom, free_cells, grid_distances,
+                            is_hallway, make_env, spec)
 from ..evaluation import Provenance
 
 NOISE = 0.5
@@ -61,16 +61,19 @@ def generate(dataset, episodes=None, seed=0, split="train", bar=None):
     maze = np.asarray(u.maze_map)
     free = free_cells(maze)
     goals = [c for c in free if not is_hallway(maze, c)]
+    oracle = Oracle(env)
     rng = np.random.default_rng([seed, SPLITS[split]])
     cols = {k: [] for k in ("observations", "actions", "terminals", "qpos", "qvel")}
     for ep in range(n):
         init, goal = _task(sp.kind, maze, free, goals, rng)
-        with SeededGlobalRandom(int(rng.integers(2 ** 31))):
-            ob, info = env.reset(options={"task_info": {"init_ij": init, "goal_ij": goal}})
+        s = int(rng.integers(2 ** 31))
+        u.action_space.seed(s)  # the reset's settling steps sample it: files reproduce
+        with SeededGlobalRandom(s):
+            ob, info = env.reset(seed=s, options={"task_info": {"init_ij": init,
+                                                                "goal_ij": goal}})
             for k in range(sp.steps):
                 xy = u.get_xy()
-                sub = u.get_oracle_subgoal(xy, u.cur_goal_xy)[0]
-                d = np.asarray(sub, np.float64) - xy
+                d = oracle.subgoal(xy, u.cur_goal_xy) - xy
                 a = d / max(np.linalg.norm(d), 1e-6) + rng.normal(0.0, NOISE, 2)
                 a = np.clip(a, -1.0, 1.0)
                 cols["observations"].append(np.asarray(ob, np.float32))

@@ -35,7 +35,7 @@ DEFAULTS = {
     "crowdskill": {"cell_size_factor": 1.0, "lookahead": 3, "horizon": 4, "min_step": 0.01,
                    "stall_seconds": 1.0, "fallback_distance": 2.0},
     "graph_search": {"cell_size_factor": 1.0, "gain": 5.0},
-    "gcbc": {"hidden": [256, 256], "alpha": 1e-4, "max_iter": 30, "samples": 200_000},
+    "gcbc": {"hidden": [256, 256], "alpha": 1e-4, "max_iter": 20, "samples": 100_000},
 }
 # what `crowdskill tune ogbench` chose per dataset (benchmarks/results/ogbench-tuning.json;
 # a test checks that they agree)

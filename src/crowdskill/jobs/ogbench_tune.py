@@ -46,7 +46,7 @@ def candidates():
             {**ours, "lookahead": 5}],
         "graph_search": [{**g, "cell_size_factor": f, "gain": k}
                          for k in (5.0, 2.5) for f in CELL_FACTORS],
-        "gcbc": [{**b, "alpha": a, "samples": n} for n in (200_000, 100_000)
+        "gcbc": [{**b, "alpha": a, "samples": n} for n in (100_000, 50_000)
                  for a in (1e-4, 1e-5, 1e-3)],
     }
 
