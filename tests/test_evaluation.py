@@ -149,12 +149,18 @@ def test_provenance_is_stamped(tmp_path):
 
 def test_same_code_as_compares_the_code_not_the_commit():
     import subprocess
+    from crowdskill.evaluation.provenance import CODE_PATHS
     prov = Provenance()
     if prov.dirty:
         pytest.skip("the checkout's code is modified: same_code_as is False by design")
     assert prov.same_code_as(prov.commit)
     assert not prov.same_code_as(None) and not prov.same_code_as("0" * 40)
-    # the first commit of the history has other code than any later one
-    first = subprocess.run(["git", "rev-list", "--max-parents=0", "HEAD"], capture_output=True,
-                           text=True).stdout.split()[0]
-    assert not prov.same_code_as(first)
+    # against git's own answer for the recent history: commits that changed only
+    # results or docs count as the same code, the others not
+    git = lambda *a: subprocess.run(["git", *a], capture_output=True, text=True)
+    seen = set()
+    for c in git("rev-list", "--max-count=40", "HEAD").stdout.split()[1:]:
+        same = git("diff", "--quiet", c, prov.commit, "--", *CODE_PATHS).returncode == 0
+        assert prov.same_code_as(c) == same, c
+        seen.add(same)
+    assert False in seen  # some older commit has other code

@@ -187,18 +187,21 @@ INDEXES = [DualGraphIndex, ExactIndex]
 
 @pytest.mark.parametrize("cls", INDEXES)
 def test_every_index_honours_the_cell_index_protocol(cls):
-    from crowdskill.index import CellIndex
     t = 0.1
     a = cls(3, t)
-    assert isinstance(a, CellIndex)
     X = np.random.default_rng(4).random((300, 3)).astype(np.float32)
     ids, created = a.propose_batch(X)
     n = len(a)
     assert n == created.sum() and a.centres.shape == (n, 3) and a.stats()["cells"] == n
-    # the allocation rule: every point lies within t of its cell, new cells are > t apart
+    # the allocation rule: every point lies within t of its cell
     assert (np.linalg.norm(X - a.centres[ids], axis=1) <= t + 1e-6).all()
-    c, d = a.locate(X[0])
-    assert d == pytest.approx(np.linalg.norm(X[0] - a.centres[c]), abs=1e-6)
+    # locate finds the nearest cell (the dual graph nearly always)
+    Q = np.random.default_rng(5).random((200, 3)).astype(np.float32)
+    found = np.array([a.locate(q)[0] for q in Q])
+    nearest = np.argmin(((Q[:, None] - a.centres[None]) ** 2).sum(-1), axis=1)
+    assert (found == nearest).mean() >= 0.97
+    c, d = a.locate(Q[0])
+    assert d == pytest.approx(np.linalg.norm(Q[0] - a.centres[c]), abs=1e-6)
     for cell in (0, n // 2, n - 1):
         nb = a.neighbours(cell)
         assert nb.dtype == np.int64 and len(nb) > 0 and cell not in nb

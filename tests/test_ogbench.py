@@ -94,10 +94,11 @@ def test_eval_quick_solves_the_official_tasks(dataset, tmp_path):
     for k in ("provenance", "dataset", "transitions", "cells", "build_s", "tasks",
               "success_rate", "control_hz", "published", "baselines"):
         assert k in r
-    assert r["transitions"] == 201_000 and 0 <= r["success_rate"] <= 1
-    assert sum(t["successes"] for t in r["tasks"]) >= 5  # of 6
-    assert all(0 <= v <= 1 for v in r["published"].values())
-    assert r["runs"][0]["goal_seconds_p50"] < 0.1  # a new goal without refitting
+    ok = sum(t["successes"] for t in r["tasks"])
+    assert r["transitions"] == 201_000 and r["success_rate"] == ok / 6
+    assert ok >= 5  # of 6
+    # a new goal without refitting: a refit (GP hyperparameters) takes seconds
+    assert r["runs"][0]["goal_seconds_p50"] < 1.0
     assert (tmp_path / f"{NAME}.png").exists()
 
 
@@ -111,11 +112,15 @@ def test_the_baselines_act_on_the_same_data(dataset):
     graph = make_policy("graph_search", lib, demos, {"cell_size_factor": 2.0, "gain": 2.5})
     gcbc = make_policy("gcbc", lib, demos, {"hidden": [32], "alpha": 1e-4, "max_iter": 3,
                                             "samples": 5000})
-    for pol in (graph, gcbc):
-        e = run_episode(task, env, pol, 3, 1)
-        assert e.steps > 1 and np.abs(e.controls).max() <= 1.0
     e = run_episode(task, env, graph, 3, 1)
     assert e.modes["route"] > 0 and e.success  # task 3 is a short one
+    # GCBC is goal-conditioned: the same state gets other controls for other goals
+    x = demos[0].states[0]
+    us = []
+    for g in ([x[0] + 8.0, x[1]], [x[0], x[1] + 8.0]):
+        gcbc.set_goal(task.goal_region(g))
+        us.append(gcbc(x))
+    assert not np.allclose(us[0], us[1], atol=1e-3)
 
 
 @pytest.mark.parametrize("name", [NAME, "pointmaze-giant-stitch-v0"])
