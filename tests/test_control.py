@@ -259,3 +259,80 @@ def test_reachability_follows_a_library_that_grows_under_the_controller():
     assert len(reach.cost_to_go()) == lib.n_cells
     new = lib.n_cells - 1
     assert reach.nearest(new) is None or 0 <= reach.nearest(new) < lib.n_cells
+
+
+def _plane_library(pause_at=None, n=12, seed=0):
+    """A 2-D point (x += 0.01 u per step) crossing the unit square along y = 0.5, noisy
+    controls; ``pause_at``: every mentor rests there for 30 steps on the way."""
+    from crowdskill.demonstrations import Demonstration
+    from crowdskill.space import StateSpace
+    rng = np.random.default_rng(seed)
+    space = StateSpace(["x", "y"], [0.0, 0.0], [1.0, 1.0])
+    controls = StateSpace(["ux", "uy"], [-1.0, -1.0], [1.0, 1.0])
+    lib = KnowledgeLibrary(space, controls, cell_size=0.05, segment_points=5)
+    for i in range(n):
+        x = np.array([0.1, 0.5 + 0.01 * rng.uniform(-1, 1)])
+        X, U = [], []
+        while x[0] < 0.9:
+            resting = pause_at is not None and abs(x[0] - pause_at) < 0.006 and len(X) < 200 \
+                and sum(np.allclose(a, x) for a in X[-30:]) < 30
+            u = np.zeros(2) if resting else np.clip([1.0, 0.0] + 0.3 * rng.normal(size=2), -1, 1)
+            X.append(x.copy())
+            U.append(u)
+            x = x + 0.01 * u
+        lib.add(Demonstration(0.1 * np.arange(len(X)), np.array(X), np.array(U)))
+    return lib
+
+
+def _plane_goal(lib, centre, r):
+    c = np.asarray(centre, float)
+    return Region(lib.space, {"x": (c[0] - r, c[0] + r), "y": (c[1] - r, c[1] + r)},
+                  predicate=lambda S: ((S[:, :2] - c) ** 2).sum(1) <= r * r)
+
+
+def _plane_run(lib, goal, start, steps=150):
+    ctrl = SkillController(lib, goal, min_step=0.005)
+    x = np.asarray(start, float)
+    ctrl.reset(x)
+    for k in range(steps):
+        x = np.clip(x + 0.01 * ctrl(x, 0.1 * k), 0.0, 1.0)
+        if goal.contains(x)[0]:
+            return True, ctrl
+    return False, ctrl
+
+
+def test_a_goal_smaller_than_a_cell_still_has_cells_and_is_reached():
+    """A goal region that holds no cell centre and no archived segment's end (the
+    pointmaze's goal circle is about a cell wide) is still accepted by the cells around
+    it, and the controller reaches it."""
+    lib = _plane_library()
+    r = 0.008
+    ends = np.vstack([s.states[[0, -1]] for s in lib.segments()] + [lib.cell_states])
+    xs = np.linspace(0.35, 0.65, 301)
+    gap = [np.min(np.linalg.norm(ends - [x, 0.5], axis=1)) for x in xs]
+    centre = [xs[int(np.argmax(gap))], 0.5]
+    assert max(gap) > r  # no centre, no segment end in the goal
+    goal = _plane_goal(lib, centre, r)
+    cells = lib.target_cells(goal)
+    assert len(cells) and np.all(np.linalg.norm(lib.cell_states[cells] - centre, axis=1) < 0.1)
+    reached, ctrl = _plane_run(lib, goal, [0.15, 0.5])
+    assert reached, ctrl.decision
+
+
+def test_in_a_goal_cell_but_outside_the_goal_the_controller_moves_in():
+    """Where every mentor rested inside the goal, the motions that keep the goal are at
+    rest; a state in the goal's cell but outside the goal must still be moved in, not
+    held where it is."""
+    lib = _plane_library(pause_at=0.5)
+    goal = _plane_goal(lib, [0.5, 0.5], 0.008)
+    cell = int(lib.target_cells(goal)[0])
+    state = lib.cell_states[cell] + [-0.02, 0.0]
+    assert not goal.contains(state)[0]
+    ctrl = SkillController(lib, goal, min_step=0.005)
+    ctrl.reset(state)
+    ctrl(state, 0.0)
+    assert ctrl.decision.mode == "hold"
+    step = ctrl.decision.target - lib.space.encode(state)
+    assert step[0] > 0.005  # toward the goal, as far as the local data move
+    reached, ctrl = _plane_run(lib, goal, state)
+    assert reached, ctrl.decision

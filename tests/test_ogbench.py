@@ -73,8 +73,8 @@ def test_import_reads_every_episode_through_the_library(dataset, tmp_path):
 
 
 def test_add_many_rejects_a_malformed_demonstration_and_changes_nothing(dataset):
-    from crowdskill.jobs.ogbench_eval import build_library
-    lib, _ = build_library(NAME, dataset)
+    from crowdskill.jobs.ogbench_eval import build_library, demonstrations
+    lib, _ = build_library(NAME, demonstrations(NAME, dataset))
     demos = ogbench_data.demonstrations(
         {k: v[:2010] for k, v in np.load(dataset).items()}, NAME, 0.1)
     bad = demos[3]
@@ -104,10 +104,10 @@ def test_eval_quick_solves_the_official_tasks(dataset, tmp_path):
 
 def test_the_baselines_act_on_the_same_data(dataset):
     from crowdskill.evaluation import run_episode
-    from crowdskill.jobs.ogbench_eval import build_library, load, make_policy
+    from crowdskill.jobs.ogbench_eval import build_library, demonstrations, make_policy
     task = OGBenchTask(NAME)
-    lib, _ = build_library(NAME, dataset, factor=2.0)
-    demos = ogbench_data.demonstrations(load(dataset), NAME, task.dt())
+    demos = demonstrations(NAME, dataset)
+    lib, _ = build_library(NAME, demos, factor=2.0)
     env = task.make_env()
     graph = make_policy("graph_search", lib, demos, {"cell_size_factor": 2.0, "gain": 2.5})
     gcbc = make_policy("gcbc", lib, demos, {"hidden": [32], "alpha": 1e-4, "max_iter": 3,

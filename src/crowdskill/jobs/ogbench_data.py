@@ -45,8 +45,10 @@ def register(sub_data, sub_import):
     i.add_argument("--library", default=None,
                    help="SQLite file (default crowdskill-data/ogbench/NAME.sqlite)")
     i.add_argument("--cell-size", type=float, default=None,
-                   help="normalised units (default: the tuned factor times the data's "
-                        "segment scale)")
+                   help="normalised units (default: the cell-size factor of --params, or "
+                        "1, times the data's segment scale)")
+    i.add_argument("--params", type=Path, default=None,
+                   help="a `crowdskill tune ogbench` JSON (its cell-size factor)")
     i.set_defaults(func=_import_cmd)
 
 
@@ -145,13 +147,14 @@ def _generate_cmd(args):
 
 
 def _import_cmd(args):
-    from .ogbench_eval import build_library, dataset_name, params_for
+    from .ogbench_eval import build_library, dataset_name, demonstrations, params_for
     path = Path(args.path)
     name = dataset_name(path)
     lib_path = Path(args.library or Path("crowdskill-data/ogbench") / f"{name}.sqlite")
     lib_path.parent.mkdir(parents=True, exist_ok=True)
-    factor = params_for(name)["crowdskill"]["cell_size_factor"]
-    lib, info = build_library(name, path, path=lib_path, cell_size=args.cell_size, factor=factor)
+    factor = params_for(name, args.params)["crowdskill"]["cell_size_factor"]
+    lib, info = build_library(name, demonstrations(name, path), path=lib_path,
+                              cell_size=args.cell_size, factor=factor)
     print(f"{path}: {info['transitions']} transitions -> {lib_path}: {lib.n_cells} cells, "
           f"{lib.stats()['segments']} segments in {info['build_s']:.1f} s")
     lib.close()

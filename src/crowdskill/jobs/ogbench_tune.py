@@ -17,7 +17,7 @@ from .. import progress
 from ..envs.ogbench import OGBenchTask, free_cells, grid_distances
 from ..evaluation import Provenance, TuningSplit, grid_search, write_result
 from . import ogbench_data
-from .ogbench_eval import DEFAULTS, build_library, load, make_policy
+from .ogbench_eval import DEFAULTS, build_library, demonstrations, make_policy
 
 DEFAULT_SEED = 100
 CELL_FACTORS = (1.0, 0.5, 2.0)
@@ -70,12 +70,12 @@ def tune(dataset, seed, n_tasks, data_dir, log=print):
     npz = Path(data_dir) / f"seed{seed}-{task.spec.episodes}" / f"{dataset}.npz"
     if not npz.exists():
         ogbench_data.write(npz.parent, dataset, None, seed)
-    demos = ogbench_data.demonstrations(load(npz), dataset, task.dt())
+    demos = demonstrations(dataset, npz)
     libs = {}
 
     def library(factor):
         if factor not in libs:
-            libs[factor] = build_library(dataset, npz, factor=factor)[0]
+            libs[factor] = build_library(dataset, demos, factor=factor)[0]
         return libs[factor]
 
     def builder(name):

@@ -61,9 +61,11 @@ class Router:
         return self._graph
 
     def target_cells(self, goal):
-        """Cells a goal accepts. For a Region: the cells whose centre, or a state
-        registered to them (a segment's first or last point), lies in it; for a goal
-        state: its cell and every cell whose centre is within t of it."""
+        """Cells a goal accepts. For a Region: the cells whose centre lies within t of
+        its box, the cells a segment ending in it ends in, and the first cells of
+        segments that pass through it (a region smaller than a cell may hold no centre
+        and no archived segment's end); for a goal state: its cell and every cell whose
+        centre is within t of it."""
         lib = self.lib
         if not isinstance(goal, Region):
             c, _ = lib.locate(goal)
@@ -73,12 +75,15 @@ class Router:
         if not lib.n_cells:
             return np.zeros(0, int)
         hit = set(np.flatnonzero(goal.contains(lib.cell_states)).tolist())
+        if goal.bounds:
+            hit.update(np.flatnonzero(goal.distance(lib.cell_states) <= lib.cell_size).tolist())
         segs = [lib.segment(i) for i in lib.segment_ids()]
         if segs:
-            first = goal.contains(np.array([s.states[0] for s in segs]))
-            last = goal.contains(np.array([s.states[-1] for s in segs]))
-            hit.update(s.src for s, f in zip(segs, first) if f)
-            hit.update(s.dst for s, f in zip(segs, last) if f)
+            inside = goal.contains(np.vstack([s.states for s in segs]))
+            ends = np.cumsum([len(s.states) for s in segs])
+            passes = np.add.reduceat(inside, ends - [len(s.states) for s in segs]) > 0
+            hit.update(s.src for s, f in zip(segs, passes) if f)
+            hit.update(s.dst for s, f in zip(segs, inside[ends - 1]) if f)
         return np.array(sorted(hit), int)
 
     def route_from_cell(self, cell, goal, via=(), start_distance=0.0, targets=None,

@@ -221,7 +221,8 @@ class SkillController:
             self._route_cells = set(self.route.cells) | {cell}
             segs = route_segments(self.lib, self.route, cell, self.horizon)
         elif start is not None:
-            segs = hold_segments(self.lib, start, self.goal, self.targets)
+            segs = hold_segments(self.lib, start, self.goal, self.targets,
+                                 None if z is None else self.lib.space.decode(z[None]))
             self._mode = "hold" if segs else "fallback"
             self._fallback_reason = "no data at the goal"
         else:

@@ -4,7 +4,10 @@ Along a route the target is the future (``lookahead`` points on, in its own segm
 the nearest archived point that moves at least ``min_step``: the nearest point is often
 in a mentor's pause, and steering toward its future asks for no motion, so a tool at
 rest would stay at rest. At the goal (holding) it is, of the demonstrated motions from
-the nearest states, the one that ends closest to the goal's centre. The step toward
+the nearest states, the one that ends closest to the goal's centre; in a goal cell but
+not yet in the goal region, the demonstrated state in the region nearest its centre
+(the nearest one lies on its edge), or the centre when the data show none (a cell can be larger than the region: holding
+where the cell's data rest left the point a cell's width from a small goal). The step toward
 the target is clipped to the largest change the local data show: a target across a jump
 between stitched segments would otherwise demand forces nobody applied.
 """
@@ -43,8 +46,13 @@ class TargetSelector:
         moving = np.sqrt((X[:, E:2 * E] ** 2).sum(1)) >= self.min_step
         self.route_ref_ = X[moving] if moving.any() else X
         self.holding_ = bool(holding)
+        self.goal_ref_ = None
         if holding:
             self.hold_ref_ = self._in_goal(X[:, :2 * E])
+            if isinstance(self.goal, Region):
+                F = self.hold_ref_[:, :E] + self.hold_ref_[:, E:]
+                inside = self.goal.contains(self.space.decode(F))
+                self.goal_ref_ = F[inside] if inside.any() else None
         return self
 
     def __call__(self, z):
@@ -57,6 +65,12 @@ class TargetSelector:
         own = np.where(self.rel, z, 0.0)     # the relative dimensions' own values
         if self.holding_:
             H = self.hold_ref_
+            if isinstance(self.goal, Region) and not self.goal.contains(
+                    self.space.decode(z[None]))[0]:
+                if self.goal_ref_ is None:
+                    return self._goal_centre(z)
+                F = self.goal_ref_ + own
+                return F[int(np.argmin(((F - self._goal_centre(z)) ** 2).sum(1)))]
             near = np.argsort(((H[:, :E] - zq) ** 2).sum(1))[:self.hold_candidates]
             F = H[near, :E] + H[near, E:] + own
             c = self._goal_centre(z)

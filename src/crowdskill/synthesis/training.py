@@ -100,14 +100,18 @@ def route_segments(lib, route, cell, horizon):
     return segs
 
 
-def hold_segments(lib, cell, goal, targets):
+def hold_segments(lib, cell, goal, targets, state=None):
     """At the goal: the segments from ``cell`` and its dual-graph neighbours that end in
-    the goal (the mentors' motions that keep it); all of those segments if none does."""
+    the goal (the mentors' motions that keep it); all of those segments if none does, or
+    if ``state`` (raw) lies in a goal cell but outside the goal region: the motions that
+    keep the goal rest, and those that enter it move."""
     from ..goals import Region
     near = [cell] + lib.index.neighbours(cell).tolist()
     out = []
     for c in near:
         out.extend(lib.segment(s) for s in lib.segments_from(c))
+    if isinstance(goal, Region) and state is not None and not goal.contains(state)[0]:
+        return out
     if isinstance(goal, Region):
         ends = goal.contains(np.array([s.states[-1] for s in out])) if out else []
         stay = [s for s, e in zip(out, ends) if e and s.src in targets]
