@@ -282,3 +282,47 @@ def test_sigkill_while_adding_loses_nothing_acknowledged(tmp_path):
     d = block_demos(1, seed=9)[0]
     lib.add(d)
     assert lib.route(d.states[0], d.states[-1]).cells
+
+
+def test_a_library_open_in_one_place_cannot_be_opened_for_writing_in_another(tmp_path):
+    from crowdskill.library.store import LibraryLocked
+    p = tmp_path / "l.sqlite"
+    lib = new_library(p)
+    lib.add(block_demos(1)[0])
+    with pytest.raises(LibraryLocked, match="one process writes a library"):
+        KnowledgeLibrary.open(p)  # another open file: the same as another process
+    lib.close()
+    again = KnowledgeLibrary.open(p)  # released on close (and by the kernel on a kill)
+    assert again.stats()["demonstrations"] == 1
+    again.close()
+
+
+@pytest.mark.parametrize("damage", ["header without cells", "neighbour id out of range",
+                                    "upper-level id out of range"])
+def test_a_corrupt_index_snapshot_is_rebuilt_from_the_store(tmp_path, damage):
+    import json
+    p = tmp_path / "l.sqlite"
+    lib = new_library(p)
+    demos = block_demos(6)
+    for d in demos:
+        lib.add(d)
+    n, r1 = lib.n_cells, lib.route(demos[0].states[0], demos[0].states[-1]).cells
+    lib.close()
+    snap = str(p) + ".index.npz"
+    with np.load(snap) as z:
+        arrs = {k: z[k].copy() for k in z.files}
+    if damage == "header without cells":
+        h = json.loads(bytes(arrs["header"]).decode())
+        del h["cells"]
+        arrs["header"] = np.frombuffer(json.dumps(h).encode(), np.uint8)
+    elif damage == "neighbour id out of range":
+        arrs["dg"][0, 0] = max(arrs["dg"][0, 0], 1)
+        arrs["dg"][0, 1] = 10 ** 6
+    else:
+        arrs["up"][0, :2] = [1, -5]  # one member, cell -5
+    with open(snap, "wb") as f:
+        np.savez(f, **arrs)
+    lib = KnowledgeLibrary.open(p)
+    assert lib.n_cells == n
+    assert lib.route(demos[0].states[0], demos[0].states[-1]).cells == r1
+    lib.close()

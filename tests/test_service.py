@@ -1,6 +1,8 @@
 import json
 import math
 import threading
+import time
+from pathlib import Path
 
 import httpx
 import numpy as np
@@ -26,7 +28,7 @@ def demo_json(i, **over):
 @pytest.fixture(scope="module")
 def server(tmp_path_factory):
     data = tmp_path_factory.mktemp("svc")
-    tokens = {n: add_mentor(data, n) for n in ("ann", "bob")}
+    tokens = {n: add_mentor(data, n) for n in ("ann", "bob", "x:y", "x")}
     tokens["admin"] = add_mentor(data, "root", admin=True)
     with Server(data) as s:
         yield s, tokens
@@ -225,3 +227,154 @@ def test_service_benchmark_counts_an_upload_stored_twice(tmp_path):
     # a key repeated by one mentor is a duplicate whatever the content; by two, not
     assert count_duplicates([("ann", "k", "a"), ("ann", "k", "b")]) == 1
     assert count_duplicates([("ann", "k", "a"), ("bob", "k", "b"), ("bob", None, "c")]) == 0
+
+
+def test_idempotency_keys_are_mentor_key_pairs(server):
+    """Mentor "x:y" with key "k" and mentor "x" with key "y:k" are two uploads (a key
+    built as "mentor:key" made the second a duplicate of the first, silently dropped)."""
+    s, tok = server
+    c = httpx.Client(base_url=s.url, timeout=30)
+    a = c.post("/v1/demonstrations", params={"library": "block"}, json=demo_json(20),
+               headers=H(tok["x:y"], **{"Idempotency-Key": "k"}))
+    b = c.post("/v1/demonstrations", params={"library": "block"}, json=demo_json(21),
+               headers=H(tok["x"], **{"Idempotency-Key": "y:k"}))
+    assert a.status_code == b.status_code == 201, (a.text, b.text)
+    assert not b.json()["duplicate"] and b.json()["id"] != a.json()["id"]
+    again = c.post("/v1/demonstrations", params={"library": "block"}, json=demo_json(21),
+                   headers=H(tok["x"], **{"Idempotency-Key": "y:k"}))
+    assert again.json()["duplicate"] and again.json()["id"] == b.json()["id"]
+    long = c.post("/v1/demonstrations", params={"library": "block"}, json=demo_json(22),
+                  headers=H(tok["x"], **{"Idempotency-Key": "k" * 201}))
+    assert long.status_code == 422  # refused, not cut to a prefix another key may share
+
+
+def test_a_bad_library_definition_leaves_no_file(server):
+    s, tok = server
+    c = httpx.Client(base_url=s.url, timeout=30)
+    space = {"names": ["x", "v"], "low": [0, -1], "high": [1, 1]}
+    control = {"names": ["f"], "low": [-1], "high": [1]}
+    body = {"name": "fresh", "space": space, "controls": control, "cell_size": 0}
+    r = c.post("/v1/libraries", json=body, headers=H(tok["admin"]))
+    assert r.status_code == 422 and "cell_size" in r.text, r.text
+    assert not list((Path(s.data) / "libraries").glob("fresh*"))
+    r = c.post("/v1/libraries", json={**body, "cell_size": 0.05}, headers=H(tok["admin"]))
+    assert r.status_code == 201, r.text  # the name is free: nothing half-made holds it
+    r = c.post("/v1/libraries", json={**body, "name": 7, "cell_size": 0.05},
+               headers=H(tok["admin"]))
+    assert r.status_code == 422, r.text
+
+
+def test_a_parquet_upload_is_sized_from_its_footer_before_decoding(server, tmp_path):
+    """Two episodes of 12,000 rows each: the row count (24,000 > 20,000) is refused from
+    the file's metadata, before the table is decoded (decoded, it would be refused for
+    holding two episodes)."""
+    from crowdskill.demonstrations import Demonstration
+    from crowdskill.demonstrations.formats import write_parquet
+    s, tok = server
+    c = httpx.Client(base_url=s.url, timeout=30)
+    n = 12_000
+    rng = np.random.default_rng(0)
+    demos = [Demonstration(0.01 * np.arange(n), np.column_stack(
+        [rng.uniform(0.1, 0.9, n), rng.uniform(-0.5, 0.5, n)]), rng.uniform(-1, 1, (n, 1)))
+        for _ in range(2)]
+    write_parquet(demos, tmp_path / "big.parquet")
+    r = c.post("/v1/demonstrations", params={"library": "block"},
+               content=(tmp_path / "big.parquet").read_bytes(),
+               headers=H(tok["ann"], **{"Content-Type": "application/vnd.apache.parquet"}))
+    assert r.status_code == 413 and "24000 points" in r.text, r.text
+
+
+def _asgi_post(app, path, headers, chunk, chunks):
+    """POST through the ASGI app with a chunked body; returns (status, body messages the
+    app pulled)."""
+    import asyncio
+    pulled, status = [0], []
+
+    async def receive():
+        pulled[0] += 1
+        return {"type": "http.request", "body": chunk, "more_body": pulled[0] < chunks}
+
+    async def send(msg):
+        if msg["type"] == "http.response.start":
+            status.append(msg["status"])
+
+    path, _, query = path.partition("?")
+    scope = {"type": "http", "asgi": {"version": "3.0"}, "http_version": "1.1",
+             "method": "POST", "scheme": "http", "path": path, "raw_path": path.encode(),
+             "query_string": query.encode(), "root_path": "", "server": ("test", 80),
+             "client": ("test", 1), "headers": [(k.lower().encode(), v.encode())
+                                                for k, v in headers.items()]}
+    asyncio.run(app(scope, receive, send))
+    return status[0], pulled[0]
+
+
+def test_a_chunked_body_is_refused_as_it_streams(tmp_path):
+    """No Content-Length to check: the body is counted as it arrives, and refused once
+    past the limit, not buffered whole first."""
+    from crowdskill.service.app import create_app
+    tok = add_mentor(tmp_path, "ann")
+    app = create_app(tmp_path, max_body=2 ** 20)
+    status, pulled = _asgi_post(app, "/v1/demonstrations?library=block",
+                                {"Authorization": f"Bearer {tok}",
+                                 "Content-Type": "application/json",
+                                 "Transfer-Encoding": "chunked"}, b"x" * 2 ** 18, 256)
+    assert status == 413
+    assert pulled <= 6  # 1 MiB in 256 KiB chunks, not the whole 64 MiB
+
+
+def test_a_full_writer_queue_answers_503_with_retry_after():
+    from crowdskill.service.app import Busy, Writer
+    gate = threading.Event()
+    w = Writer(lib=None, max_queue=2)
+    first = w.submit(lambda lib: gate.wait(10))  # the writer is busy with this one
+    time.sleep(0.1)
+    queued = [w.submit(lambda lib: 1) for _ in range(2)]
+    with pytest.raises(Busy) as e:
+        w.submit(lambda lib: 1)
+    assert e.value.status_code == 503 and e.value.headers["Retry-After"] == "1"
+    gate.set()
+    assert first.result(10) and [f.result(10) for f in queued] == [1, 1]
+
+
+@pytest.fixture()
+def teleop_app(tmp_path):
+    from fastapi.testclient import TestClient
+    from crowdskill.library import KnowledgeLibrary
+    from crowdskill.service.app import create_app
+    env = BlockEnv()
+    (tmp_path / "libraries").mkdir()
+    KnowledgeLibrary(env.state_space(), env.control_space(), cell_size=0.05, segment_points=5,
+                     path=tmp_path / "libraries" / "block.sqlite").close()
+    tok = add_mentor(tmp_path, "ann")
+    with TestClient(create_app(tmp_path)) as client:
+        yield client, tok
+
+
+def test_teleoperation_takes_its_token_in_the_first_message_not_the_url(teleop_app):
+    from starlette.websockets import WebSocketDisconnect
+    client, tok = teleop_app
+    with client.websocket_connect(f"/v1/teleop/block?token={tok}") as ws:
+        ws.send_json({"command": [0.0]})  # the URL's token is not read
+        assert "token" in ws.receive_json()["error"]
+        with pytest.raises(WebSocketDisconnect) as e:
+            ws.receive_json()
+        assert e.value.code == 4401
+    with client.websocket_connect("/v1/teleop/block") as ws:
+        ws.send_json({"token": tok})
+        frame = ws.receive_json()
+        assert "t" in frame and "error" not in frame
+
+
+@pytest.mark.parametrize("message", ["[1, 2]", "not json", '"a string"',
+                                     '{"command": ["a"]}'])
+def test_a_malformed_teleoperation_message_is_answered_and_closed(teleop_app, message):
+    from starlette.websockets import WebSocketDisconnect
+    client, tok = teleop_app
+    with client.websocket_connect("/v1/teleop/block") as ws:
+        ws.send_json({"token": tok})
+        ws.receive_json()
+        ws.send_text(message)
+        assert "error" in ws.receive_json()
+        with pytest.raises(WebSocketDisconnect) as e:
+            ws.receive_json()
+        assert e.value.code == 4400

@@ -313,6 +313,15 @@ class DualGraphIndex(CellIndex):
                 n and ((arrs["idg"] < -1) | (arrs["idg"] >= n)).any()) or not (
                 0 <= levels <= MAX_LEVELS):
             raise ValueError(f"{path}: index arrays hold cell ids out of range")
+        up, up_rows = arrs["up"], arrs["up_rows"]
+        if (up.ndim != 2 or up.shape[1] != self._up.shape[1] or up_rows.ndim != 1
+                or len(up_rows) > MAX_LEVELS or (up_rows < 0).any()
+                or int(up_rows.sum()) != len(up)):
+            raise ValueError(f"{path}: upper-level arrays do not match their row counts")
+        cnt, uids = up[:, 0], up[:, 1:]
+        used = np.arange(uids.shape[1])[None, :] < cnt[:, None]
+        if ((cnt < 0) | (cnt > uids.shape[1])).any() or (used & ((uids < 0) | (uids >= n))).any():
+            raise ValueError(f"{path}: upper-level arrays hold cell ids out of range")
         self._X[:n] = arrs["X"]
         self._idg[:, :n] = arrs["idg"]
         self._dg[:n] = arrs["dg"]

@@ -78,6 +78,10 @@ class KnowledgeLibrary:
             raise ValueError("controls cannot be periodic")
         if int(max_segments_per_edge) < 1:
             raise ValueError("max_segments_per_edge must be >= 1")
+        if not (np.isfinite(float(cell_size)) and float(cell_size) > 0):
+            raise ValueError(f"cell_size must be a positive number, not {cell_size!r}")
+        if int(segment_points) < 2:
+            raise ValueError(f"segment_points must be >= 2, not {segment_points!r}")
         self.space, self.controls = space, controls
         self.cell_size = float(cell_size)
         self.segment_points = int(segment_points)

@@ -58,11 +58,44 @@ def unpack_points(blob, D, C):
     return a[:, 0].copy(), a[:, 1:1 + D].copy(), a[:, 1 + D:].copy()
 
 
+class LibraryLocked(RuntimeError):
+    """Another process has this library open: two writers would hand out the same cell
+    ids (a library's cells live in its writer's memory)."""
+
+
+def _lock(path):
+    """An exclusive lock on ``PATH.lock`` for as long as the returned file is open (the
+    kernel releases it when the process dies, however it dies)."""
+    import fcntl
+    f = open(path + ".lock", "a+")
+    try:
+        fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        f.seek(0)
+        who = f.read().strip() or "another process"
+        f.close()
+        raise LibraryLocked(f"{path} is open in {who}; one process writes a library (the "
+                            "service answers reads: GET /v1/libraries/NAME)") from None
+    f.seek(0)
+    f.truncate()
+    f.write(f"process {os.getpid()}")
+    f.flush()
+    return f
+
+
 class Store:
-    """One library's SQLite file."""
+    """One library's SQLite file, locked for this process while open."""
 
     def __init__(self, path, create_params=None):
         self.path = str(path)
+        self._lockfile = None if self.path == ":memory:" else _lock(self.path)
+        try:
+            self._connect(create_params)
+        except BaseException:
+            self.close()
+            raise
+
+    def _connect(self, create_params):
         self.db = sqlite3.connect(self.path, isolation_level=None, timeout=30,
                                   check_same_thread=False)
         self.db.execute("PRAGMA journal_mode=WAL")
@@ -111,7 +144,11 @@ class Store:
         return _Transaction(self.db)
 
     def close(self):
-        self.db.close()
+        if getattr(self, "db", None) is not None:
+            self.db.close()
+        if self._lockfile is not None:
+            self._lockfile.close()
+            self._lockfile = None
 
     # -- reads -------------------------------------------------------------------------
     def cells(self):
@@ -253,7 +290,7 @@ def load_index(Z, cell_size, snapshot=None, **index_params):
             if (k > n or index.dim != Z.shape[1] or index.cell_size != cell_size
                     or not np.array_equal(index.centres, Z[:k])):
                 index = None
-        except ValueError:
+        except (ValueError, KeyError, IndexError):  # unreadable: the store rebuilds it
             index = None
     if index is None:
         index = DualGraphIndex(Z.shape[1], cell_size, capacity=max(n, 1024), **index_params)

@@ -3,6 +3,7 @@ to each library go through one writer thread, so concurrent uploads never interl
 half-added demonstration, and an upload is answered 2xx only once committed."""
 from __future__ import annotations
 
+import asyncio
 import json
 import queue
 import threading
@@ -24,6 +25,8 @@ from .auth import RateLimiter, Tokens
 
 MAX_BODY = 8 * 2 ** 20
 MAX_POINTS = 20_000
+MAX_KEY = 200
+MAX_TELEOP = 16   # simultaneous teleoperation sessions (each simulates in a thread)
 RATE_PER_MINUTE = 600
 PARQUET_TYPES = ("application/vnd.apache.parquet", "application/x-parquet")
 
@@ -33,12 +36,22 @@ def rejected(e: DemonstrationError):
     return HTTPException(422, {"field": e.field, "row": e.row, "message": str(e)})
 
 
-class Writer:
-    """The one thread that writes to a library; ``submit(fn)`` returns a Future."""
+class Busy(HTTPException):
+    """The writer's queue is full: 503, try again shortly."""
 
-    def __init__(self, lib):
+    def __init__(self, depth):
+        super().__init__(503, f"the library's writer has {depth} requests waiting; try again",
+                         headers={"Retry-After": "1"})
+
+
+class Writer:
+    """The one thread that writes to a library; ``submit(fn)`` returns a Future, or
+    raises :class:`Busy` when ``max_queue`` requests already wait (a crowd that uploads
+    faster than the library can take is told so, not buffered without bound)."""
+
+    def __init__(self, lib, max_queue=256):
         self.lib = lib
-        self.q = queue.Queue()
+        self.q = queue.Queue(maxsize=max_queue)
         self.t = threading.Thread(target=self._run, daemon=True)
         self.t.start()
 
@@ -52,7 +65,10 @@ class Writer:
 
     def submit(self, fn):
         fut = Future()
-        self.q.put((fn, fut))
+        try:
+            self.q.put_nowait((fn, fut))
+        except queue.Full:
+            raise Busy(self.q.maxsize) from None
         return fut
 
 
@@ -64,8 +80,10 @@ class Libraries:
         self.lock = threading.Lock()
 
     def path(self, name):
-        if not name.replace("-", "").replace("_", "").isalnum() or len(name) > 64:
-            raise HTTPException(400, f"library name {name!r}: letters, digits, - and _ only")
+        if (not isinstance(name, str) or not name.replace("-", "").replace("_", "").isalnum()
+                or len(name) > 64):
+            raise HTTPException(422, f"library name {name!r}: a string of letters, digits, "
+                                     "- and _ (at most 64)")
         return self.root / "libraries" / f"{name}.sqlite"
 
     def get(self, name):
@@ -82,13 +100,22 @@ class Libraries:
         with self.lock:
             if p.exists():
                 raise HTTPException(409, f"library {name!r} exists")
-            lib = KnowledgeLibrary(path=p, **params)
+            try:  # the constructor checks its parameters before it makes the file
+                lib = KnowledgeLibrary(path=p, **params)
+            except (TypeError, ValueError) as e:
+                for f in p.parent.glob(p.name + "*"):  # never leave a half-made library
+                    f.unlink()
+                raise HTTPException(422, f"library definition: {e}") from None
             self.open[name] = Writer(lib)
             return lib
 
 
+class Malformed(ValueError):
+    """A WebSocket message the protocol does not allow."""
+
+
 def create_app(data_dir, rate_per_minute=RATE_PER_MINUTE, max_body=MAX_BODY,
-               max_points=MAX_POINTS):
+               max_points=MAX_POINTS, max_teleop=MAX_TELEOP):
     data = Path(data_dir)
     data.mkdir(parents=True, exist_ok=True)
     tokens = Tokens(data / "auth.sqlite")
@@ -120,10 +147,15 @@ def create_app(data_dir, rate_per_minute=RATE_PER_MINUTE, max_body=MAX_BODY,
         return who
 
     async def raw_body(request: Request):
-        raw = await request.body()
-        if len(raw) > max_body:
-            raise HTTPException(413, f"body exceeds {max_body} bytes")
-        return raw
+        """The body, read as it streams in and refused as soon as it passes ``max_body``
+        (a chunked body has no Content-Length to check first)."""
+        parts, n = [], 0
+        async for chunk in request.stream():
+            n += len(chunk)
+            if n > max_body:
+                raise HTTPException(413, f"body exceeds {max_body} bytes")
+            parts.append(chunk)
+        return b"".join(parts)
 
     async def json_body(request: Request):
         raw = await raw_body(request)
@@ -143,7 +175,7 @@ def create_app(data_dir, rate_per_minute=RATE_PER_MINUTE, max_body=MAX_BODY,
             name = body["name"]
         except (KeyError, TypeError, ValueError) as e:
             raise HTTPException(422, f"library definition: {e}") from None
-        libs.create(name, params)
+        await asyncio.to_thread(libs.create, name, params)
         return {"name": name}
 
     async def parquet_demo(request: Request, who):
@@ -151,7 +183,14 @@ def create_app(data_dir, rate_per_minute=RATE_PER_MINUTE, max_body=MAX_BODY,
         ``crowdskill.demonstrations.write_parquet``)."""
         import io
 
+        import pyarrow.parquet as pq
         raw = await raw_body(request)
+        try:  # the row count is in the footer: a small file may decode to a huge table
+            rows = pq.ParquetFile(io.BytesIO(raw)).metadata.num_rows
+        except Exception as e:  # pyarrow's errors for bytes that are not Parquet
+            raise HTTPException(400, f"body is not Parquet: {e}") from None
+        if rows > max_points:
+            raise HTTPException(413, f"t: {rows} points exceed the limit of {max_points}")
         try:
             demos = read_parquet(io.BytesIO(raw))
         except DemonstrationError:
@@ -187,11 +226,13 @@ def create_app(data_dir, rate_per_minute=RATE_PER_MINUTE, max_body=MAX_BODY,
             raise HTTPException(422, f"demonstration: {e}") from None
         if len(demo) > max_points:
             raise HTTPException(413, f"t: {len(demo)} points exceed the limit of {max_points}")
-        w = libs.get(library)
-        key = None if idempotency_key is None else f"{who[0]}:{idempotency_key}"[:200]
+        if idempotency_key is not None and not 0 < len(idempotency_key) <= MAX_KEY:
+            raise HTTPException(422, f"Idempotency-Key: 1 to {MAX_KEY} characters")
+        w = await asyncio.to_thread(libs.get, library)
+        # the pair, encoded so that no two (mentor, key) pairs give the same string
+        key = None if idempotency_key is None else json.dumps([who[0], idempotency_key])
         fut = w.submit(lambda lib: lib.add(demo, idempotency_key=key))
         try:
-            import asyncio
             r = await asyncio.wrap_future(fut)
         except DemonstrationError as e:
             raise rejected(e) from None
@@ -200,34 +241,32 @@ def create_app(data_dir, rate_per_minute=RATE_PER_MINUTE, max_body=MAX_BODY,
 
     @app.get("/v1/libraries/{name}")
     async def stats(name: str, who=Depends(mentor)):
-        import asyncio
-        s = await asyncio.wrap_future(libs.get(name).submit(lambda lib: lib.stats()))
+        w = await asyncio.to_thread(libs.get, name)
+        s = await asyncio.wrap_future(w.submit(lambda lib: lib.stats()))
         return s
 
     @app.get("/v1/libraries/{name}/demonstrations")
     async def mine(name: str, who=Depends(mentor)):
-        import asyncio
+        w = await asyncio.to_thread(libs.get, name)
         rows = await asyncio.wrap_future(
-            libs.get(name).submit(lambda lib: lib.demonstrations(mentor=who[0])))
+            w.submit(lambda lib: lib.demonstrations(mentor=who[0])))
         return {"mentor": who[0], "demonstrations": rows,
                 "new_cells": sum(r["new_cells"] for r in rows)}
 
     @app.delete("/v1/libraries/{name}/demonstrations/{demo_id}")
     async def delete(name: str, demo_id: int, who=Depends(mentor)):
-        import asyncio
-
         def run(lib):
             own = {r["id"] for r in lib.demonstrations(mentor=who[0])}
             if demo_id not in own:
                 raise HTTPException(404, f"no demonstration {demo_id} of {who[0]!r}")
             lib.delete_demonstration(demo_id)
-        await asyncio.wrap_future(libs.get(name).submit(run))
+        w = await asyncio.to_thread(libs.get, name)
+        await asyncio.wrap_future(w.submit(run))
         return {"deleted": demo_id}
 
     @app.post("/v1/libraries/{name}/route")
     async def route(name: str, request: Request, who=Depends(mentor)):
         body = await json_body(request)
-        import asyncio
 
         def run(lib):
             try:
@@ -240,41 +279,69 @@ def create_app(data_dir, rate_per_minute=RATE_PER_MINUTE, max_body=MAX_BODY,
                 raise HTTPException(404, {"leg": e.leg, "message": str(e)}) from None
             except (KeyError, TypeError, ValueError) as e:
                 raise HTTPException(422, f"route request: {e}") from None
-        return await asyncio.wrap_future(libs.get(name).submit(run))
+        w = await asyncio.to_thread(libs.get, name)
+        return await asyncio.wrap_future(w.submit(run))
 
     @app.get("/teleop", response_class=HTMLResponse, include_in_schema=False)
     async def teleop_page():
         return (Path(__file__).with_name("static") / "teleop.html").read_text()
 
+    sessions = {"active": 0}
+
     @app.websocket("/v1/teleop/{name}")
-    async def teleop(ws: WebSocket, name: str, token: str = ""):
+    async def teleop(ws: WebSocket, name: str):
         """The library's task (the registered task with its state space,
         :mod:`crowdskill.tasks`) simulated here, one frame per control period in real
-        time; the page answers each frame with the mentor's command (``{"command":
-        [...]}``, each -1..1; a one-axis task also takes ``"force"``).
-        The episode lands in the library as this mentor's demonstration."""
-        import asyncio
-
+        time. The page's first message is ``{"token": ...}`` (not the URL: URLs land in
+        access logs); it answers each frame with the mentor's command (``{"command":
+        [...]}``, each -1..1; a one-axis task also takes ``"force"``). The episode lands
+        in the library as this mentor's demonstration. A malformed message is answered
+        (``{"error"}``) and the socket closed (4400); at most ``max_teleop`` sessions
+        run at once (4429)."""
         from .teleop import record, session_for
         await ws.accept()
-        who = tokens.lookup(token)
-        if who is None:
-            await ws.send_json({"error": "unknown API token"})
-            await ws.close(code=4401)
-            return
+
+        async def refuse(message, code):
+            await ws.send_json({"error": message})
+            await ws.close(code=code)
+
+        async def receive():
+            try:
+                msg = await asyncio.wait_for(ws.receive_json(), timeout=10)
+            except (json.JSONDecodeError, UnicodeDecodeError):
+                raise Malformed("messages must be JSON objects") from None
+            if not isinstance(msg, dict):
+                raise Malformed("messages must be JSON objects")
+            return msg
+
         try:
-            w = libs.get(name)
+            first = await receive()
+        except (Malformed, asyncio.TimeoutError, WebSocketDisconnect):
+            return await refuse("send {\"token\": ...} first", 4401)
+        who = tokens.lookup(str(first.get("token", "")))
+        if who is None:
+            return await refuse("unknown API token", 4401)
+        if not limiter.allow(str(first["token"])):
+            return await refuse(f"more than {rate_per_minute} requests per minute", 4429)
+        if sessions["active"] >= max_teleop:
+            return await refuse(f"{max_teleop} teleoperation sessions run already; try later",
+                                4429)
+        sessions["active"] += 1
+        try:
+            await _teleop_session(ws, name, who, receive, refuse, record, session_for)
+        finally:
+            sessions["active"] -= 1
+
+    async def _teleop_session(ws, name, who, receive, refuse, record, session_for):
+        try:
+            w = await asyncio.to_thread(libs.get, name)
         except HTTPException as e:
-            await ws.send_json({"error": e.detail})
-            await ws.close(code=4404)
-            return
+            return await refuse(e.detail, 4404)
         space = w.lib.space  # fixed for a library's life: no need to queue behind writes
-        sess = session_for(space, np.random.default_rng())
+        sess = await asyncio.to_thread(session_for, space, np.random.default_rng())
         if sess is None:
-            await ws.send_json({"error": f"no teleoperation for library {name!r}: no "
-                                         "registered task with teleoperation has its states"})
-            await ws.close(code=4422)
-            return
+            return await refuse(f"no teleoperation for library {name!r}: no registered "
+                                "task with teleoperation has its states", 4422)
         ts, xs, us = [], [], []
         reached = False
         loop = asyncio.get_running_loop()
@@ -284,13 +351,16 @@ def create_app(data_dir, rate_per_minute=RATE_PER_MINUTE, max_body=MAX_BODY,
                 await asyncio.sleep(max(0.0, t0 + k * sess.dt - loop.time()))
                 x = sess.state()
                 await ws.send_json({"t": k * sess.dt, **sess.frame()})
-                msg = await asyncio.wait_for(ws.receive_json(), timeout=10)
+                msg = await receive()
                 cmd = msg.get("command", [msg.get("force", 0.0)])
-                cmd = [float(c) for c in (cmd if isinstance(cmd, list) else [cmd])][:sess.axes]
-                cmd += [0.0] * (sess.axes - len(cmd))
+                try:
+                    cmd = [float(c) for c in (cmd if isinstance(cmd, list) else [cmd])]
+                except (TypeError, ValueError):
+                    raise Malformed("command: a list of numbers") from None
+                cmd = cmd[:sess.axes] + [0.0] * max(0, sess.axes - len(cmd))
                 if not all(np.isfinite(cmd)):
-                    raise ValueError("command must be finite")
-                u, term, trunc, success = sess.step(cmd)
+                    raise Malformed("command: numbers must be finite")
+                u, term, trunc, success = await asyncio.to_thread(sess.step, cmd)
                 ts.append(k * sess.dt)
                 xs.append(x)
                 us.append(u)
@@ -299,7 +369,9 @@ def create_app(data_dir, rate_per_minute=RATE_PER_MINUTE, max_body=MAX_BODY,
                     break
                 if trunc or msg.get("stop"):
                     break
-        except (WebSocketDisconnect, asyncio.TimeoutError, ValueError, TypeError):
+        except Malformed as e:
+            return await refuse(str(e), 4400)
+        except (WebSocketDisconnect, asyncio.TimeoutError):
             pass
         if len(ts) < 2:
             return
