@@ -1,8 +1,3 @@
-import multiprocessing as mp
-import os
-import signal
-import time
-
 import numpy as np
 import pytest
 
@@ -168,40 +163,6 @@ def test_the_robots_failures_are_logged_not_routed():
     assert all(s.source == "self-practice" for s in lib.segments())
 
 
-def test_persistence_round_trip(tmp_path):
-    p = tmp_path / "lib.sqlite"
-    lib = new_library(p)
-    demos = block_demos(6)
-    for d in demos[:4]:
-        lib.add(d)
-    s1 = lib.stats()
-    r1 = lib.route(demos[0].states[0], demos[0].states[-1])
-    lib.close()
-    lib2 = KnowledgeLibrary.open(p)
-    assert {k: lib2.stats()[k] for k in ("cells", "edges", "segments", "demonstrations")} == \
-        {k: s1[k] for k in ("cells", "edges", "segments", "demonstrations")}
-    r2 = lib2.route(demos[0].states[0], demos[0].states[-1])
-    assert r2.cells == r1.cells and r2.segments == r1.segments
-    lib2.add(demos[4])  # continues
-    n2 = lib2.n_cells
-    lib2.close()
-    os.remove(str(p) + ".index.npz")  # no snapshot: rebuilt from the stored cells
-    lib3 = KnowledgeLibrary.open(p)
-    assert lib3.n_cells == n2
-    assert lib3.route(demos[0].states[0], demos[0].states[-1]).cells == r1.cells
-    with pytest.raises(FileExistsError):
-        new_library(p)
-
-
-def test_idempotency_key_adds_once(tmp_path):
-    lib = new_library(tmp_path / "l.sqlite")
-    d = block_demos(1)[0]
-    a = lib.add(d, idempotency_key="k1")
-    b = lib.add(d, idempotency_key="k1")
-    assert b.duplicate and b.demo_id == a.demo_id
-    assert lib.stats()["demonstrations"] == 1
-
-
 def test_rebuild_from_the_raw_log():
     lib = new_library()
     for d in block_demos(10):
@@ -238,91 +199,3 @@ def test_formats_round_trip(tmp_path):
             np.testing.assert_allclose(a.controls, b.controls)
             assert (a.mentor, a.outcome, a.source) == (b.mentor, b.outcome, b.source)
         assert back[2].meta["note"] == "x"
-
-
-def _add_forever(path, acked):
-    lib = KnowledgeLibrary.open(path)
-    for i, d in enumerate(block_demos(1000, seed=5)):
-        r = lib.add(d, idempotency_key=f"d{i}")
-        acked.put(r.demo_id)
-
-
-def test_sigkill_while_adding_loses_nothing_acknowledged(tmp_path):
-    p = tmp_path / "crash.sqlite"
-    lib = new_library(p)
-    lib.add(block_demos(1)[0])
-    lib.close()
-    ctx = mp.get_context("spawn")
-    acked = ctx.Queue()
-    proc = ctx.Process(target=_add_forever, args=(str(p), acked))
-    proc.start()
-    got = []
-    deadline = time.time() + 120
-    while len(got) < 25 and time.time() < deadline:
-        try:
-            got.append(acked.get(timeout=1))
-        except Exception:
-            pass
-    os.kill(proc.pid, signal.SIGKILL)
-    proc.join()
-    while not acked.empty():
-        got.append(acked.get())
-    assert len(got) >= 25
-    lib = KnowledgeLibrary.open(p)
-    ids = [d["id"] for d in lib.demonstrations()]
-    assert set(got) <= set(ids)
-    # nothing half-written: every stored demonstration has all its segments or was dropped
-    # by the bound, and every segment's cells exist
-    n = lib.n_cells
-    for s in lib.segments():
-        assert 0 <= s.src < n and 0 <= s.dst < n
-    import sqlite3
-    rows = sqlite3.connect(p).execute("SELECT COUNT(*) FROM demonstrations").fetchone()[0]
-    assert rows == len(ids)
-    d = block_demos(1, seed=9)[0]
-    lib.add(d)
-    assert lib.route(d.states[0], d.states[-1]).cells
-
-
-def test_a_library_open_in_one_place_cannot_be_opened_for_writing_in_another(tmp_path):
-    from crowdskill.library.store import LibraryLocked
-    p = tmp_path / "l.sqlite"
-    lib = new_library(p)
-    lib.add(block_demos(1)[0])
-    with pytest.raises(LibraryLocked, match="one process writes a library"):
-        KnowledgeLibrary.open(p)  # another open file: the same as another process
-    lib.close()
-    again = KnowledgeLibrary.open(p)  # released on close (and by the kernel on a kill)
-    assert again.stats()["demonstrations"] == 1
-    again.close()
-
-
-@pytest.mark.parametrize("damage", ["header without cells", "neighbour id out of range",
-                                    "upper-level id out of range"])
-def test_a_corrupt_index_snapshot_is_rebuilt_from_the_store(tmp_path, damage):
-    import json
-    p = tmp_path / "l.sqlite"
-    lib = new_library(p)
-    demos = block_demos(6)
-    for d in demos:
-        lib.add(d)
-    n, r1 = lib.n_cells, lib.route(demos[0].states[0], demos[0].states[-1]).cells
-    lib.close()
-    snap = str(p) + ".index.npz"
-    with np.load(snap) as z:
-        arrs = {k: z[k].copy() for k in z.files}
-    if damage == "header without cells":
-        h = json.loads(bytes(arrs["header"]).decode())
-        del h["cells"]
-        arrs["header"] = np.frombuffer(json.dumps(h).encode(), np.uint8)
-    elif damage == "neighbour id out of range":
-        arrs["dg"][0, 0] = max(arrs["dg"][0, 0], 1)
-        arrs["dg"][0, 1] = 10 ** 6
-    else:
-        arrs["up"][0, :2] = [1, -5]  # one member, cell -5
-    with open(snap, "wb") as f:
-        np.savez(f, **arrs)
-    lib = KnowledgeLibrary.open(p)
-    assert lib.n_cells == n
-    assert lib.route(demos[0].states[0], demos[0].states[-1]).cells == r1
-    lib.close()

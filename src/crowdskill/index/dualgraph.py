@@ -269,6 +269,7 @@ class DualGraphIndex(CellIndex):
                     idg_parent=self.idg_parent, reverse=self.reverse)
 
     def save(self, path):
+        """Write the index to ``path`` (a file name or a binary file)."""
         n = len(self)
         header = dict(format=FORMAT, version=FORMAT_VERSION, params=self.params(),
                       cells=n, levels=int(self._meta[META_NLEV]))
@@ -277,14 +278,20 @@ class DualGraphIndex(CellIndex):
                     [self.upper_stride ** (l + 1) for l in range(MAX_LEVELS)])]
         offs = self._ip[IP_OFF + 1:IP_OFF + 1 + MAX_LEVELS]
         up = np.concatenate([self._up[o:o + r] for o, r in zip(offs, rows)])
-        with open(path, "wb") as f:
-            np.savez(f, header=np.frombuffer(json.dumps(header).encode(), np.uint8),
-                     X=self._X[:n], idg=self._idg[:, :n], dg=self._dg[:n], up=up,
-                     up_rows=np.array(rows, np.int64))
+        arrays = dict(header=np.frombuffer(json.dumps(header).encode(), np.uint8),
+                      X=self._X[:n], idg=self._idg[:, :n], dg=self._dg[:n], up=up,
+                      up_rows=np.array(rows, np.int64))
+        if hasattr(path, "write"):
+            np.savez(path, **arrays)
+        else:
+            with open(path, "wb") as f:
+                np.savez(f, **arrays)
 
     @classmethod
     def load(cls, path):
-        path = Path(path)
+        """An index written by :meth:`save` (a file name or a binary file); ValueError
+        for anything else, checked before any id reaches a kernel."""
+        path = path if hasattr(path, "read") else Path(path)
         try:
             with np.load(path, allow_pickle=False) as z:
                 header = json.loads(bytes(z["header"]).decode())

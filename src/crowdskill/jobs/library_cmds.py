@@ -1,4 +1,5 @@
-"""``crowdskill library ...``: stats, plot and rebuild of a library file."""
+"""``crowdskill library ...``: stats, plot and rebuild of a library: a file, or, with
+``--store postgresql://...``, a library of that name on the server."""
 from __future__ import annotations
 
 import json
@@ -8,12 +9,14 @@ from .. import progress
 
 def register(sub):
     s = sub.add_parser("stats", help="print a library's statistics as JSON")
-    s.add_argument("path")
+    s.add_argument("path", help="a library file, or a library name with --store")
+    _store_arg(s)
     s.set_defaults(func=_stats)
     p = sub.add_parser("plot", help="cells and edges projected onto two dimensions (PNG)")
     p.add_argument("path")
     p.add_argument("--dims", nargs=2, default=None, help="two state dimension names")
     p.add_argument("--out", default=None, help="PNG path (default: next to the library)")
+    _store_arg(p)
     p.set_defaults(func=_plot)
     r = sub.add_parser("rebuild", help="rebuild a library from its raw demonstration log "
                                        "with other parameters")
@@ -23,22 +26,35 @@ def register(sub):
     r.add_argument("--segment-points", type=int)
     r.add_argument("--max-segments-per-edge", type=int)
     r.add_argument("--max-segments-per-cell", type=int)
+    _store_arg(r)
     r.set_defaults(func=_rebuild)
 
 
-def _open(path):
+def _store_arg(p):
+    p.add_argument("--store", default=None, metavar="postgresql://...",
+                   help="the library (and a rebuild's output) on this PostgreSQL server")
+
+
+def _where(args, name):
+    if args.store is None:
+        return name
+    from ..library.store_postgres import location
+    return location(args.store, name)
+
+
+def _open(args):
     from ..library import KnowledgeLibrary
-    return KnowledgeLibrary.open(path)
+    return KnowledgeLibrary.open(_where(args, args.path))
 
 
 def _stats(args):
-    lib = _open(args.path)
+    lib = _open(args)
     print(json.dumps(lib.stats(), indent=1))
 
 
 def _plot(args):
     from ..plots import plot_library
-    lib = _open(args.path)
+    lib = _open(args)
     dims = args.dims or lib.space.names[:2]
     out = args.out or args.path + ".png"
     plot_library(lib, out, dims=dims)
@@ -46,7 +62,7 @@ def _plot(args):
 
 
 def _rebuild(args):
-    lib = _open(args.path)
+    lib = _open(args)
     changes = {k: v for k, v in (("cell_size", args.cell_size),
                                  ("segment_points", args.segment_points),
                                  ("max_segments_per_edge", args.max_segments_per_edge),
@@ -54,7 +70,7 @@ def _rebuild(args):
                if v is not None}
     n = lib.stats()["demonstrations"]
     with progress.bar(total=n, desc="rebuilding", unit="demo") as bar:
-        new = lib.rebuild(path=args.out, progress=bar.update, **changes)
+        new = lib.rebuild(path=_where(args, args.out), progress=bar.update, **changes)
     print(f"rebuilt {n} demonstrations into {args.out} with {changes}:")
     print(json.dumps({k: v for k, v in new.stats().items() if k != "index"}, indent=1))
     new.close()

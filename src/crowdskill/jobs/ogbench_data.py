@@ -24,7 +24,6 @@ from .. import progress
 from ..demonstrations import Demonstration
 from ..envs.ogbench import (Oracle, SeededGlobalRandom, free_cells, grid_distances,
                             is_hallway, make_env, spec)
-from ..evaluation import Provenance
 
 NOISE = 0.5
 SPLITS = {"train": 0, "val": 1}

@@ -13,7 +13,6 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import progress
 from ..envs.ogbench import OGBenchTask, free_cells, grid_distances
 from ..evaluation import Provenance, TuningSplit, grid_search, write_result
 from . import ogbench_data

@@ -2,8 +2,8 @@
 
 - :mod:`.knowledge`: :class:`KnowledgeLibrary`, the facade users call (add, locate,
   route, the raw log, rebuild).
-- :mod:`.store`: the SQLite file (schema, transactions, the raw log) and the cell
-  index's snapshot.
+- :mod:`.store`: the schema, transactions, the raw log and the cell index's snapshot,
+  in an SQLite file (default) or a PostgreSQL schema (:mod:`.store_postgres`).
 - :mod:`.archive`: the segments and the edges they form, bounded by competition.
 - :mod:`.policy`: which demonstrations are routed, which segments a full edge keeps.
 - :mod:`.router`: goal regions to cells, Dijkstra, the stitched :class:`Route`.

@@ -11,7 +11,6 @@ Routes are planned by :class:`.router.Router`.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
@@ -23,7 +22,7 @@ from ..space import StateSpace
 from .archive import SegmentArchive, Segment, cut_segments
 from .policy import CrowdPolicy
 from .router import Route, Router
-from .store import Store, has_library, load_index, save_index, unpack_points
+from .store import load_index, open_store, redact, store_exists, unpack_points
 
 
 _SIZES = ("cell_size", "segment_points", "max_segments_per_edge", "max_segments_per_cell")
@@ -112,10 +111,10 @@ class KnowledgeLibrary:
                 "preallocated": self.preallocated is not None}
 
     def _create(self):
-        if self.path is not None and Path(self.path).exists() and has_library(self.path):
-            raise FileExistsError(f"{self.path}: a library exists here; use "
+        if self.path is not None and store_exists(self.path):
+            raise FileExistsError(f"{self._store_name()}: a library exists here; use "
                                   f"KnowledgeLibrary.open()")
-        self._store = Store(self.path or ":memory:", create_params=self.params())
+        self._store = open_store(self.path or ":memory:", create_params=self.params())
         if self.preallocated is not None:
             with self._store.transaction():
                 self._store.insert_cells(range(len(self.preallocated)), 0, self.preallocated)
@@ -127,11 +126,11 @@ class KnowledgeLibrary:
         since, or rebuilt from the stored cells). ``create``: parameters for a new
         library if none exists there."""
         path = str(path)
-        if not Path(path).exists() or not has_library(path):
+        if not store_exists(path):
             if create is None:
-                raise FileNotFoundError(f"{path}: no crowdskill library here")
+                raise FileNotFoundError(f"{redact(path)}: no crowdskill library here")
             return cls(**create, path=path)
-        store = Store(path)
+        store = open_store(path)
         p = store.get("params")
         if p.get("cost", "duration") != "duration":
             raise ValueError(f"{path}: made with edge cost {p['cost']!r}, which this version "
@@ -149,7 +148,7 @@ class KnowledgeLibrary:
         ids, states = self._store.cells()
         S = np.array(states).reshape(len(states), self.space.dim)
         if ids and ids != list(range(len(ids))):
-            raise ValueError(f"{self.path}: cell ids are not contiguous")
+            raise ValueError(f"{self._store_name()}: cell ids are not contiguous")
         self._cell_states = S
         Z = (self.space.encode(S).astype(np.float32) if len(S)
              else np.zeros((0, self.space.encoded_dim), np.float32))
@@ -166,19 +165,18 @@ class KnowledgeLibrary:
         self._n_demos = len(self._store.demonstration_ids())
         self._router.invalidate()
 
-    def _snapshot_path(self):
-        return None if self.path is None else self.path + ".index.npz"
+    def _store_name(self):
+        return redact(self.path) if self.path is not None else "library in memory"
 
     def _index_of(self, Z):
         if self.preallocated is not None:
             return ExactIndex.preallocated(Z, self.cell_size)
-        return load_index(Z, self.cell_size, self._snapshot_path(), **self.index_params)
+        return load_index(Z, self.cell_size, self._store.snapshot(), **self.index_params)
 
     def checkpoint(self):
         """Write the index snapshot (makes the next open fast)."""
-        snap = self._snapshot_path()
-        if snap and self.preallocated is None:
-            save_index(self._alloc.index, snap)
+        if self.path is not None and self.preallocated is None:
+            self._store.save_snapshot(self._alloc.index)
 
     def close(self):
         self.checkpoint()

@@ -1,14 +1,26 @@
-"""Persistence of a knowledge library in one SQLite file (WAL mode, versioned schema).
+"""Persistence of a knowledge library: one versioned schema, two engines.
 
 Tables: ``meta`` (schema version, parameters), ``demonstrations`` (the append-only raw
 log: every accepted demonstration, whole), ``cells`` (centres in creation order),
 ``segments`` (the archived segments, i.e. the routing edges' data) and ``edges``
-(per-edge counters). Adding a demonstration is one transaction. The cell index's
-snapshot lives beside the file (``PATH.index.npz``): :func:`load_index` trusts it only
-as far as it agrees with the stored cells.
+(per-edge counters). Adding a demonstration is one transaction, acknowledged only after
+its commit; an idempotency key is unique.
+
+Engines (:func:`open_store` picks one from the location):
+
+- a file path: the embedded default, one SQLite file (WAL, ``synchronous=FULL``), locked
+  by the process that has it open (``PATH.lock``); the cell index's snapshot beside it
+  (``PATH.index.npz``);
+- ``postgresql://...?library=NAME``: one PostgreSQL schema per library
+  (:mod:`.store_postgres`), a session advisory lock per library, the snapshot in a table.
+
+The queries are written once (:class:`SQLStore`); an engine supplies the connection,
+transactions, the lock, column types, its size on disk and where the snapshot lives.
+:func:`load_index` trusts a snapshot only as far as it agrees with the stored cells.
 """
 from __future__ import annotations
 
+import io
 import json
 import os
 import sqlite3
@@ -20,30 +32,40 @@ from ..index import DualGraphIndex
 
 SCHEMA_VERSION = 1
 
-_SCHEMA = [
-    """CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL)""",
-    """CREATE TABLE IF NOT EXISTS demonstrations (
-        id INTEGER PRIMARY KEY,
-        mentor TEXT NOT NULL, task TEXT NOT NULL, source TEXT NOT NULL,
-        outcome TEXT NOT NULL, n_points INTEGER NOT NULL, duration REAL NOT NULL,
-        meta TEXT NOT NULL, idempotency_key TEXT UNIQUE, received REAL NOT NULL,
-        new_cells INTEGER NOT NULL DEFAULT 0, deleted INTEGER NOT NULL DEFAULT 0,
-        data BLOB NOT NULL)""",
-    """CREATE INDEX IF NOT EXISTS demonstrations_mentor ON demonstrations (mentor)""",
-    """CREATE TABLE IF NOT EXISTS cells (
-        id INTEGER PRIMARY KEY, demo_id INTEGER NOT NULL, state BLOB NOT NULL)""",
-    """CREATE TABLE IF NOT EXISTS segments (
-        id INTEGER PRIMARY KEY, demo_id INTEGER NOT NULL,
-        src INTEGER NOT NULL, dst INTEGER NOT NULL, start INTEGER NOT NULL,
-        duration REAL NOT NULL, outcome TEXT NOT NULL, data BLOB NOT NULL)""",
-    """CREATE INDEX IF NOT EXISTS segments_demo ON segments (demo_id)""",
-    """CREATE TABLE IF NOT EXISTS edges (
-        src INTEGER NOT NULL, dst INTEGER NOT NULL, seen INTEGER NOT NULL,
-        successes INTEGER NOT NULL, PRIMARY KEY (src, dst))""",
-]
+
+def schema(blob="BLOB", real="REAL", serial="INTEGER PRIMARY KEY"):
+    """The tables, in an engine's column types (SQLite's REAL is 8 bytes; PostgreSQL
+    needs DOUBLE PRECISION for that)."""
+    return [
+        """CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL)""",
+        f"""CREATE TABLE IF NOT EXISTS demonstrations (
+            id {serial},
+            mentor TEXT NOT NULL, task TEXT NOT NULL, source TEXT NOT NULL,
+            outcome TEXT NOT NULL, n_points INTEGER NOT NULL, duration {real} NOT NULL,
+            meta TEXT NOT NULL, idempotency_key TEXT UNIQUE, received {real} NOT NULL,
+            new_cells INTEGER NOT NULL DEFAULT 0, deleted INTEGER NOT NULL DEFAULT 0,
+            data {blob} NOT NULL)""",
+        """CREATE INDEX IF NOT EXISTS demonstrations_mentor ON demonstrations (mentor)""",
+        f"""CREATE TABLE IF NOT EXISTS cells (
+            id INTEGER PRIMARY KEY, demo_id INTEGER NOT NULL, state {blob} NOT NULL)""",
+        f"""CREATE TABLE IF NOT EXISTS segments (
+            id INTEGER PRIMARY KEY, demo_id INTEGER NOT NULL,
+            src INTEGER NOT NULL, dst INTEGER NOT NULL, start INTEGER NOT NULL,
+            duration {real} NOT NULL, outcome TEXT NOT NULL, data {blob} NOT NULL)""",
+        """CREATE INDEX IF NOT EXISTS segments_demo ON segments (demo_id)""",
+        """CREATE TABLE IF NOT EXISTS edges (
+            src INTEGER NOT NULL, dst INTEGER NOT NULL, seen INTEGER NOT NULL,
+            successes INTEGER NOT NULL, PRIMARY KEY (src, dst))""",
+    ]
+
 
 # migrations[v] upgrades a schema at version v to v + 1
 MIGRATIONS: dict[int, list[str]] = {}
+
+
+class LibraryLocked(RuntimeError):
+    """Another process has this library open: two writers would hand out the same cell
+    ids (a library's cells live in its writer's memory)."""
 
 
 def pack_points(t, states, controls):
@@ -58,120 +80,132 @@ def unpack_points(blob, D, C):
     return a[:, 0].copy(), a[:, 1:1 + D].copy(), a[:, 1 + D:].copy()
 
 
-class LibraryLocked(RuntimeError):
-    """Another process has this library open: two writers would hand out the same cell
-    ids (a library's cells live in its writer's memory)."""
+def is_postgres(location):
+    return isinstance(location, str) and location.startswith(("postgresql://", "postgres://"))
 
 
-def _lock(path):
-    """An exclusive lock on ``PATH.lock`` for as long as the returned file is open (the
-    kernel releases it when the process dies, however it dies)."""
-    import fcntl
-    f = open(path + ".lock", "a+")
-    try:
-        fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except BlockingIOError:
-        f.seek(0)
-        who = f.read().strip() or "another process"
-        f.close()
-        raise LibraryLocked(f"{path} is open in {who}; one process writes a library (the "
-                            "service answers reads: GET /v1/libraries/NAME)") from None
-    f.seek(0)
-    f.truncate()
-    f.write(f"process {os.getpid()}")
-    f.flush()
-    return f
+def redact(location):
+    """A location fit for messages and logs: a URL's password left out."""
+    if is_postgres(location) and "@" in location.split("//", 1)[1].split("/", 1)[0]:
+        scheme, rest = location.split("//", 1)
+        auth, host = rest.split("@", 1)
+        return f"{scheme}//{auth.split(':', 1)[0]}@{host}"
+    return str(location)
 
 
-class Store:
-    """One library's SQLite file, locked for this process while open."""
+def open_store(location, create_params=None):
+    """The store at ``location`` (a file path, ``":memory:"``, or a PostgreSQL URL with
+    ``library=NAME``); ``create_params``: make the library there if there is none."""
+    if is_postgres(location):
+        from .store_postgres import PostgresStore
+        return PostgresStore(location, create_params)
+    return SQLiteStore(str(location), create_params)
 
-    def __init__(self, path, create_params=None):
-        self.path = str(path)
-        self._lockfile = None if self.path == ":memory:" else _lock(self.path)
+
+def store_exists(location):
+    """Whether ``location`` holds a crowdskill library."""
+    if is_postgres(location):
+        from .store_postgres import library_exists
+        return library_exists(location)
+    return os.path.exists(location) and has_library(location)
+
+
+class SQLStore:
+    """The queries over one library, for any engine with DB-API cursors.
+
+    An engine implements ``_connect``, ``_execute(sql, args)``, ``_executemany``,
+    ``_tables()`` (the table names present), ``_lock``/``_unlock``, ``bytes()``,
+    ``snapshot()`` and ``save_snapshot(index)``; SQL is written with ``?`` parameters.
+    """
+
+    schema = staticmethod(schema)
+
+    def __init__(self, location, create_params=None):
+        self.location = location
+        self._lock()
         try:
-            self._connect(create_params)
+            self._connect()
+            self._open(create_params)
         except BaseException:
             self.close()
             raise
 
-    def _connect(self, create_params):
-        self.db = sqlite3.connect(self.path, isolation_level=None, timeout=30,
-                                  check_same_thread=False)
-        self.db.execute("PRAGMA journal_mode=WAL")
-        self.db.execute("PRAGMA synchronous=FULL")
+    def _open(self, create_params):
         version = self._version()
         if version is None:
             if create_params is None:
-                raise FileNotFoundError(f"{self.path}: no crowdskill library here")
+                raise FileNotFoundError(f"{self}: no crowdskill library here")
             with self.transaction():
-                for stmt in _SCHEMA:
-                    self.db.execute(stmt)
+                for stmt in self._schema():
+                    self._execute(stmt)
                 self._set("schema_version", SCHEMA_VERSION)
                 self._set("params", create_params)
                 self._set("created", time.time())
         else:
             self._migrate(version)
 
+    def __str__(self):
+        return redact(self.location)
+
+    def _schema(self):
+        return schema()
+
     def _version(self):
-        try:
-            row = self.db.execute("SELECT value FROM meta WHERE key='schema_version'").fetchone()
-        except sqlite3.DatabaseError as e:
-            if "no such table" in str(e):
-                return None
-            raise ValueError(f"{self.path}: not a crowdskill library ({e})") from e
+        if "meta" not in self._tables():
+            return None
+        row = self._execute("SELECT value FROM meta WHERE key='schema_version'").fetchone()
         return None if row is None else int(json.loads(row[0]))
 
     def _migrate(self, version):
         if version > SCHEMA_VERSION:
-            raise ValueError(f"{self.path}: schema version {version} is newer than this "
+            raise ValueError(f"{self}: schema version {version} is newer than this "
                              f"crowdskill ({SCHEMA_VERSION})")
         while version < SCHEMA_VERSION:
             with self.transaction():
                 for stmt in MIGRATIONS[version]:
-                    self.db.execute(stmt)
+                    self._execute(stmt)
                 version += 1
                 self._set("schema_version", version)
 
     def _set(self, key, value):
-        self.db.execute("INSERT OR REPLACE INTO meta VALUES (?, ?)", (key, json.dumps(value)))
+        self._execute("INSERT INTO meta VALUES (?, ?) ON CONFLICT (key) DO UPDATE SET "
+                      "value = excluded.value", (key, json.dumps(value)))
 
     def get(self, key, default=None):
-        row = self.db.execute("SELECT value FROM meta WHERE key=?", (key,)).fetchone()
+        row = self._execute("SELECT value FROM meta WHERE key=?", (key,)).fetchone()
         return default if row is None else json.loads(row[0])
 
     def transaction(self):
-        return _Transaction(self.db)
+        return _Transaction(self)
 
     def close(self):
         if getattr(self, "db", None) is not None:
             self.db.close()
-        if self._lockfile is not None:
-            self._lockfile.close()
-            self._lockfile = None
+            self.db = None
+        self._unlock()
 
     # -- reads -------------------------------------------------------------------------
     def cells(self):
-        rows = self.db.execute("SELECT id, state FROM cells ORDER BY id").fetchall()
+        rows = self._execute("SELECT id, state FROM cells ORDER BY id").fetchall()
         return [r[0] for r in rows], [np.frombuffer(r[1], np.float64) for r in rows]
 
     def segments(self):
-        return self.db.execute(
+        return self._execute(
             "SELECT s.id, s.demo_id, s.src, s.dst, s.start, s.duration, s.outcome, s.data, "
             "d.mentor, d.source FROM segments s JOIN demonstrations d ON d.id = s.demo_id "
             "ORDER BY s.id").fetchall()
 
     def edges(self):
-        return self.db.execute("SELECT src, dst, seen, successes FROM edges").fetchall()
+        return self._execute("SELECT src, dst, seen, successes FROM edges").fetchall()
 
     def demonstration_ids(self, include_deleted=False):
         q = "SELECT id FROM demonstrations" + ("" if include_deleted else " WHERE deleted=0")
-        return [r[0] for r in self.db.execute(q + " ORDER BY id")]
+        return [r[0] for r in self._execute(q + " ORDER BY id").fetchall()]
 
     def demonstration(self, demo_id):
-        return self.db.execute(
+        return self._execute(
             "SELECT id, mentor, task, source, outcome, meta, data, deleted, new_cells, "
-            "received FROM demonstrations WHERE id=?", (demo_id,)).fetchone()
+            "received FROM demonstrations WHERE id=?", (int(demo_id),)).fetchone()
 
     def demonstration_summaries(self, mentor=None):
         """The logged (not deleted) demonstrations as dicts, optionally one mentor's."""
@@ -183,7 +217,7 @@ class Store:
             args = (mentor,)
         cols = ["id", "mentor", "task", "source", "outcome", "n_points", "duration",
                 "new_cells", "received"]
-        return [dict(zip(cols, r)) for r in self.db.execute(q + " ORDER BY id", args)]
+        return [dict(zip(cols, r)) for r in self._execute(q + " ORDER BY id", args).fetchall()]
 
     def load_demonstration(self, demo_id, D, C):
         """A logged demonstration (states of D, controls of C dimensions), or None."""
@@ -198,53 +232,55 @@ class Store:
         return d
 
     def find_idempotent(self, key):
-        row = self.db.execute("SELECT id FROM demonstrations WHERE idempotency_key=?",
-                              (key,)).fetchone()
+        row = self._execute("SELECT id FROM demonstrations WHERE idempotency_key=?",
+                            (key,)).fetchone()
         return None if row is None else row[0]
 
     # -- writes (inside a transaction) --------------------------------------------------
     def insert_demonstration(self, demo, idempotency_key, new_cells):
         """Log one demonstration; returns its id."""
-        cur = self.db.execute(
+        return self._execute(
             "INSERT INTO demonstrations (mentor, task, source, outcome, n_points, "
             "duration, meta, idempotency_key, received, new_cells, data) "
-            "VALUES (?,?,?,?,?,?,?,?,?,?,?)",
+            "VALUES (?,?,?,?,?,?,?,?,?,?,?) RETURNING id",
             (demo.mentor, demo.task, demo.source, demo.outcome, len(demo),
-             demo.duration, json.dumps(demo.meta), idempotency_key, time.time(),
-             int(new_cells), pack_points(demo.t, demo.states, demo.controls)))
-        return cur.lastrowid
+             float(demo.duration), json.dumps(demo.meta), idempotency_key, time.time(),
+             int(new_cells), pack_points(demo.t, demo.states, demo.controls))).fetchone()[0]
 
     def insert_cells(self, ids, demo_id, states):
-        self.db.executemany("INSERT INTO cells (id, demo_id, state) VALUES (?,?,?)",
-                            [(int(i), demo_id, np.ascontiguousarray(x, np.float64).tobytes())
-                             for i, x in zip(ids, states)])
+        self._executemany("INSERT INTO cells (id, demo_id, state) VALUES (?,?,?)",
+                          [(int(i), int(demo_id), np.ascontiguousarray(x, np.float64).tobytes())
+                           for i, x in zip(ids, states)])
 
     def insert_segments(self, demo_id, segments):
-        self.db.executemany(
+        self._executemany(
             "INSERT INTO segments (id, demo_id, src, dst, start, duration, outcome, data) "
             "VALUES (?,?,?,?,?,?,?,?)",
-            [(s.id, demo_id, s.src, s.dst, s.start, s.duration, s.outcome,
-              pack_points(s.t, s.states, s.controls)) for s in segments])
+            [(int(s.id), int(demo_id), int(s.src), int(s.dst), int(s.start), float(s.duration),
+              s.outcome, pack_points(s.t, s.states, s.controls)) for s in segments])
 
     def delete_segments(self, ids):
-        self.db.executemany("DELETE FROM segments WHERE id=?", [(sid,) for sid in ids])
+        self._executemany("DELETE FROM segments WHERE id=?", [(int(sid),) for sid in ids])
 
     def put_edges(self, rows):
         """Edge counters ``(src, dst, seen, successes)``, inserted or replaced."""
-        self.db.executemany("INSERT OR REPLACE INTO edges VALUES (?,?,?,?)", rows)
+        self._executemany(
+            "INSERT INTO edges VALUES (?,?,?,?) ON CONFLICT (src, dst) DO UPDATE SET "
+            "seen = excluded.seen, successes = excluded.successes",
+            [tuple(int(v) for v in r) for r in rows])
 
     def withdraw(self, demo_id):
         """Mark a demonstration deleted and drop its segments; False if there is none."""
-        with self.transaction() as db:
-            n = db.execute("UPDATE demonstrations SET deleted=1 WHERE id=? AND deleted=0",
-                           (demo_id,)).rowcount
+        with self.transaction():
+            n = self._execute("UPDATE demonstrations SET deleted=1 WHERE id=? AND deleted=0",
+                              (int(demo_id),)).rowcount
             if n:
-                db.execute("DELETE FROM segments WHERE demo_id=?", (demo_id,))
+                self._execute("DELETE FROM segments WHERE demo_id=?", (int(demo_id),))
         return bool(n)
 
     def library_bytes(self):
         """Payload of the knowledge tables (cells, segments, edges), in bytes."""
-        q = self.db.execute
+        q = self._execute
         cells = q("SELECT COALESCE(SUM(LENGTH(state)) + 16 * COUNT(*), 0) FROM cells").fetchone()[0]
         segs = q("SELECT COALESCE(SUM(LENGTH(data)) + 48 * COUNT(*), 0) FROM segments").fetchone()[0]
         edges = q("SELECT 32 * COUNT(*) FROM edges").fetchone()[0]
@@ -252,14 +288,82 @@ class Store:
 
     def log_bytes(self):
         """Payload of the raw demonstration log, in bytes."""
-        return int(self.db.execute("SELECT COALESCE(SUM(LENGTH(data)), 0) FROM "
-                                   "demonstrations").fetchone()[0])
+        return int(self._execute("SELECT COALESCE(SUM(LENGTH(data)), 0) FROM "
+                                 "demonstrations").fetchone()[0])
+
+
+class SQLiteStore(SQLStore):
+    """One library's SQLite file (the embedded default), or ``":memory:"``."""
+
+    def _connect(self):
+        self.db = sqlite3.connect(self.location, isolation_level=None, timeout=30,
+                                  check_same_thread=False)
+        self.db.execute("PRAGMA journal_mode=WAL")
+        self.db.execute("PRAGMA synchronous=FULL")
+
+    def _execute(self, sql, args=()):
+        return self.db.execute(sql, args)
+
+    def _executemany(self, sql, rows):
+        return self.db.executemany(sql, rows)
+
+    def _begin(self):
+        self.db.execute("BEGIN IMMEDIATE")
+
+    def _tables(self):
+        try:
+            return {r[0] for r in self.db.execute(
+                "SELECT name FROM sqlite_master WHERE type='table'")}
+        except sqlite3.DatabaseError as e:
+            raise ValueError(f"{self}: not a crowdskill library ({e})") from e
+
+    def _lock(self):
+        """An exclusive lock on ``PATH.lock`` for as long as the store is open (the
+        kernel releases it when the process dies, however it dies)."""
+        self._lockfile = None
+        if self.location == ":memory:":
+            return
+        import fcntl
+        f = open(self.location + ".lock", "a+")
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            f.seek(0)
+            who = f.read().strip() or "another process"
+            f.close()
+            raise LibraryLocked(f"{self} is open in {who}; one process writes a library "
+                                "(the service answers reads: GET /v1/libraries/NAME)") from None
+        f.seek(0)
+        f.truncate()
+        f.write(f"process {os.getpid()}")
+        f.flush()
+        self._lockfile = f
+
+    def _unlock(self):
+        if getattr(self, "_lockfile", None) is not None:
+            self._lockfile.close()
+            self._lockfile = None
 
     def bytes(self):
         page = self.db.execute("PRAGMA page_count").fetchone()[0]
         size = self.db.execute("PRAGMA page_size").fetchone()[0]
         free = self.db.execute("PRAGMA freelist_count").fetchone()[0]
         return (page - free) * size
+
+    def _snapshot_path(self):
+        return None if self.location == ":memory:" else self.location + ".index.npz"
+
+    def snapshot(self):
+        """The index snapshot to read (a path), or None."""
+        p = self._snapshot_path()
+        return p if p and os.path.exists(p) else None
+
+    def save_snapshot(self, index):
+        """Write the index snapshot atomically (nothing for a library in memory)."""
+        p = self._snapshot_path()
+        if p:
+            index.save(p + ".tmp")
+            os.replace(p + ".tmp", p)
 
 
 def has_library(path):
@@ -278,12 +382,12 @@ def has_library(path):
 
 
 def load_index(Z, cell_size, snapshot=None, **index_params):
-    """The cell index of the encoded cell centres ``Z`` (n, E): the snapshot's if it
-    holds a prefix of them at this cell size, with the newer cells inserted; else
-    rebuilt from ``Z``."""
+    """The cell index of the encoded cell centres ``Z`` (n, E): the snapshot's (a path
+    or a binary file) if it holds a prefix of them at this cell size, with the newer
+    cells inserted; else rebuilt from ``Z``."""
     n = len(Z)
     index = None
-    if snapshot and os.path.exists(snapshot):
+    if snapshot is not None:
         try:
             index = DualGraphIndex.load(snapshot)
             k = len(index)
@@ -299,24 +403,21 @@ def load_index(Z, cell_size, snapshot=None, **index_params):
     return index
 
 
-def save_index(index, snapshot):
-    """Write the index snapshot atomically."""
-    tmp = snapshot + ".tmp"
-    index.save(tmp)
-    os.replace(tmp, snapshot)
+def snapshot_bytes(index):
+    """An index snapshot as bytes (for a store that keeps it in a table)."""
+    buf = io.BytesIO()
+    index.save(buf)
+    return buf.getvalue()
 
 
 class _Transaction:
-    def __init__(self, db):
-        self.db = db
+    def __init__(self, store):
+        self.store = store
 
     def __enter__(self):
-        self.db.execute("BEGIN IMMEDIATE")
-        return self.db
+        self.store._begin()
+        return self.store
 
     def __exit__(self, exc_type, exc, tb):
-        if exc_type is None:
-            self.db.execute("COMMIT")
-        else:
-            self.db.execute("ROLLBACK")
+        self.store._execute("COMMIT" if exc_type is None else "ROLLBACK")
         return False

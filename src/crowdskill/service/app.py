@@ -19,6 +19,7 @@ from ..demonstrations import Demonstration, DemonstrationError
 from ..demonstrations.formats import read_parquet
 from ..goals import Region
 from ..library import KnowledgeLibrary
+from ..library.store import store_exists
 from ..routing import NoRoute
 from ..space import StateSpace
 from .auth import RateLimiter, Tokens
@@ -72,25 +73,34 @@ class Writer:
         return fut
 
 
+def library_location(root, name, store=None):
+    """Where library ``name`` lives: ``ROOT/libraries/NAME.sqlite``, or the PostgreSQL
+    server ``store``."""
+    if store is not None:
+        from ..library.store_postgres import location
+        return location(store, name)
+    return str(Path(root) / "libraries" / f"{name}.sqlite")
+
+
 class Libraries:
-    def __init__(self, root):
-        self.root = Path(root)
+    def __init__(self, root, store=None):
+        self.root, self.store = Path(root), store
         (self.root / "libraries").mkdir(parents=True, exist_ok=True)
         self.open = {}
         self.lock = threading.Lock()
 
     def path(self, name):
         if (not isinstance(name, str) or not name.replace("-", "").replace("_", "").isalnum()
-                or len(name) > 64):
+                or len(name) > 48):
             raise HTTPException(422, f"library name {name!r}: a string of letters, digits, "
-                                     "- and _ (at most 64)")
-        return self.root / "libraries" / f"{name}.sqlite"
+                                     "- and _ (at most 48)")
+        return library_location(self.root, name, self.store)
 
     def get(self, name):
         with self.lock:
             if name not in self.open:
                 p = self.path(name)
-                if not p.exists():
+                if not store_exists(p):
                     raise HTTPException(404, f"no library {name!r}")
                 self.open[name] = Writer(KnowledgeLibrary.open(p))
             return self.open[name]
@@ -98,13 +108,14 @@ class Libraries:
     def create(self, name, params):
         p = self.path(name)
         with self.lock:
-            if p.exists():
+            if store_exists(p):
                 raise HTTPException(409, f"library {name!r} exists")
             try:  # the constructor checks its parameters before it makes the file
                 lib = KnowledgeLibrary(path=p, **params)
             except (TypeError, ValueError) as e:
-                for f in p.parent.glob(p.name + "*"):  # never leave a half-made library
-                    f.unlink()
+                if self.store is None:  # never leave a half-made library
+                    for f in Path(p).parent.glob(Path(p).name + "*"):
+                        f.unlink()
                 raise HTTPException(422, f"library definition: {e}") from None
             self.open[name] = Writer(lib)
             return lib
@@ -115,11 +126,13 @@ class Malformed(ValueError):
 
 
 def create_app(data_dir, rate_per_minute=RATE_PER_MINUTE, max_body=MAX_BODY,
-               max_points=MAX_POINTS, max_teleop=MAX_TELEOP):
+               max_points=MAX_POINTS, max_teleop=MAX_TELEOP, store=None):
+    """The app over the libraries and tokens under ``data_dir``, or, with ``store`` (a
+    PostgreSQL URL), on that server."""
     data = Path(data_dir)
     data.mkdir(parents=True, exist_ok=True)
-    tokens = Tokens(data / "auth.sqlite")
-    libs = Libraries(data)
+    tokens = Tokens(store or data / "auth.sqlite")
+    libs = Libraries(data, store)
     limiter = RateLimiter(rate_per_minute)
     app = FastAPI(title="crowdskill", version="1",
                   description="Demonstration upload and skill synthesis for a crowd of mentors.")

@@ -1,4 +1,6 @@
-"""Mentor tokens, stored hashed (SHA-256 of a random 32-byte token) in ``auth.sqlite``."""
+"""Mentor tokens, stored hashed (SHA-256 of a random 32-byte token): in ``auth.sqlite``
+under the service's data folder, or, with ``--store postgresql://...``, in the server's
+``crowdskill_auth`` schema, so that every ingest process sees the same tokens."""
 from __future__ import annotations
 
 import hashlib
@@ -13,12 +15,27 @@ def _hash(token):
 
 
 class Tokens:
-    def __init__(self, path):
-        self.db = sqlite3.connect(str(path), isolation_level=None, check_same_thread=False)
-        self.db.execute("PRAGMA journal_mode=WAL")
+    """``Tokens(path)`` (an SQLite file) or ``Tokens("postgresql://...")``."""
+
+    def __init__(self, location):
+        from ..library.store import is_postgres
+        location = str(location)
+        self.pg = is_postgres(location)
+        if self.pg:
+            import psycopg
+            self.db = psycopg.connect(location, autocommit=True)
+            self.db.execute("CREATE SCHEMA IF NOT EXISTS crowdskill_auth")
+            self.db.execute("SET search_path TO crowdskill_auth")
+        else:
+            self.db = sqlite3.connect(location, isolation_level=None, check_same_thread=False)
+            self.db.execute("PRAGMA journal_mode=WAL")
         self.db.execute("CREATE TABLE IF NOT EXISTS tokens (hash TEXT PRIMARY KEY, "
-                        "mentor TEXT NOT NULL, admin INTEGER NOT NULL, created REAL NOT NULL)")
+                        "mentor TEXT NOT NULL, admin INTEGER NOT NULL, created "
+                        "DOUBLE PRECISION NOT NULL)")
         self.lock = threading.Lock()
+
+    def _q(self, sql, args):
+        return self.db.execute(sql.replace("?", "%s") if self.pg else sql, args)
 
     def add(self, mentor, admin=False):
         """A new token for ``mentor``; only its hash is kept."""
@@ -26,8 +43,8 @@ class Tokens:
             raise ValueError("mentor must be a non-empty name of at most 100 characters")
         token = secrets.token_urlsafe(32)
         with self.lock:
-            self.db.execute("INSERT INTO tokens VALUES (?,?,?,?)",
-                            (_hash(token), mentor, int(admin), time.time()))
+            self._q("INSERT INTO tokens VALUES (?,?,?,?)",
+                    (_hash(token), mentor, int(admin), time.time()))
         return token
 
     def lookup(self, token):
@@ -35,8 +52,8 @@ class Tokens:
         if not token:
             return None
         with self.lock:
-            row = self.db.execute("SELECT mentor, admin FROM tokens WHERE hash=?",
-                                  (_hash(token),)).fetchone()
+            row = self._q("SELECT mentor, admin FROM tokens WHERE hash=?",
+                          (_hash(token),)).fetchone()
         return None if row is None else (row[0], bool(row[1]))
 
 

@@ -15,6 +15,9 @@ def register(sub):
     s.add_argument("--library", action="append", default=[],
                    choices=tasks.names(with_library_defaults=True),
                    help="create a built-in task's library if missing")
+    s.add_argument("--store", default=None, metavar="postgresql://...",
+                   help="libraries and tokens on this PostgreSQL server (default: SQLite "
+                        "files under --data)")
     s.set_defaults(func=_serve)
     m = sub.add_parser("mentor", help="manage mentors")
     ms = m.add_subparsers(dest="mentor_command", metavar="COMMAND")
@@ -23,21 +26,26 @@ def register(sub):
     a.add_argument("name")
     a.add_argument("--admin", action="store_true", help="may create libraries")
     a.add_argument("--data", default="crowdskill-data/service")
+    a.add_argument("--store", default=None, metavar="postgresql://...",
+                   help="the PostgreSQL server that `serve --store` uses")
     a.set_defaults(func=_add)
 
 
-def builtin_library(root, name):
+def builtin_library(root, name, store=None):
     """Create the library of the registered task ``name`` (its spaces and library
-    defaults, :mod:`crowdskill.tasks`) under ``root`` if it does not exist."""
+    defaults, :mod:`crowdskill.tasks`) under ``root`` (or on ``store``) if it does not
+    exist."""
     from ..library import KnowledgeLibrary
-    p = Path(root) / "libraries" / f"{name}.sqlite"
-    if p.exists():
+    from ..library.store import store_exists
+    from .app import library_location
+    p = library_location(root, name, store)
+    if store_exists(p):
         return p
     task = tasks.get(name)
     if task.library_defaults is None:
         raise ValueError(f"task {name!r} has no library defaults: its cell size comes "
                          "from its data (crowdskill eval gym)")
-    p.parent.mkdir(parents=True, exist_ok=True)
+    Path(root, "libraries").mkdir(parents=True, exist_ok=True)
     states, controls = task.spaces()
     KnowledgeLibrary(states, controls, path=p, **task.library_defaults()).close()
     return p
@@ -47,12 +55,12 @@ def _serve(args):
     import uvicorn
     from .app import create_app
     for name in args.library:
-        builtin_library(args.data, name)
-    uvicorn.run(create_app(args.data, rate_per_minute=args.rate_per_minute), host=args.host,
-                port=args.port, log_level="warning")
+        builtin_library(args.data, name, args.store)
+    uvicorn.run(create_app(args.data, rate_per_minute=args.rate_per_minute, store=args.store),
+                host=args.host, port=args.port, log_level="warning")
 
 
 def _add(args):
     from .auth import Tokens
     Path(args.data).mkdir(parents=True, exist_ok=True)
-    print(Tokens(Path(args.data) / "auth.sqlite").add(args.name, admin=args.admin))
+    print(Tokens(args.store or Path(args.data) / "auth.sqlite").add(args.name, admin=args.admin))

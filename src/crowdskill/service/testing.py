@@ -19,9 +19,10 @@ def free_port():
 class Server:
     """``crowdskill serve`` on loopback; ``kill()`` sends SIGKILL, ``start()`` restarts."""
 
-    def __init__(self, data, port=None, libraries=("block",), rate_per_minute=100_000):
+    def __init__(self, data, port=None, libraries=("block",), rate_per_minute=100_000,
+                 store=None):
         self.data, self.port = str(data), port or free_port()
-        self.libraries, self.rate = libraries, rate_per_minute
+        self.libraries, self.rate, self.store = libraries, rate_per_minute, store
         self.proc = None
         self.url = f"http://127.0.0.1:{self.port}"
 
@@ -30,6 +31,8 @@ class Server:
                "--port", str(self.port), "--rate-per-minute", str(self.rate)]
         for lib in self.libraries:
             cmd += ["--library", lib]
+        if self.store:
+            cmd += ["--store", self.store]
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         self.proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL,
                                      stderr=subprocess.PIPE)
@@ -63,9 +66,9 @@ class Server:
         self.stop()
 
 
-def add_mentor(data, name, admin=False):
+def add_mentor(data, name, admin=False, store=None):
     from pathlib import Path
 
     from .auth import Tokens
     Path(data).mkdir(parents=True, exist_ok=True)
-    return Tokens(Path(data) / "auth.sqlite").add(name, admin=admin)
+    return Tokens(store or Path(data) / "auth.sqlite").add(name, admin=admin)
