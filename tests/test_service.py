@@ -324,10 +324,10 @@ def test_a_chunked_body_is_refused_as_it_streams(tmp_path):
 
 def test_a_full_writer_queue_answers_503_with_retry_after():
     from crowdskill.service.app import Busy, Writer
-    gate = threading.Event()
+    gate, taken = threading.Event(), threading.Event()
     w = Writer(lib=None, max_queue=2)
-    first = w.submit(lambda lib: gate.wait(10))  # the writer is busy with this one
-    time.sleep(0.1)
+    first = w.submit(lambda lib: (taken.set(), gate.wait(10))[1])  # the writer is busy
+    assert taken.wait(10)
     queued = [w.submit(lambda lib: 1) for _ in range(2)]
     with pytest.raises(Busy) as e:
         w.submit(lambda lib: 1)
@@ -366,15 +366,41 @@ def test_teleoperation_takes_its_token_in_the_first_message_not_the_url(teleop_a
 
 
 @pytest.mark.parametrize("message", ["[1, 2]", "not json", '"a string"',
-                                     '{"command": ["a"]}'])
+                                     '{"command": ["a"]}', b"\x00binary"])
 def test_a_malformed_teleoperation_message_is_answered_and_closed(teleop_app, message):
     from starlette.websockets import WebSocketDisconnect
     client, tok = teleop_app
     with client.websocket_connect("/v1/teleop/block") as ws:
         ws.send_json({"token": tok})
         ws.receive_json()
-        ws.send_text(message)
+        (ws.send_bytes if isinstance(message, bytes) else ws.send_text)(message)
         assert "error" in ws.receive_json()
         with pytest.raises(WebSocketDisconnect) as e:
             ws.receive_json()
         assert e.value.code == 4400
+
+
+def test_reads_do_not_wait_behind_the_queue_of_writes():
+    """Five slow writes queued: a read asked for after them is answered while they are
+    still being written (it waits at most for the write in progress), and never while a
+    write is in progress."""
+    from crowdskill.service.app import Writer
+    log, writing = [], threading.Event()
+
+    def write(lib, i):
+        writing.set()
+        log.append(("write start", i))
+        time.sleep(0.1)
+        log.append(("write end", i))
+        writing.clear()
+        return i
+
+    w = Writer(lib="the library", max_queue=8)
+    futs = [w.submit(lambda lib, i=i: write(lib, i)) for i in range(5)]
+    writing.wait(5)
+    got = w.read(lambda lib: (log.append(("read", lib)), lib)[1])
+    assert got == "the library"
+    [f.result(10) for f in futs]
+    i = log.index(("read", "the library"))
+    assert i < len(log) - 2  # answered before the queue drained
+    assert log[i - 1][0] == "write end"  # between two writes, not inside one

@@ -86,15 +86,21 @@ def test_delete_travels_to_the_store(where):
     lib.close()
 
 
-def test_a_failed_add_leaves_the_store_as_it_was(where):
+def test_a_failed_add_leaves_the_store_as_it_was(where, monkeypatch):
+    """A failure at the transaction's last write (the edge counters, after the
+    demonstration, its cells and its segments are written) rolls all of it back."""
+    from crowdskill.library import store
+
+    def boom(self, rows):
+        raise RuntimeError("disk gone")
     p = where("fail")
     lib = new_library(p)
     lib.add(block_demos(1)[0])
     before = lib.stats()
-    bad = block_demos(1, seed=3)[0]
-    bad.meta["unserialisable"] = object()  # fails inside the transaction
-    with pytest.raises(TypeError):
-        lib.add(bad)
+    monkeypatch.setattr(store.SQLStore, "put_edges", boom)
+    with pytest.raises(RuntimeError, match="disk gone"):
+        lib.add(block_demos(1, seed=3)[0])
+    monkeypatch.undo()
     lib.close()
     lib = KnowledgeLibrary.open(p)
     keys = ("cells", "segments", "demonstrations", "log_bytes")
@@ -249,3 +255,16 @@ def test_the_service_and_the_library_commands_on_each_engine(where, tmp_path):
     out = subprocess.run([sys.executable, "-m", "crowdskill.cli", "library", "stats", *args],
                          capture_output=True, text=True, check=True).stdout
     assert json.loads(out)["demonstrations"] == after
+
+
+def test_every_library_name_is_its_own_library(where):
+    """Case and "-" are kept: "Arm-1" and "arm_1" are two libraries on every engine (an
+    unquoted PostgreSQL schema would fold the case; a "-" -> "_" rule would merge them)."""
+    from crowdskill.library.store import store_exists
+    a, b = where("Arm-1"), where("arm_1")
+    new_library(a).close()
+    assert store_exists(a) and not store_exists(b)
+    lib = KnowledgeLibrary.open(a)
+    lib.close()
+    new_library(b).close()
+    assert store_exists(b)

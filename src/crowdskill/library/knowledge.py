@@ -131,16 +131,20 @@ class KnowledgeLibrary:
                 raise FileNotFoundError(f"{redact(path)}: no crowdskill library here")
             return cls(**create, path=path)
         store = open_store(path)
-        p = store.get("params")
-        if p.get("cost", "duration") != "duration":
-            raise ValueError(f"{path}: made with edge cost {p['cost']!r}, which this version "
-                             "no longer offers (routes cost duration)")
-        lib = cls(StateSpace.from_dict(p["space"]), StateSpace.from_dict(p["controls"]),
-                  **{k: p.get(k) for k in _SIZES}, index_params=p.get("index_params"),
-                  path=path, _store=store)
-        if p.get("preallocated"):
-            lib.preallocated = np.array(store.cells()[1]).reshape(-1, lib.space.dim)
-        lib._load()
+        try:
+            p = store.get("params")
+            if p.get("cost", "duration") != "duration":
+                raise ValueError(f"{redact(path)}: made with edge cost {p['cost']!r}, which "
+                                 "this version no longer offers (routes cost duration)")
+            lib = cls(StateSpace.from_dict(p["space"]), StateSpace.from_dict(p["controls"]),
+                      **{k: p.get(k) for k in _SIZES}, index_params=p.get("index_params"),
+                      path=path, _store=store)
+            if p.get("preallocated"):
+                lib.preallocated = np.array(store.cells()[1]).reshape(-1, lib.space.dim)
+            lib._load()
+        except BaseException:  # a library that cannot be opened is not left locked
+            store.close()
+            raise
         return lib
 
     def _load(self):

@@ -85,12 +85,16 @@ def is_postgres(location):
 
 
 def redact(location):
-    """A location fit for messages and logs: a URL's password left out."""
-    if is_postgres(location) and "@" in location.split("//", 1)[1].split("/", 1)[0]:
-        scheme, rest = location.split("//", 1)
-        auth, host = rest.split("@", 1)
-        return f"{scheme}//{auth.split(':', 1)[0]}@{host}"
-    return str(location)
+    """A location fit for messages and logs: a URL's password (in its user part or its
+    query) left out."""
+    if not is_postgres(location):
+        return str(location)
+    from urllib.parse import parse_qsl, urlencode, urlsplit, urlunsplit
+    p = urlsplit(location)
+    host = p.hostname or ""
+    netloc = (f"{p.username}@" if p.username else "") + host + (f":{p.port}" if p.port else "")
+    query = [(k, "***" if k == "password" else v) for k, v in parse_qsl(p.query)]
+    return urlunsplit(p._replace(netloc=netloc, query=urlencode(query)))
 
 
 def open_store(location, create_params=None):

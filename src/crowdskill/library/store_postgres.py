@@ -10,24 +10,27 @@ and PostgreSQL releases it when the writer's connection ends, however it ends.
 """
 from __future__ import annotations
 
+import hashlib
 import io
 import re
 from urllib.parse import parse_qsl, urlencode, urlsplit, urlunsplit
 
 from .store import LibraryLocked, SQLStore, redact, schema, snapshot_bytes
 
-NAME = re.compile(r"^[A-Za-z0-9_]{1,48}$")
+NAME = re.compile(r"^[A-Za-z0-9_-]{1,48}$")  # the service's rule too (names are files there)
 
 
 def parse(location):
-    """``(conninfo, library name)`` of a location; ValueError naming what is wrong."""
+    """``(conninfo, library name)`` of a location; ValueError naming what is wrong. The
+    schema is ``crowdskill_NAME``, always quoted: every name is its own schema (case and
+    ``-`` kept)."""
     parts = urlsplit(location)
     query = dict(parse_qsl(parts.query))
     name = query.pop("library", None)
-    if name is None or not NAME.match(name.replace("-", "_")):
-        raise ValueError(f"{redact(location)}: name the library, ?library=NAME (letters, "
-                         "digits, - and _, at most 48)")
-    return urlunsplit(parts._replace(query=urlencode(query))), name.replace("-", "_")
+    if name is None or not NAME.match(name):
+        raise ValueError(f"{redact(location)}: name the library, ?library=NAME (ASCII "
+                         "letters, digits, - and _, at most 48)")
+    return urlunsplit(parts._replace(query=urlencode(query))), name
 
 
 def location(url, name):
@@ -45,8 +48,8 @@ def _connect(conninfo):
 def library_exists(location):
     conninfo, name = parse(location)
     with _connect(conninfo) as db:
-        row = db.execute("SELECT to_regclass(%s)", (f"crowdskill_{name}.meta",)).fetchone()
-        if row[0] is None:
+        if db.execute("SELECT 1 FROM information_schema.tables WHERE table_schema = %s "
+                      "AND table_name = 'meta'", (f"crowdskill_{name}",)).fetchone() is None:
             return False
         return db.execute(f'SELECT 1 FROM "crowdskill_{name}".meta WHERE '
                           "key='schema_version'").fetchone() is not None
@@ -59,7 +62,8 @@ class PostgresStore(SQLStore):
         self.conninfo, self.name = parse(self.location)
         self.schema_name = f"crowdskill_{self.name}"
         self.db = _connect(self.conninfo)
-        key = self.db.execute("SELECT hashtext(%s)", (self.schema_name,)).fetchone()[0]
+        key = int.from_bytes(hashlib.sha256(self.schema_name.encode()).digest()[:8], "big",
+                             signed=True)  # 64 bits: no two libraries' locks collide
         if not self.db.execute("SELECT pg_try_advisory_lock(%s)", (key,)).fetchone()[0]:
             self.db.close()
             self.db = None

@@ -45,14 +45,69 @@ class Busy(HTTPException):
                          headers={"Retry-After": "1"})
 
 
+class SharedLock:
+    """Many readers or one writer. Readers wait only for a write in progress, and a
+    reader that waits goes before the next write: the one writer thread goes from write
+    to write and would otherwise take the lock back before a woken reader could (reads
+    are short and rate-limited, so they cannot hold the writer off for long)."""
+
+    def __init__(self):
+        self._c = threading.Condition()
+        self._readers, self._waiting_readers, self._writing = 0, 0, False
+
+    def shared(self):
+        return _Hold(self._acquire_shared, self._release_shared)
+
+    def exclusive(self):
+        return _Hold(self._acquire_exclusive, self._release_exclusive)
+
+    def _acquire_shared(self):
+        with self._c:
+            self._waiting_readers += 1
+            self._c.wait_for(lambda: not self._writing)
+            self._waiting_readers -= 1
+            self._readers += 1
+
+    def _release_shared(self):
+        with self._c:
+            self._readers -= 1
+            self._c.notify_all()
+
+    def _acquire_exclusive(self):
+        with self._c:
+            self._c.wait_for(lambda: not (self._writing or self._readers
+                                          or self._waiting_readers))
+            self._writing = True
+
+    def _release_exclusive(self):
+        with self._c:
+            self._writing = False
+            self._c.notify_all()
+
+
+class _Hold:
+    def __init__(self, acquire, release):
+        self.acquire, self.release = acquire, release
+
+    def __enter__(self):
+        self.acquire()
+
+    def __exit__(self, *exc):
+        self.release()
+        return False
+
+
 class Writer:
     """The one thread that writes to a library; ``submit(fn)`` returns a Future, or
     raises :class:`Busy` when ``max_queue`` requests already wait (a crowd that uploads
-    faster than the library can take is told so, not buffered without bound)."""
+    faster than the library can take is told so, not buffered without bound).
+    ``read(fn)`` runs a read in the caller's thread, beside other reads, waiting at most
+    for the one write in progress, never for the queue of writes behind it."""
 
     def __init__(self, lib, max_queue=256):
         self.lib = lib
         self.q = queue.Queue(maxsize=max_queue)
+        self.lock = SharedLock()
         self.t = threading.Thread(target=self._run, daemon=True)
         self.t.start()
 
@@ -60,9 +115,15 @@ class Writer:
         while True:
             fn, fut = self.q.get()
             try:
-                fut.set_result(fn(self.lib))
+                with self.lock.exclusive():
+                    result = fn(self.lib)
+                fut.set_result(result)
             except BaseException as e:  # delivered to the waiting request
                 fut.set_exception(e)
+
+    def read(self, fn):
+        with self.lock.shared():
+            return fn(self.lib)
 
     def submit(self, fn):
         fut = Future()
@@ -90,10 +151,10 @@ class Libraries:
         self.lock = threading.Lock()
 
     def path(self, name):
-        if (not isinstance(name, str) or not name.replace("-", "").replace("_", "").isalnum()
-                or len(name) > 48):
-            raise HTTPException(422, f"library name {name!r}: a string of letters, digits, "
-                                     "- and _ (at most 48)")
+        from ..library.store_postgres import NAME
+        if not isinstance(name, str) or not NAME.match(name):
+            raise HTTPException(422, f"library name {name!r}: a string of ASCII letters, "
+                                     "digits, - and _ (at most 48)")
         return library_location(self.root, name, self.store)
 
     def get(self, name):
@@ -115,7 +176,8 @@ class Libraries:
             except (TypeError, ValueError) as e:
                 if self.store is None:  # never leave a half-made library
                     for f in Path(p).parent.glob(Path(p).name + "*"):
-                        f.unlink()
+                        if f.suffix != ".lock":  # another process may hold it
+                            f.unlink()
                 raise HTTPException(422, f"library definition: {e}") from None
             self.open[name] = Writer(lib)
             return lib
@@ -255,14 +317,12 @@ def create_app(data_dir, rate_per_minute=RATE_PER_MINUTE, max_body=MAX_BODY,
     @app.get("/v1/libraries/{name}")
     async def stats(name: str, who=Depends(mentor)):
         w = await asyncio.to_thread(libs.get, name)
-        s = await asyncio.wrap_future(w.submit(lambda lib: lib.stats()))
-        return s
+        return await asyncio.to_thread(w.read, lambda lib: lib.stats())
 
     @app.get("/v1/libraries/{name}/demonstrations")
     async def mine(name: str, who=Depends(mentor)):
         w = await asyncio.to_thread(libs.get, name)
-        rows = await asyncio.wrap_future(
-            w.submit(lambda lib: lib.demonstrations(mentor=who[0])))
+        rows = await asyncio.to_thread(w.read, lambda lib: lib.demonstrations(mentor=who[0]))
         return {"mentor": who[0], "demonstrations": rows,
                 "new_cells": sum(r["new_cells"] for r in rows)}
 
@@ -293,7 +353,7 @@ def create_app(data_dir, rate_per_minute=RATE_PER_MINUTE, max_body=MAX_BODY,
             except (KeyError, TypeError, ValueError) as e:
                 raise HTTPException(422, f"route request: {e}") from None
         w = await asyncio.to_thread(libs.get, name)
-        return await asyncio.wrap_future(w.submit(run))
+        return await asyncio.to_thread(w.read, run)
 
     @app.get("/teleop", response_class=HTMLResponse, include_in_schema=False)
     async def teleop_page():
@@ -321,8 +381,8 @@ def create_app(data_dir, rate_per_minute=RATE_PER_MINUTE, max_body=MAX_BODY,
         async def receive():
             try:
                 msg = await asyncio.wait_for(ws.receive_json(), timeout=10)
-            except (json.JSONDecodeError, UnicodeDecodeError):
-                raise Malformed("messages must be JSON objects") from None
+            except (json.JSONDecodeError, UnicodeDecodeError, KeyError):  # KeyError: binary
+                raise Malformed("messages must be JSON objects (text frames)") from None
             if not isinstance(msg, dict):
                 raise Malformed("messages must be JSON objects")
             return msg
@@ -390,7 +450,10 @@ def create_app(data_dir, rate_per_minute=RATE_PER_MINUTE, max_body=MAX_BODY,
             return
         hz = len(ts) / max(loop.time() - t0, 1e-9)
         demo = record(sess, space, who[0], ts, xs, us, reached)
-        r = await asyncio.wrap_future(w.submit(lambda lib: lib.add(demo)))
+        try:
+            r = await asyncio.wrap_future(w.submit(lambda lib: lib.add(demo)))
+        except Busy as e:
+            return await refuse(f"{e.detail}: this episode was not stored", 4503)
         total = await asyncio.wrap_future(w.submit(
             lambda lib: sum(d["new_cells"] for d in lib.demonstrations(mentor=who[0]))))
         try:
