@@ -118,7 +118,11 @@ def summarise(episodes):
 
 def evaluate(task, policies, starts, seed=0, bar=None, env=None, keep=False):
     """Every policy of ``{name: policy}`` from every start (episode i gets seed
-    ``seed + i``). Returns ``{name: EpisodeSummary}`` (and the episodes with ``keep``)."""
+    ``seed + i``). Returns ``{name: EpisodeSummary}`` (and the episodes with ``keep``).
+    With a parallel runner in use (:func:`.parallel.use`), the same episodes run there."""
+    from .parallel import current
+    if current() is not None:
+        return current().evaluate(task, policies, starts, seed=seed, bar=bar, keep=keep)
     env = env if env is not None else task.make_env()
     out, kept = {}, {}
     for name, policy in policies.items():

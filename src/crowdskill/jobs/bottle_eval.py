@@ -18,7 +18,8 @@ import numpy as np
 
 from .. import progress
 from ..envs.bottle import BottleTask
-from ..evaluation import Provenance, evaluate, run_episode, starts_for, summarise, write_result
+from ..evaluation import (Provenance, evaluate, parallel, run_episode, starts_for, summarise,
+                          write_result)
 from ..evaluation.seeds import DEFAULT_TEST_CROWDS, role_of
 from ..mentors.bottle import beneath_start, crowd_demonstrations, turned_start
 from . import bottle_report
@@ -64,6 +65,7 @@ def _args(p):
     p.add_argument("--params", type=Path, default=None,
                    help="every method's parameters from this `crowdskill tune bottle` JSON "
                         "(its 'chosen'; default: the built-in PARAMS)")
+    parallel.add_argument(p)
     p.add_argument("--jobs", type=int, default=1,
                    help="crowds evaluated at once, one process each (success counts do not "
                         "change; timings are then taken beside each other)")
@@ -297,6 +299,9 @@ def _resumable(js, plan, prov):
 def run(args):
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    if getattr(args, "ray", None) and getattr(args, "jobs", 1) > 1:
+        raise SystemExit("--ray spreads the episodes; --jobs the crowds: one or the other")
+    parallel.from_args(args)
     plan = _plan(args)
     prov = Provenance(seeds=_seeds_by_role(plan))
     prov.seeds["jobs"] = getattr(args, "jobs", 1)

@@ -18,7 +18,7 @@ from pathlib import Path
 
 from .. import progress
 from ..envs.gym_tasks import TASKS, TaskDescription
-from ..evaluation import Provenance, TuningSplit, evaluate, starts_for, write_result
+from ..evaluation import Provenance, TuningSplit, evaluate, parallel, starts_for, write_result
 from ..evaluation.seeds import role_of
 from . import gym_methods as gm
 from .gym_oracle import upper_bound
@@ -53,9 +53,16 @@ def register(sub):
                    help="10 starts, 3 tuning starts, 2 candidates per method, no demonstration "
                         "sweep")
     p.add_argument("--no-sweep", action="store_true", help="no demonstrations sweep")
+    parallel.add_argument(p)
     p.add_argument("--json", type=Path, default=None)
     p.add_argument("--plots", type=Path, default=None)
     p.set_defaults(func=run)
+
+
+def _task_module(spec):
+    """The module ``--task`` loaded (a worker elsewhere gets it by value)."""
+    name = spec.rsplit(":", 1)[0]
+    return sys.modules[Path(name).stem if name.endswith(".py") or "/" in name else name]
 
 
 def load_task(spec):
@@ -93,6 +100,7 @@ def run(args):
     else:
         from ..mentors.gym_crowds import builtin
         desc = builtin(args.env, args.crowd)
+    parallel.from_args(args, [_task_module(args.task)] if args.task else [])
     task = desc.task
     quick = args.quick
     n_starts = 10 if quick and args.starts == 50 else args.starts

@@ -375,15 +375,29 @@ class KnowledgeLibrary:
         self._n_demos -= 1
         self._router.invalidate()
 
+    def __reduce__(self):
+        """A library travels (pickle, a Ray worker) as its parameters and raw log, and the
+        receiver rebuilds it in memory by the same way in, so it gets the same cells and
+        segments: a library file or server connection cannot travel, and a worker on
+        another machine could not reach it. (A deleted demonstration's cells stay in the
+        sender's library but not in the rebuild.)"""
+        demos = [self.demonstration(i) for i in self._store.demonstration_ids()]
+        for d in demos:
+            d.meta.pop("_id", None)
+        return (_from_log, (self._constructor_params(), demos))
+
+    def _constructor_params(self):
+        return dict(space=self.space, controls=self.controls, **self._sizes(),
+                    index_params=self.index_params, preallocated=self.preallocated,
+                    policy=self.policy)
+
     def rebuild(self, path=None, progress=None, order_seed=None, **changes):
         """A new library from this one's raw log, with parameters changed (e.g.
         ``cell_size=0.03``), at ``path`` (default in memory). The crowd is not asked
         again: every logged demonstration is re-added, in its original order, or shuffled
         by ``order_seed`` (cells are allocated in the order data arrive, so another order
         is another partition of the same data)."""
-        kw = dict(space=self.space, controls=self.controls, **self._sizes(),
-                  index_params=self.index_params, preallocated=self.preallocated,
-                  policy=self.policy)
+        kw = self._constructor_params()
         unknown = set(changes) - set(kw)
         if unknown:
             raise ValueError(f"cannot change {sorted(unknown)}")
@@ -399,3 +413,11 @@ class KnowledgeLibrary:
             if progress:
                 progress(1)
         return new
+
+
+def _from_log(params, demos):
+    """The library of ``params`` with ``demos`` added in order (unpickling)."""
+    lib = KnowledgeLibrary(**params)
+    for d in demos:
+        lib.add(d)
+    return lib

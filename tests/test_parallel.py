@@ -1,0 +1,76 @@
+"""Episodes on Ray workers are the serial run's, episode for episode."""
+import hashlib
+
+import numpy as np
+import pytest
+
+from crowdskill.envs.block import BlockEnv
+from crowdskill.evaluation import evaluate
+from crowdskill.evaluation.parallel import RayEpisodes, use
+from crowdskill.goals import Region
+from crowdskill.library import KnowledgeLibrary
+from crowdskill.mentors.block import pd_mentor, record
+from crowdskill.synthesis import SkillController
+
+
+class BlockTask:
+    """The block of the paper's Fig. 2 as a harness task (starts: [x, v])."""
+    max_steps = 300
+    controls = BlockEnv().control_space()
+
+    def make_env(self):
+        return BlockEnv()
+
+    def reset(self, env, start, seed=None):
+        env.reset(seed=seed, options={"state": start, "goal": [0.8, 0.0]})
+        return env.state
+
+    def step(self, env, u):
+        _, r, term, trunc, info = env.step(u)
+        return env.state, r, term, trunc, info
+
+    def success(self, states, terminated, truncated, info):
+        return bool(terminated)
+
+    def dt(self, env):
+        return env.dt
+
+
+def h(a):
+    return hashlib.sha1(np.ascontiguousarray(a, np.float64).tobytes()).hexdigest()
+
+
+@pytest.fixture(scope="module")
+def ray_runner():
+    import sys
+
+    from ray import cloudpickle
+    cloudpickle.register_pickle_by_value(sys.modules[__name__])  # workers cannot import tests
+    r = RayEpisodes(workers=2)
+    yield r
+    r.close()
+
+
+def test_ray_episodes_are_the_serial_episodes(ray_runner):
+    env = BlockEnv()
+    rng = np.random.default_rng(0)
+    lib = KnowledgeLibrary(env.state_space(), env.control_space(), cell_size=0.05,
+                           segment_points=5)
+    for i in range(30):
+        a, b = rng.uniform(0.05, 0.95, 2)
+        lib.add(record(env, pd_mentor(b, kp=rng.uniform(3, 8), kd=rng.uniform(2, 4),
+                                      noise=0.4, rng=rng), [a, 0.0], 100, seed=i))
+    goal = Region(lib.space, {"x": (0.77, 0.83), "v": (-0.05, 0.05)})
+    pols = {"crowdskill": SkillController(lib, goal, replan_period=0.0)}
+    starts = [[0.5, 0.4], [0.2, 0.2], [0.3, -0.3], [0.6, 0.0], [0.1, 0.1]]
+    task = BlockTask()
+    serial, se = evaluate(task, pols, starts, seed=5, keep=True)
+    use(ray_runner)
+    try:
+        par, pe = evaluate(task, pols, starts, seed=5, keep=True)
+    finally:
+        use(None)
+    assert [h(e.controls) for e in se["crowdskill"]] == [h(e.controls) for e in pe["crowdskill"]]
+    assert serial["crowdskill"].solved == par["crowdskill"].solved
+    assert serial["crowdskill"].modes == par["crowdskill"].modes
+    assert serial["crowdskill"].successes > 0  # the episodes compared are real ones
