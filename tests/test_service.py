@@ -1,5 +1,4 @@
 import json
-import math
 import threading
 import time
 from pathlib import Path
@@ -323,7 +322,7 @@ def test_a_chunked_body_is_refused_as_it_streams(tmp_path):
 
 
 def test_a_full_writer_queue_answers_503_with_retry_after():
-    from crowdskill.service.app import Busy, Writer
+    from crowdskill.service.writer import Busy, Writer
     gate, taken = threading.Event(), threading.Event()
     w = Writer(lib=None, max_queue=2)
     first = w.submit(lambda lib: (taken.set(), gate.wait(10))[1])  # the writer is busy
@@ -384,7 +383,7 @@ def test_reads_do_not_wait_behind_the_queue_of_writes():
     """Five slow writes queued: a read asked for after them is answered while they are
     still being written (it waits at most for the write in progress), and never while a
     write is in progress."""
-    from crowdskill.service.app import Writer
+    from crowdskill.service.writer import Writer
     log, writing = [], threading.Event()
 
     def write(lib, i):

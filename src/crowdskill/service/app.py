@@ -5,9 +5,7 @@ from __future__ import annotations
 
 import asyncio
 import json
-import queue
 import threading
-from concurrent.futures import Future
 from pathlib import Path
 
 import numpy as np
@@ -23,6 +21,7 @@ from ..library.store import store_exists
 from ..routing import NoRoute
 from ..space import StateSpace
 from .auth import RateLimiter, Tokens
+from .writer import Writer
 
 MAX_BODY = 8 * 2 ** 20
 MAX_POINTS = 20_000
@@ -35,103 +34,6 @@ PARQUET_TYPES = ("application/vnd.apache.parquet", "application/x-parquet")
 def rejected(e: DemonstrationError):
     """A demonstration that fails validation: 422 naming the field and row."""
     return HTTPException(422, {"field": e.field, "row": e.row, "message": str(e)})
-
-
-class Busy(HTTPException):
-    """The writer's queue is full: 503, try again shortly."""
-
-    def __init__(self, depth):
-        super().__init__(503, f"the library's writer has {depth} requests waiting; try again",
-                         headers={"Retry-After": "1"})
-
-
-class SharedLock:
-    """Many readers or one writer. Readers wait only for a write in progress, and a
-    reader that waits goes before the next write: the one writer thread goes from write
-    to write and would otherwise take the lock back before a woken reader could (reads
-    are short and rate-limited, so they cannot hold the writer off for long)."""
-
-    def __init__(self):
-        self._c = threading.Condition()
-        self._readers, self._waiting_readers, self._writing = 0, 0, False
-
-    def shared(self):
-        return _Hold(self._acquire_shared, self._release_shared)
-
-    def exclusive(self):
-        return _Hold(self._acquire_exclusive, self._release_exclusive)
-
-    def _acquire_shared(self):
-        with self._c:
-            self._waiting_readers += 1
-            self._c.wait_for(lambda: not self._writing)
-            self._waiting_readers -= 1
-            self._readers += 1
-
-    def _release_shared(self):
-        with self._c:
-            self._readers -= 1
-            self._c.notify_all()
-
-    def _acquire_exclusive(self):
-        with self._c:
-            self._c.wait_for(lambda: not (self._writing or self._readers
-                                          or self._waiting_readers))
-            self._writing = True
-
-    def _release_exclusive(self):
-        with self._c:
-            self._writing = False
-            self._c.notify_all()
-
-
-class _Hold:
-    def __init__(self, acquire, release):
-        self.acquire, self.release = acquire, release
-
-    def __enter__(self):
-        self.acquire()
-
-    def __exit__(self, *exc):
-        self.release()
-        return False
-
-
-class Writer:
-    """The one thread that writes to a library; ``submit(fn)`` returns a Future, or
-    raises :class:`Busy` when ``max_queue`` requests already wait (a crowd that uploads
-    faster than the library can take is told so, not buffered without bound).
-    ``read(fn)`` runs a read in the caller's thread, beside other reads, waiting at most
-    for the one write in progress, never for the queue of writes behind it."""
-
-    def __init__(self, lib, max_queue=256):
-        self.lib = lib
-        self.q = queue.Queue(maxsize=max_queue)
-        self.lock = SharedLock()
-        self.t = threading.Thread(target=self._run, daemon=True)
-        self.t.start()
-
-    def _run(self):
-        while True:
-            fn, fut = self.q.get()
-            try:
-                with self.lock.exclusive():
-                    result = fn(self.lib)
-                fut.set_result(result)
-            except BaseException as e:  # delivered to the waiting request
-                fut.set_exception(e)
-
-    def read(self, fn):
-        with self.lock.shared():
-            return fn(self.lib)
-
-    def submit(self, fn):
-        fut = Future()
-        try:
-            self.q.put_nowait((fn, fut))
-        except queue.Full:
-            raise Busy(self.q.maxsize) from None
-        return fut
 
 
 def library_location(root, name, store=None):
@@ -181,10 +83,6 @@ class Libraries:
                 raise HTTPException(422, f"library definition: {e}") from None
             self.open[name] = Writer(lib)
             return lib
-
-
-class Malformed(ValueError):
-    """A WebSocket message the protocol does not allow."""
 
 
 def create_app(data_dir, rate_per_minute=RATE_PER_MINUTE, max_body=MAX_BODY,
@@ -371,7 +269,7 @@ def create_app(data_dir, rate_per_minute=RATE_PER_MINUTE, max_body=MAX_BODY,
         in the library as this mentor's demonstration. A malformed message is answered
         (``{"error"}``) and the socket closed (4400); at most ``max_teleop`` sessions
         run at once (4429)."""
-        from .teleop import record, session_for
+        from .teleop import Malformed, run_session
         await ws.accept()
 
         async def refuse(message, code):
@@ -401,67 +299,12 @@ def create_app(data_dir, rate_per_minute=RATE_PER_MINUTE, max_body=MAX_BODY,
                                 4429)
         sessions["active"] += 1
         try:
-            await _teleop_session(ws, name, who, receive, refuse, record, session_for)
+            try:
+                w = await asyncio.to_thread(libs.get, name)
+            except HTTPException as e:
+                return await refuse(e.detail, 4404)
+            await run_session(ws, w, name, who, receive, refuse)
         finally:
             sessions["active"] -= 1
-
-    async def _teleop_session(ws, name, who, receive, refuse, record, session_for):
-        try:
-            w = await asyncio.to_thread(libs.get, name)
-        except HTTPException as e:
-            return await refuse(e.detail, 4404)
-        space = w.lib.space  # fixed for a library's life: no need to queue behind writes
-        sess = await asyncio.to_thread(session_for, space, np.random.default_rng())
-        if sess is None:
-            return await refuse(f"no teleoperation for library {name!r}: no registered "
-                                "task with teleoperation has its states", 4422)
-        ts, xs, us = [], [], []
-        reached = False
-        loop = asyncio.get_running_loop()
-        t0 = loop.time()
-        try:
-            for k in range(sess.max_steps):
-                await asyncio.sleep(max(0.0, t0 + k * sess.dt - loop.time()))
-                x = sess.state()
-                await ws.send_json({"t": k * sess.dt, **sess.frame()})
-                msg = await receive()
-                cmd = msg.get("command", [msg.get("force", 0.0)])
-                try:
-                    cmd = [float(c) for c in (cmd if isinstance(cmd, list) else [cmd])]
-                except (TypeError, ValueError):
-                    raise Malformed("command: a list of numbers") from None
-                cmd = cmd[:sess.axes] + [0.0] * max(0, sess.axes - len(cmd))
-                if not all(np.isfinite(cmd)):
-                    raise Malformed("command: numbers must be finite")
-                u, term, trunc, success = await asyncio.to_thread(sess.step, cmd)
-                ts.append(k * sess.dt)
-                xs.append(x)
-                us.append(u)
-                if term:  # a terminal state: reached, or lost (info["success"] says which)
-                    reached = success
-                    break
-                if trunc or msg.get("stop"):
-                    break
-        except Malformed as e:
-            return await refuse(str(e), 4400)
-        except (WebSocketDisconnect, asyncio.TimeoutError):
-            pass
-        if len(ts) < 2:
-            return
-        hz = len(ts) / max(loop.time() - t0, 1e-9)
-        demo = record(sess, space, who[0], ts, xs, us, reached)
-        try:
-            r = await asyncio.wrap_future(w.submit(lambda lib: lib.add(demo)))
-        except Busy as e:
-            return await refuse(f"{e.detail}: this episode was not stored", 4503)
-        total = await asyncio.wrap_future(w.submit(
-            lambda lib: sum(d["new_cells"] for d in lib.demonstrations(mentor=who[0]))))
-        try:
-            await ws.send_json({"done": True, "demo_id": r.demo_id, "new_cells": r.new_cells,
-                                "total_new_cells": total, "frames_per_s": hz,
-                                "outcome": "success" if reached else "failure"})
-            await ws.close()
-        except (WebSocketDisconnect, RuntimeError):
-            pass
 
     return app

@@ -96,3 +96,72 @@ def record(session, space, mentor, ts, xs, us, reached):
                          task=session.task, source="human",
                          outcome="success" if reached else "failure",
                          meta={**session.meta(), "via": "web teleoperation"})
+
+
+class Malformed(ValueError):
+    """A WebSocket message the protocol does not allow."""
+
+
+async def run_session(ws, w, name, who, receive, refuse):
+    """One teleoperation episode over the socket ``ws`` on library writer ``w``, for
+    mentor ``who`` (see the service's ``/v1/teleop/NAME``): frames out in real time,
+    commands in (``receive``), the episode into the library; ``refuse(message, code)``
+    answers and closes."""
+    import asyncio
+
+    from starlette.websockets import WebSocketDisconnect
+
+    from .writer import Busy
+    space = w.lib.space  # fixed for a library's life: no need to queue behind writes
+    sess = await asyncio.to_thread(session_for, space, np.random.default_rng())
+    if sess is None:
+        return await refuse(f"no teleoperation for library {name!r}: no registered "
+                            "task with teleoperation has its states", 4422)
+    ts, xs, us = [], [], []
+    reached = False
+    loop = asyncio.get_running_loop()
+    t0 = loop.time()
+    try:
+        for k in range(sess.max_steps):
+            await asyncio.sleep(max(0.0, t0 + k * sess.dt - loop.time()))
+            x = sess.state()
+            await ws.send_json({"t": k * sess.dt, **sess.frame()})
+            msg = await receive()
+            cmd = msg.get("command", [msg.get("force", 0.0)])
+            try:
+                cmd = [float(c) for c in (cmd if isinstance(cmd, list) else [cmd])]
+            except (TypeError, ValueError):
+                raise Malformed("command: a list of numbers") from None
+            cmd = cmd[:sess.axes] + [0.0] * max(0, sess.axes - len(cmd))
+            if not all(np.isfinite(cmd)):
+                raise Malformed("command: numbers must be finite")
+            u, term, trunc, success = await asyncio.to_thread(sess.step, cmd)
+            ts.append(k * sess.dt)
+            xs.append(x)
+            us.append(u)
+            if term:  # a terminal state: reached, or lost (info["success"] says which)
+                reached = success
+                break
+            if trunc or msg.get("stop"):
+                break
+    except Malformed as e:
+        return await refuse(str(e), 4400)
+    except (WebSocketDisconnect, asyncio.TimeoutError):
+        pass
+    if len(ts) < 2:
+        return
+    hz = len(ts) / max(loop.time() - t0, 1e-9)
+    demo = record(sess, space, who[0], ts, xs, us, reached)
+    try:
+        r = await asyncio.wrap_future(w.submit(lambda lib: lib.add(demo)))
+    except Busy as e:
+        return await refuse(f"{e.detail}: this episode was not stored", 4503)
+    total = await asyncio.wrap_future(w.submit(
+        lambda lib: sum(d["new_cells"] for d in lib.demonstrations(mentor=who[0]))))
+    try:
+        await ws.send_json({"done": True, "demo_id": r.demo_id, "new_cells": r.new_cells,
+                            "total_new_cells": total, "frames_per_s": hz,
+                            "outcome": "success" if reached else "failure"})
+        await ws.close()
+    except (WebSocketDisconnect, RuntimeError):
+        pass
