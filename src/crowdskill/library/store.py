@@ -118,7 +118,7 @@ class SQLStore:
     """The queries over one library, for any engine with DB-API cursors.
 
     An engine implements ``_connect``, ``_execute(sql, args)``, ``_executemany``,
-    ``_tables()`` (the table names present), ``_lock``/``_unlock``, ``bytes()``,
+    ``_begin``, ``_tables()`` (the table names present), ``_lock``/``_unlock``, ``bytes()``,
     ``snapshot()`` and ``save_snapshot(index)``; SQL is written with ``?`` parameters.
     """
 
@@ -423,5 +423,11 @@ class _Transaction:
         return self.store
 
     def __exit__(self, exc_type, exc, tb):
-        self.store._execute("COMMIT" if exc_type is None else "ROLLBACK")
+        if exc_type is None:
+            self.store._execute("COMMIT")
+            return False
+        try:
+            self.store._execute("ROLLBACK")
+        except Exception:  # a dead connection: the first error is the one to report
+            pass
         return False
