@@ -81,7 +81,8 @@ class Router:
         if segs:
             inside = goal.contains(np.vstack([s.states for s in segs]))
             ends = np.cumsum([len(s.states) for s in segs])
-            passes = np.add.reduceat(inside, ends - [len(s.states) for s in segs]) > 0
+            starts = np.concatenate([[0], ends[:-1]])
+            passes = np.add.reduceat(inside, starts) > 0
             hit.update(s.src for s, f in zip(segs, passes) if f)
             hit.update(s.dst for s, f in zip(segs, inside[ends - 1]) if f)
         return np.array(sorted(hit), int)

@@ -6,8 +6,9 @@ in a mentor's pause, and steering toward its future asks for no motion, so a too
 rest would stay at rest. At the goal (holding) it is, of the demonstrated motions from
 the nearest states, the one that ends closest to the goal's centre; in a goal cell but
 not yet in the goal region, the demonstrated state in the region nearest its centre
-(the nearest one lies on its edge), or the centre when the data show none (a cell can be larger than the region: holding
-where the cell's data rest left the point a cell's width from a small goal). The step toward
+(the nearest one lies on its edge), or the centre when the data show none (a cell can
+be larger than the region: holding where the cell's data rest left the point a cell's
+width from a small goal). The step toward
 the target is clipped to the largest change the local data show: a target across a jump
 between stitched segments would otherwise demand forces nobody applied.
 """
@@ -48,11 +49,7 @@ class TargetSelector:
         self.holding_ = bool(holding)
         self.goal_ref_ = None
         if holding:
-            self.hold_ref_ = self._in_goal(X[:, :2 * E])
-            if isinstance(self.goal, Region):
-                F = self.hold_ref_[:, :E] + self.hold_ref_[:, E:]
-                inside = self.goal.contains(self.space.decode(F))
-                self.goal_ref_ = F[inside] if inside.any() else None
+            self.hold_ref_, self.goal_ref_ = self._in_goal(X[:, :2 * E])
         return self
 
     def __call__(self, z):
@@ -81,12 +78,14 @@ class TargetSelector:
 
     def _in_goal(self, X):
         """Rows ``[z, dz]`` whose future state lies in the goal region (all of them when
-        none does or the goal is a state)."""
+        none does or the goal is a state), and those futures (None when there are none
+        or the goal is a state)."""
         if not isinstance(self.goal, Region):
-            return X
+            return X, None
         E = X.shape[1] // 2
-        inside = self.goal.contains(self.space.decode(X[:, :E] + X[:, E:]))
-        return X[inside] if inside.any() else X
+        F = X[:, :E] + X[:, E:]
+        inside = self.goal.contains(self.space.decode(F))
+        return (X[inside], F[inside]) if inside.any() else (X, None)
 
     def _goal_centre(self, z):
         """The goal state nearest in spirit to z: for a region, the box centre in the
