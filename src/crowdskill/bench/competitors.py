@@ -6,6 +6,12 @@ time, each decision seeing every earlier insert, and each gets the previous poin
 cell as a hint: if the hint is closer than t/2 it is provably the nearest cell (cells
 are more than t apart) and no search is run; otherwise the runner searches and keeps
 the better of the search result and the hint.
+
+The competitors' per-point loop runs in Python (as a user would drive them from
+Python), while ours is one numba call per trajectory, so stream throughput mixes each
+library's speed with call overhead. ``query_call`` and ``insert_call`` are each
+library's own single-point query (k = 1) and add, so they can be timed apart from any
+loop (:func:`time_calls`).
 """
 from __future__ import annotations
 
@@ -91,6 +97,15 @@ class Runner:
     def dist_evals_per_op(self):
         return None
 
+    def query_call(self, q):
+        """The library's own k = 1 query of one point, nothing around it."""
+        raise NotImplementedError
+
+    def insert_call(self, q, j):
+        """The library's own single-point add (q gets label j; call ``resize`` first).
+        Only for indexes that grow one point at a time."""
+        raise NotImplementedError
+
 
 class HnswlibRunner(Runner):
     name = "hnswlib"
@@ -107,8 +122,13 @@ class HnswlibRunner(Runner):
         lab, dist = self.index.knn_query(q, k=1)
         return int(lab[0, 0]), float(dist[0, 0])
 
+    def query_call(self, q):
+        self.index.knn_query(q, k=1)
+
     def insert(self, q, j):
         self.index.add_items(q[None], [j])
+
+    insert_call = insert
 
     def resize(self, capacity):
         self.index.resize_index(capacity)
@@ -129,8 +149,36 @@ class FaissRunner(Runner):
         dist, lab = self.index.search(q[None], 1)
         return int(lab[0, 0]), float(dist[0, 0])
 
+    def query_call(self, q):
+        self.index.search(q[None], 1)
+
     def insert(self, q, j):
         self.index.add(q[None])
+
+    insert_call = insert
+
+
+class UsearchRunner(Runner):
+    """usearch (a C++ HNSW) with the same graph parameters as hnswlib, one thread."""
+    name = "usearch"
+
+    def __init__(self, dim, t, capacity, M=16, ef=50):
+        super().__init__(dim, t, capacity)
+        from usearch.index import Index
+        self.index = Index(ndim=dim, metric="l2sq", dtype="f32", connectivity=M,
+                           expansion_add=ef, expansion_search=ef)
+
+    def search(self, q):
+        m = self.index.search(q, 1, threads=1)
+        return int(m.keys[0]), float(m.distances[0])
+
+    def query_call(self, q):
+        self.index.search(q, 1, threads=1)
+
+    def insert(self, q, j):
+        self.index.add(j, q, threads=1)
+
+    insert_call = insert
 
 
 class CKDTreeRunner(Runner):
@@ -143,6 +191,9 @@ class CKDTreeRunner(Runner):
         from scipy.spatial import cKDTree
         self._tree_cls = cKDTree
         self.tree, self.built = None, 0
+
+    def query_call(self, q):
+        self.tree.query(q)
 
     def search(self, q):
         j, dj = -1, np.inf
@@ -182,6 +233,10 @@ class BruteRunner(Runner):
     def insert(self, q, j):
         pass
 
+    def query_call(self, q):
+        b = self.C[:self.n] - q
+        np.argmin(np.einsum("ij,ij->i", b, b))
+
     def dist_evals_per_op(self):
         return self.evals / max(self.ops, 1)
 
@@ -215,6 +270,17 @@ class DualGraphRunner:
     def locate_hinted(self, q, hint):
         return self.index.locate(q, hint)[0]
 
+    def resize(self, capacity):
+        pass  # the index grows its own arrays
+
+    def query_call(self, q):
+        self.index.locate(q)
+
+    def insert_call(self, q, j):
+        # a cell at q whatever its distance to the others: search and linking, as the
+        # other libraries' add (propose would merge a point within t instead)
+        self.index.insert_batch(q[None])
+
     def dist_evals_per_op(self):
         return self.index.stats()["dist_evals_per_propose"]
 
@@ -230,6 +296,17 @@ def time_locates(runner, Q):
         out[i] = loc(q)
         lat[i] = clock() - t0
     return out, lat
+
+
+def time_calls(call, Q, start=0):
+    """Wall time (s) of ``call(q, start + i)`` for each row q of Q, one call at a time."""
+    lat = np.empty(len(Q))
+    clock = time.perf_counter
+    for i, q in enumerate(Q):
+        t0 = clock()
+        call(q, start + i)
+        lat[i] = clock() - t0
+    return lat
 
 
 def time_hinted_locates(runner, trajs):

@@ -111,6 +111,8 @@ def make_runner(method, dim, t, capacity, hnsw_m=16, hnsw_ef=50):
         return cp.HnswlibRunner(dim, t, capacity, hnsw_m, hnsw_ef), True
     if method == "faiss":
         return cp.FaissRunner(dim, t, capacity, hnsw_m, hnsw_ef), True
+    if method == "usearch":
+        return cp.UsearchRunner(dim, t, capacity, hnsw_m, hnsw_ef), True
     if method == "ckdtree":
         return cp.CKDTreeRunner(dim, t, capacity), True
     if method == "brute":
@@ -123,6 +125,10 @@ def run_one(method, trajs, held, held_trajs, t, dim, kind, capacity, progress=No
     _release_memory()
     rss0 = peak = _rss_mb()
     runner, hint = make_runner(method, dim, t, capacity)
+    # uniform points are independent: the previous point's cell says nothing about the
+    # next one's, so no method is hinted (chaining them made the dual graph trust a
+    # local search started at a random cell)
+    hint = hint and kind != "uniform"
     ids, created, curve, pts_curve, ev_curve = [], [], [], [], []
     index = runner.index if isinstance(runner, cp.DualGraphRunner) else None
     last_ins = last_ev = 0
@@ -168,8 +174,10 @@ def run_one(method, trajs, held, held_trajs, t, dim, kind, capacity, progress=No
             hinted.update(locate_hint_recall=float(np.mean(got_h[nh] == jh[nh])),
                           locate_hint_p50_us=float(np.median(lat_h[nh]) * 1e6),
                           locate_hint_p99_us=float(np.percentile(lat_h[nh], 99) * 1e6))
+    n_cells = int(runner.n)
+    calls = _library_calls(runner, held)
     return {
-        "method": runner.name, "data": kind, "dim": dim, "cells": int(runner.n),
+        "method": runner.name, "data": kind, "dim": dim, "cells": n_cells,
         "points": int(len(Q)), "cell_size": t,
         "points_per_s": len(Q) / elapsed, "seconds": elapsed,
         "false_new": int(fn), "false_merge": int(fm),
@@ -177,12 +185,29 @@ def run_one(method, trajs, held, held_trajs, t, dim, kind, capacity, progress=No
         "locate_p50_us": float(np.median(lat) * 1e6) if near.any() else None,
         "locate_p99_us": float(np.percentile(lat, 99) * 1e6) if near.any() else None,
         **hinted,
+        **calls,
         "dist_evals_per_op": runner.dist_evals_per_op(),
         "peak_mem_mb": mem,
         "curve": _thin(curve),
         "points_curve": _thin(pts_curve),
         "insert_evals_curve": ev_curve,
     }
+
+
+def _library_calls(runner, held, n=1000):
+    """p50 of each library's own single k = 1 query (``query_us``) and single-point add
+    (``insert_us``, None for indexes that do not grow a point at a time), timed around
+    the call alone. Runs last: the adds change the index."""
+    Q = held[:n]
+    out = {"query_us": float(np.median(cp.time_calls(lambda q, i: runner.query_call(q), Q))
+                             * 1e6)}
+    try:
+        start = runner.n
+        runner.resize(len(runner.C) + len(Q))
+        out["insert_us"] = float(np.median(cp.time_calls(runner.insert_call, Q, start)) * 1e6)
+    except NotImplementedError:
+        out["insert_us"] = None
+    return out
 
 
 def _thin(curve, n=40):

@@ -9,7 +9,12 @@ from .. import progress
 from . import index_bench as ib
 from ..evaluation import Provenance, write_result
 
-ALL_METHODS = ["dualgraph", "dualgraph-nohint", "hnswlib", "faiss", "ckdtree", "brute"]
+ALL_METHODS = ["dualgraph", "dualgraph-nohint", "hnswlib", "usearch", "faiss", "ckdtree",
+               "brute"]
+CAPTION = ("points/s: each competitor driven point by point from Python, as a user would"
+           " drive it (the decision loop is Python); dualgraph takes a trajectory per call."
+           " query_us / insert_us: p50 of one call of each library's own k = 1 query /"
+           " single-point add, timed alone. Memory: peak RSS growth over the stream.")
 BRUTE_MAX_CELLS = 50_000
 
 
@@ -40,7 +45,7 @@ def run(args):
                 runs.extend(_run_config(kind, dim, cells, args))
                 if args.json:  # keep what is done if a later configuration fails
                     write_result(args.json, {"runs": runs, "partial": True}, prov)
-    report = {"runs": runs}
+    report = {"caption": CAPTION, "runs": runs}
     fits = scaling_fits(runs)
     if fits:
         report["scaling"] = fits
@@ -53,7 +58,8 @@ def run(args):
         write_result(args.json, report, prov)
         print(f"wrote {args.json}")
     plots = args.plots or (args.json.parent if args.json else Path("out"))
-    for path in plot(runs, plots):
+    stem = args.json.stem if args.json else "index"
+    for path in plot(runs, plots, stem):
         print(f"wrote {path}")
     return 0
 
@@ -82,12 +88,14 @@ def print_table(runs):
             ("points_per_s", "{:.0f}"), ("false_new", "{}"), ("false_merge", "{}"),
             ("locate_recall", "{:.4f}"), ("locate_p50_us", "{:.1f}"),
             ("locate_p99_us", "{:.1f}"), ("locate_hint_recall", "{:.4f}"),
-            ("locate_hint_p50_us", "{:.1f}"), ("dist_evals_per_op", "{:.1f}"),
+            ("locate_hint_p50_us", "{:.1f}"), ("query_us", "{:.1f}"), ("insert_us", "{:.1f}"),
+            ("dist_evals_per_op", "{:.1f}"),
             ("peak_mem_mb", "{:.1f}")]
     rows = [[("-" if r.get(c) is None else f.format(r[c])) for c, f in cols] for r in runs]
     head = [c for c, _ in cols]
     w = [max(len(h), *(len(r[i]) for r in rows)) if rows else len(h) for i, h in enumerate(head)]
     print()
+    print(CAPTION)
     print("  ".join(h.rjust(w[i]) for i, h in enumerate(head)))
     for r in rows:
         print("  ".join(v.rjust(w[i]) for i, v in enumerate(r)))
@@ -122,7 +130,8 @@ def scaling_fits(runs):
     return fits
 
 
-def plot(runs, folder):
+def plot(runs, folder, stem="index"):
+    """``STEM-throughput.png`` and ``STEM-dist-evals.png`` in ``folder``."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -150,7 +159,7 @@ def plot(runs, folder):
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=8)
     fig.tight_layout()
-    p = folder / "index-throughput.png"
+    p = folder / f"{stem}-throughput.png"
     fig.savefig(p, dpi=110)
     plt.close(fig)
     paths.append(p)
@@ -165,7 +174,7 @@ def plot(runs, folder):
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=7)
     fig.tight_layout()
-    p = folder / "index-dist-evals.png"
+    p = folder / f"{stem}-dist-evals.png"
     fig.savefig(p, dpi=110)
     plt.close(fig)
     paths.append(p)

@@ -54,8 +54,6 @@ def beam_search(X, G, off, div, q, seeds, nseeds, m, tag, epoch,
         evals += 1
     if size == 0 or pool_d[0] < stop2:
         return size, evals
-    R = G.shape[1] - 1
-    fresh = np.empty(R, np.int32)
     f = 0
     while True:
         while f < size and pool_chk[f]:
@@ -65,19 +63,21 @@ def beam_search(X, G, off, div, q, seeds, nseeds, m, tag, epoch,
         pool_chk[f] = 1
         g = pool_id[f]
         r = g if div == 1 else off + g // div
-        nf = 0
-        for j in range(1, G[r, 0] + 1):
+        deg = G[r, 0]
+        # request every unvisited neighbour's row before the first distance, so the
+        # memory latencies overlap; the tag is set only in the second pass
+        for j in range(1, deg + 1):
             n = G[r, j]
             if tag[n] != epoch:
-                tag[n] = epoch
                 prefetch_row(X, n)
-                fresh[nf] = n
-                nf += 1
-        evals += nf
         worst = pool_d[size - 1] if size == m else np.inf
         low = f
-        for j in range(nf):
-            n = fresh[j]
+        for j in range(1, deg + 1):
+            n = G[r, j]
+            if tag[n] == epoch:
+                continue
+            tag[n] = epoch
+            evals += 1
             d = sqdist(X, n, q)
             if d < worst:
                 size, p = _pool_insert(pool_id, pool_d, pool_chk, size, m, n, d)

@@ -227,16 +227,18 @@ def _create(X, idg, dg, up, tag, meta, fp, ip, q, parent, pool_id, pool_d, size,
 
 
 @njit(cache=True)
-def propose_one(X, idg, dg, up, tag, meta, fp, ip, q, hint):
-    """Alg. 3 decision for candidate q. Returns ``(cell, created, d2)``; cell is
-    BAD_INPUT if q is not finite. The caller guarantees capacity for one more cell."""
+def _scratch(ip):
+    """Candidate pool and layer-entry buffers for one search, allocated once per call
+    from Python (a batch reuses them for every row)."""
+    m = ip[IP_M] + ip[IP_MHINT]
+    return (np.empty(m, np.int32), np.empty(m, np.float32), np.empty(m, np.uint8),
+            np.zeros(MAX_LEVELS + 1, np.int32))
+
+
+@njit(cache=True)
+def _propose(X, idg, dg, up, tag, meta, fp, ip, q, hint, pool_id, pool_d, pool_chk, ent):
     if not _finite(q):
         return BAD_INPUT, False, np.inf
-    m = ip[IP_M] + ip[IP_MHINT]
-    pool_id = np.empty(m, np.int32)
-    pool_d = np.empty(m, np.float32)
-    pool_chk = np.empty(m, np.uint8)
-    ent = np.zeros(MAX_LEVELS + 1, np.int32)
     meta[META_PROPOSES] += 1
     if meta[META_N] == 0:
         g, ev = _create(X, idg, dg, up, tag, meta, fp, ip, q, -1, pool_id, pool_d, 0,
@@ -259,14 +261,19 @@ def propose_one(X, idg, dg, up, tag, meta, fp, ip, q, hint):
 
 
 @njit(cache=True)
+def propose_one(X, idg, dg, up, tag, meta, fp, ip, q, hint):
+    """Alg. 3 decision for candidate q. Returns ``(cell, created, d2)``; cell is
+    BAD_INPUT if q is not finite. The caller guarantees capacity for one more cell."""
+    pool_id, pool_d, pool_chk, ent = _scratch(ip)
+    return _propose(X, idg, dg, up, tag, meta, fp, ip, q, hint, pool_id, pool_d, pool_chk,
+                    ent)
+
+
+@njit(cache=True)
 def insert_batch(X, idg, dg, up, tag, meta, fp, ip, Q):
     """Make every row of Q a cell, in order, whatever its distance to the others (used
     to rebuild an index from stored cells). The caller guarantees the capacity."""
-    m = ip[IP_M] + ip[IP_MHINT]
-    pool_id = np.empty(m, np.int32)
-    pool_d = np.empty(m, np.float32)
-    pool_chk = np.empty(m, np.uint8)
-    ent = np.zeros(MAX_LEVELS + 1, np.int32)
+    pool_id, pool_d, pool_chk, ent = _scratch(ip)
     for i in range(Q.shape[0]):
         q = Q[i]
         if meta[META_N] == 0:
@@ -285,18 +292,11 @@ def insert_batch(X, idg, dg, up, tag, meta, fp, ip, Q):
 
 
 @njit(cache=True)
-def locate_one(X, idg, dg, up, tag, meta, fp, ip, q, hint):
-    """The cell nearest to q as the index finds it: ``(cell, d2)``; (-1, inf) when empty,
-    (BAD_INPUT, inf) when q is not finite."""
+def _locate(X, idg, dg, up, tag, meta, fp, ip, q, hint, pool_id, pool_d, pool_chk, ent):
     if not _finite(q):
         return BAD_INPUT, np.inf
     if meta[META_N] == 0:
         return -1, np.inf
-    m = ip[IP_M] + ip[IP_MHINT]
-    pool_id = np.empty(m, np.int32)
-    pool_d = np.empty(m, np.float32)
-    pool_chk = np.empty(m, np.uint8)
-    ent = np.zeros(MAX_LEVELS + 1, np.int32)
     if hint >= meta[META_N]:
         hint = -1
     j, dj, k, size, have_ent, evals = _search(X, idg, dg, up, tag, meta, fp, ip, q, hint,
@@ -307,19 +307,30 @@ def locate_one(X, idg, dg, up, tag, meta, fp, ip, q, hint):
 
 
 @njit(cache=True)
+def locate_one(X, idg, dg, up, tag, meta, fp, ip, q, hint):
+    """The cell nearest to q as the index finds it: ``(cell, d2)``; (-1, inf) when empty,
+    (BAD_INPUT, inf) when q is not finite."""
+    pool_id, pool_d, pool_chk, ent = _scratch(ip)
+    return _locate(X, idg, dg, up, tag, meta, fp, ip, q, hint, pool_id, pool_d, pool_chk,
+                   ent)
+
+
+@njit(cache=True)
 def propose_batch(X, idg, dg, up, tag, meta, fp, ip, Q, hints, chain, start,
                   out_id, out_created, out_d2):
     """Propose the rows of Q in order from ``start``; each decision sees every earlier
     insert. Hint of row i: ``hints[i]`` if >= 0, else the previous row's cell when
     ``chain``. Stops early when the arrays are full; returns the next row to process."""
     cap = X.shape[0]
+    pool_id, pool_d, pool_chk, ent = _scratch(ip)
     for i in range(start, Q.shape[0]):
         if meta[META_N] >= cap:
             return i
         h = hints[i]
         if h < 0 and chain and i > 0:
             h = out_id[i - 1]
-        c, created, d2 = propose_one(X, idg, dg, up, tag, meta, fp, ip, Q[i], h)
+        c, created, d2 = _propose(X, idg, dg, up, tag, meta, fp, ip, Q[i], h, pool_id,
+                                  pool_d, pool_chk, ent)
         out_id[i] = c
         out_created[i] = created
         out_d2[i] = d2
@@ -329,10 +340,12 @@ def propose_batch(X, idg, dg, up, tag, meta, fp, ip, Q, hints, chain, start,
 @njit(cache=True)
 def locate_batch(X, idg, dg, up, tag, meta, fp, ip, Q, hints, chain, out_id, out_d2):
     """Locate the rows of Q; with ``chain``, each row starts from the previous row's cell."""
+    pool_id, pool_d, pool_chk, ent = _scratch(ip)
     for i in range(Q.shape[0]):
         h = hints[i]
         if h < 0 and chain and i > 0:
             h = out_id[i - 1]
-        c, d2 = locate_one(X, idg, dg, up, tag, meta, fp, ip, Q[i], h)
+        c, d2 = _locate(X, idg, dg, up, tag, meta, fp, ip, Q[i], h, pool_id, pool_d,
+                        pool_chk, ent)
         out_id[i] = c
         out_d2[i] = d2

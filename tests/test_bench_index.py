@@ -1,0 +1,31 @@
+"""The index benchmark's runners: every method makes the same decisions on a small
+stream, and the library-call timings are taken without disturbing what is scored."""
+import numpy as np
+import pytest
+
+from crowdskill.bench import index_bench as ib
+from crowdskill.bench.streams import crowd_trajectories
+
+
+@pytest.fixture(scope="module")
+def stream():
+    trajs = crowd_trajectories(6, 20, 100, step=0.01, seed=5)
+    held = np.concatenate(crowd_trajectories(6, 5, 100, step=0.01, seed=6))[::5]
+    return trajs, np.ascontiguousarray(held, np.float32)
+
+
+@pytest.mark.parametrize("method", ["dualgraph", "hnswlib", "usearch", "faiss", "ckdtree"])
+def test_runners_agree_and_time_the_library_calls(stream, method):
+    trajs, held = stream
+    t = 0.03
+    res = ib.run_one(method, trajs, held, None, t, 6, "trajectory", 256)
+    ref = ib.run_one("brute", trajs, held, None, t, 6, "trajectory", 256)
+    assert ref["false_new"] == ref["false_merge"] == 0
+    # the timed adds come after scoring: the cell count is the stream's own
+    assert res["cells"] == ref["cells"]
+    assert res["false_new"] + res["false_merge"] <= 1
+    assert res["query_us"] > 0
+    if method == "ckdtree":
+        assert res["insert_us"] is None  # rebuilt in bulk, no single-point add
+    else:
+        assert res["insert_us"] > 0
