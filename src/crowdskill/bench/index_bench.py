@@ -33,7 +33,9 @@ def make_stream(kind, dim, cells, seed=0, cell_size=None, log=print):
     n_points = int(cells * POINTS_PER_CELL)
     if kind == "uniform":
         def gen(t):
-            return [uniform(dim, n_points, seed)]
+            # in chunks, for progress and the throughput curve (no chunk is hinted)
+            pts = uniform(dim, n_points, seed)
+            return [pts[i:i + POINTS_PER_TRAJ] for i in range(0, n_points, POINTS_PER_TRAJ)]
         held = uniform(dim, 2000, seed + 1000)
         held_trajs = None
         # half the cube within t of a cell at the end: n * V_D(t) ~ ln 2
