@@ -29,3 +29,22 @@ def test_runners_agree_and_time_the_library_calls(stream, method):
         assert res["insert_us"] is None  # rebuilt in bulk, no single-point add
     else:
         assert res["insert_us"] > 0
+
+
+def test_sampled_check_counts_only_the_sampled_decisions():
+    from crowdskill.bench.verify import score_decisions
+    from crowdskill.index import ExactIndex
+    rng = np.random.default_rng(0)
+    Q = rng.random((3000, 2)).astype(np.float32)
+    ex = ExactIndex(2, 0.05)
+    ids, created = ex.propose_batch(Q)
+    assert score_decisions(ex.centres, Q, ids, created, 0.05) == (0, 0)
+    # send 200 merges to a cell that is not their nearest: false merges by construction
+    bad = rng.choice(np.flatnonzero(~created), 200, replace=False)
+    ids = ids.copy()
+    ids[bad] = (ids[bad] + 1) % len(ex)
+    full = score_decisions(ex.centres, Q, ids, created, 0.05)
+    assert full[1] == 200
+    assert score_decisions(ex.centres, Q, ids, created, 0.05, sample=len(Q)) == full
+    half = score_decisions(ex.centres, Q, ids, created, 0.05, sample=1500)
+    assert 60 < half[1] < 140  # about half of them, never more than were made

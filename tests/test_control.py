@@ -57,6 +57,16 @@ def test_controller_reaches_a_goal_from_an_uncovered_start(block_library):
     reached = [_run(env, ctrl, s, [0.8, 0.0])[0] for s in ([0.5, 0.4], [0.2, 0.2], [0.3, -0.3])]
     assert sum(reached) >= 2
     assert ctrl.replans > 10  # re-synthesis really happens: every control period here
+    # every re-synthesis is timed phase by phase, and the phases add up to the whole
+    assert len(ctrl.resynth_phases) == len(ctrl.resynth_seconds) == ctrl.replans
+    total = np.array([sum(p[1:]) for p in ctrl.resynth_phases])
+    assert np.allclose(total, ctrl.resynth_seconds, rtol=1e-9, atol=1e-12)
+    assert {p[0] for p in ctrl.resynth_phases} >= {"route"}
+    from crowdskill.bench.control_cmd import phase_report
+    rep = phase_report(ctrl.resynth_phases)
+    assert rep["resyntheses"] == ctrl.replans
+    assert sum(m["count"] for m in rep["modes"].values()) == ctrl.replans
+    assert set(rep["p99_made_of"]["mean_ms"]) == set(SkillController.PHASES)
 
 
 def test_resynthesis_period_is_respected(block_library):

@@ -1,5 +1,7 @@
-"""``crowdskill bench control``: re-synthesis and GP latency at ~8,000 cells, and our GP
-against scikit-learn's GaussianProcessRegressor on the same local data."""
+"""``crowdskill bench control``: re-synthesis and GP latency at ~8,000 cells and in
+bottle-puzzle episodes (what the slowest re-syntheses are made of, phase by phase), and
+our GP against scikit-learn's GaussianProcessRegressor on the same local data. Run it
+alone: latency percentiles beside other jobs measure the other jobs."""
 from __future__ import annotations
 
 import time
@@ -20,6 +22,10 @@ def register(sub):
                                        "prediction latency; ours vs scikit-learn's GP")
     p.add_argument("--cells", type=int, default=8000)
     p.add_argument("--queries", type=int, default=500)
+    p.add_argument("--bottle-crowd", type=int, default=100,
+                   help="a tuning crowd whose library the bottle episodes use")
+    p.add_argument("--bottle-episodes", type=int, default=6,
+                   help="bottle episodes from tuning starts (0: skip the bottle)")
     p.add_argument("--json", type=Path, default=None)
     p.set_defaults(func=run)
 
@@ -62,6 +68,7 @@ def run(args):
         ctrl.resynthesize(cell, 0.0)
         lat.append(time.perf_counter() - t0)
     lat = np.array(lat) * 1e3
+    synthetic = phase_report(ctrl.resynth_phases)
     # GP prediction with 500 local points
     ids = lib.segment_ids()
     segs = [lib.segment(ids[i]) for i in rng.choice(len(ids), 80, replace=False)]
@@ -84,9 +91,17 @@ def run(args):
               "gp_points": len(X), "gp_fit_ms": fit_ms,
               "gp_predict_p50_ms": float(np.median(pl)),
               "gp_predict_p99_ms": float(np.percentile(pl, 99)), "sklearn": sk,
-              "modes": {}}
+              "modes": synthetic["modes"], "p99_made_of": synthetic["p99_made_of"]}
     print(f"re-synthesis at {lib.n_cells} cells: p50 {report['resynth_p50_ms']:.2f} ms, "
           f"p99 {report['resynth_p99_ms']:.2f} ms")
+    _print_phases(synthetic)
+    if args.bottle_episodes:
+        report["bottle"] = bottle(args.bottle_crowd, args.bottle_episodes)
+        b = report["bottle"]
+        print(f"bottle (crowd {b['crowd']}, {b['cells']} cells, {b['episodes']} episodes, "
+              f"{b['resyntheses']} re-syntheses): p50 {b['resynth_p50_ms']:.2f} ms, "
+              f"p99 {b['resynth_p99_ms']:.2f} ms")
+        _print_phases(b)
     print(f"GP with {len(X)} points: fit {fit_ms:.2f} ms, predict p50 "
           f"{report['gp_predict_p50_ms'] * 1e3:.0f} us, p99 {report['gp_predict_p99_ms'] * 1e3:.0f} us")
     print(f"scikit-learn GaussianProcessRegressor, same kernel and data: fit "
@@ -96,6 +111,65 @@ def run(args):
         write_result(args.json, report, prov)
         print(f"wrote {args.json}")
     return 0
+
+
+def phase_report(phases):
+    """Re-synthesis latency by mode, and the mean of each phase over the calls at or
+    above the 99th percentile. ``phases``: a controller's ``resynth_phases``."""
+    from ..synthesis import SkillController
+    names = SkillController.PHASES
+    modes = np.array([p[0] for p in phases])
+    ph = np.array([p[1:] for p in phases], float) * 1e3
+    tot = ph.sum(axis=1)
+    out = {"resyntheses": len(tot), "resynth_p50_ms": float(np.median(tot)),
+           "resynth_p99_ms": float(np.percentile(tot, 99)), "modes": {}}
+    for m in sorted(set(modes.tolist())):
+        sel = tot[modes == m]
+        out["modes"][m] = {"count": int(len(sel)), "p50_ms": float(np.median(sel)),
+                           "p99_ms": float(np.percentile(sel, 99))}
+    slow = tot >= np.percentile(tot, 99)
+    out["p99_made_of"] = {
+        "calls": int(slow.sum()),
+        "modes": {str(m): int(c) for m, c in zip(*np.unique(modes[slow], return_counts=True))},
+        "mean_ms": {n: float(v) for n, v in zip(names, ph[slow].mean(axis=0))}}
+    return out
+
+
+def _print_phases(rep):
+    for m, r in rep["modes"].items():
+        print(f"  {m:<9} {r['count']:>6} calls: p50 {r['p50_ms']:.2f} ms, p99 {r['p99_ms']:.2f} ms")
+    s = rep["p99_made_of"]
+    parts = ", ".join(f"{k} {v:.2f}" for k, v in s["mean_ms"].items())
+    print(f"  the slowest 1 % ({s['calls']} calls, modes {s['modes']}): mean ms {parts}")
+
+
+def bottle(crowd, episodes, log=print):
+    """Re-synthesis in bottle-puzzle episodes: a tuning crowd's library and controller
+    (the evaluation's parameters), episodes from that crowd's tuning starts."""
+    from ..envs.bottle import BottleTask
+    from ..evaluation import evaluate, starts_for
+    from ..evaluation.seeds import role_of
+    from ..jobs import bottle_methods as bm
+    from ..mentors.bottle import beneath_start, crowd_demonstrations
+    if role_of(crowd) != "tuning":
+        raise SystemExit(f"--bottle-crowd {crowd} is a test crowd: latency is measured on "
+                         f"tuning crowds")
+    task = BottleTask(bm.FRAME)
+    env = task.make_env()
+    demos = crowd_demonstrations(env, 50, seed=crowd)
+    p = {**bm.PARAMS["crowdskill"]}
+    p["cell_size"] = bm.cell_size(task.space, demos, p)
+    lib = bm.build_library(task.space, task.controls, demos, p)
+    ctrl = bm.make_controller(lib, task.goal, p, seed=crowd)
+    starts = starts_for("tuning", crowd, episodes, beneath_start, 11)
+    log(f"  bottle: {lib.n_cells} cells, {episodes} episodes")
+    evaluate(task, {"crowdskill": ctrl}, starts, seed=0, env=env)
+    members = getattr(ctrl, "members_", [ctrl])
+    rep = phase_report([p for m in members for p in m.resynth_phases])
+    st = ctrl.stats()
+    rep.update(crowd=crowd, cells=lib.n_cells, episodes=episodes, members=len(members),
+               control_p50_ms=st.get("control_p50_ms"), control_p99_ms=st.get("control_p99_ms"))
+    return rep
 
 
 def _sklearn(h, X, U, Q):

@@ -24,6 +24,8 @@ from .verify import exact_nearest, score_decisions
 POINTS_PER_TRAJ = 200
 POINTS_PER_CELL = 5.0      # stream length, in points per final cell
 STEP = 1.0 / 3.0           # consecutive points of a trajectory, in units of t
+CHECK_ALL_UP_TO = 1_000_000  # decisions checked exactly one by one; above, a sample
+CHECK_SAMPLE = 200_000
 
 
 def make_stream(kind, dim, cells, seed=0, cell_size=None, log=print):
@@ -161,7 +163,9 @@ def run_one(method, trajs, held, held_trajs, t, dim, kind, capacity, progress=No
     ids = np.concatenate(ids)
     created = np.concatenate(created)
     C = np.array(runner.C[:runner.n])
-    fn, fm = score_decisions(C, Q, ids, created, t)
+    checked = len(Q) if len(Q) <= CHECK_ALL_UP_TO else CHECK_SAMPLE
+    fn, fm = score_decisions(C, Q, ids, created, t, sample=checked)
+    wrong = fn + fm
     j_ex, d_ex = exact_nearest(C, held)
     near = d_ex <= t
     got, lat = cp.time_locates(runner, held[near])
@@ -182,7 +186,8 @@ def run_one(method, trajs, held, held_trajs, t, dim, kind, capacity, progress=No
         "method": runner.name, "data": kind, "dim": dim, "cells": n_cells,
         "points": int(len(Q)), "cell_size": t,
         "points_per_s": len(Q) / elapsed, "seconds": elapsed,
-        "false_new": int(fn), "false_merge": int(fm),
+        "false_new": int(fn), "false_merge": int(fm), "decisions_checked": int(checked),
+        "wrong_rate": wrong / checked, "wrong_rate_ci95": _wilson(wrong, checked),
         "locate_recall": recall, "locate_queries": int(near.sum()),
         "locate_p50_us": float(np.median(lat) * 1e6) if near.any() else None,
         "locate_p99_us": float(np.percentile(lat, 99) * 1e6) if near.any() else None,
@@ -194,6 +199,14 @@ def run_one(method, trajs, held, held_trajs, t, dim, kind, capacity, progress=No
         "points_curve": _thin(pts_curve),
         "insert_evals_curve": ev_curve,
     }
+
+
+def _wilson(k, n, z=1.96):
+    """95 % Wilson interval of a rate k / n."""
+    p = k / n
+    c = (p + z * z / (2 * n)) / (1 + z * z / n)
+    h = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return [max(0.0, c - h), min(1.0, c + h)]
 
 
 def _library_calls(runner, held, n=1000):

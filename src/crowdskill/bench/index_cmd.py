@@ -14,7 +14,9 @@ ALL_METHODS = ["dualgraph", "dualgraph-nohint", "hnswlib", "usearch", "faiss", "
 CAPTION = ("points/s: each competitor driven point by point from Python, as a user would"
            " drive it (the decision loop is Python); dualgraph takes a trajectory per call."
            " query_us / insert_us: p50 of one call of each library's own k = 1 query /"
-           " single-point add, timed alone. Memory: peak RSS growth over the stream.")
+           " single-point add, timed alone. Memory: peak RSS growth over the stream."
+           " false_new / false_merge: among the decisions checked (every one up to 1e6"
+           " points, else a uniform sample).")
 BRUTE_MAX_CELLS = 50_000
 
 
@@ -86,6 +88,7 @@ def _run_config(kind, dim, cells, args):
 def print_table(runs):
     cols = [("method", "{}"), ("data", "{}"), ("dim", "{}"), ("cells", "{}"),
             ("points_per_s", "{:.0f}"), ("false_new", "{}"), ("false_merge", "{}"),
+            ("decisions_checked", "{}"), ("wrong_rate", "{:.3%}"),
             ("locate_recall", "{:.4f}"), ("locate_p50_us", "{:.1f}"),
             ("locate_p99_us", "{:.1f}"), ("locate_hint_recall", "{:.4f}"),
             ("locate_hint_p50_us", "{:.1f}"), ("query_us", "{:.1f}"), ("insert_us", "{:.1f}"),

@@ -126,6 +126,8 @@ class SkillController:
         self.stall = None if stall_seconds is None else StallWatch(stall_seconds)
         self.replans = 0
         self.resynth_seconds = []
+        # per re-synthesis: (mode, seconds in each of PHASES), to say what a slow one is made of
+        self.resynth_phases = []
         self.reset()
 
     @staticmethod
@@ -198,10 +200,13 @@ class SkillController:
         return self.lib.route_from_cell(cell, self.goal, self.via, targets=self._target_cells,
                                         weights=w)
 
+    PHASES = ("route", "segments", "rows", "gp_fit", "targets")
+
     def resynthesize(self, cell, t, z=None):
         """Plan anew from ``cell`` at time ``t`` (``z``: the normalised state, by default
         the cell's centre): route, training data, GP fit, target data."""
-        t0 = time.perf_counter()
+        clock = time.perf_counter
+        t0 = clock()
         self._replan_now = False
         self.replans += 1
         self.t_plan = t
@@ -216,6 +221,7 @@ class SkillController:
                 start = self.reach.nearest(cell)
                 if start is not None and start not in self.targets:
                     self.route = self._route_from(start)
+        t1 = clock()
         if self.route is not None:
             self._mode = "route"
             self._route_cells = set(self.route.cells) | {cell}
@@ -229,13 +235,18 @@ class SkillController:
             self._mode = "fallback"
             self._fallback_reason = ("goal has no cell" if not len(self._target_cells)
                                      else "no route")
+        t2 = t3 = t4 = t5 = clock()
         if self._mode != "fallback":
             X, U = self.rows(segs)
             X, U = nearest_rows(X, U, self.lib.index.centres[cell] if z is None else z,
                                 self.rel, self.max_points)
+            t3 = clock()
             self.gp.fit(X, U)
+            t4 = clock()
             self.select.fit(X, holding=self._mode == "hold")
-        self.resynth_seconds.append(time.perf_counter() - t0)
+            t5 = clock()
+        self.resynth_seconds.append(t5 - t0)
+        self.resynth_phases.append((self._mode, t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4))
 
     def cost_to_go(self):
         """Route cost from every cell to the goal (inf where unreachable)."""
