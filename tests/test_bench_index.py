@@ -10,7 +10,9 @@ from crowdskill.bench.streams import crowd_trajectories
 @pytest.fixture(scope="module")
 def stream():
     trajs = crowd_trajectories(6, 20, 100, step=0.01, seed=5)
-    held = np.concatenate(crowd_trajectories(6, 5, 100, step=0.01, seed=6))[::5]
+    pts = np.concatenate(trajs)[::7]
+    # held-out states within t of a cell (queries) and farther than t (adds)
+    held = np.vstack([pts + 0.002, pts + 0.5])
     return trajs, np.ascontiguousarray(held, np.float32)
 
 
@@ -21,14 +23,27 @@ def test_runners_agree_and_time_the_library_calls(stream, method):
     res = ib.run_one(method, trajs, held, None, t, 6, "trajectory", 256)
     ref = ib.run_one("brute", trajs, held, None, t, 6, "trajectory", 256)
     assert ref["false_new"] == ref["false_merge"] == 0
-    # the timed adds come after scoring: the cell count is the stream's own
+    assert res["false_new"] + res["false_merge"] == 0
+    # every method makes the exact rule's cells; the timed adds come after scoring and
+    # are not counted in the stream's cells
     assert res["cells"] == ref["cells"]
-    assert res["false_new"] + res["false_merge"] <= 1
     assert res["query_us"] > 0
     if method == "ckdtree":
         assert res["insert_us"] is None  # rebuilt in bulk, no single-point add
     else:
-        assert res["insert_us"] > 0
+        assert res["insert_us"] > 0 and res["insert_points"] == len(held) // 2
+
+
+@pytest.mark.parametrize("method", ["dualgraph", "hnswlib", "usearch", "faiss"])
+def test_timed_adds_really_add_to_the_library(stream, method):
+    trajs, held = stream
+    runner, _ = ib.make_runner(method, 6, 0.03, 256)
+    runner.stream(trajs)
+    before = runner.added()
+    far = np.ascontiguousarray(held + 0.5, np.float32)  # farther than t from every cell
+    out = ib._library_calls(runner, held, far, n=40)
+    assert out["insert_points"] == 40
+    assert runner.added() == before + 40
 
 
 def test_sampled_check_counts_only_the_sampled_decisions():

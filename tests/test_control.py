@@ -62,11 +62,28 @@ def test_controller_reaches_a_goal_from_an_uncovered_start(block_library):
     total = np.array([sum(p[1:]) for p in ctrl.resynth_phases])
     assert np.allclose(total, ctrl.resynth_seconds, rtol=1e-9, atol=1e-12)
     assert {p[0] for p in ctrl.resynth_phases} >= {"route"}
+
+
+def test_resynthesis_phases_attribute_the_time_where_it_is_spent(block_library, monkeypatch):
+    import time
     from crowdskill.bench.control_cmd import phase_report
+    env, lib = block_library
+    goal = Region(lib.space, {"x": (0.77, 0.83), "v": (-0.05, 0.05)})
+    ctrl = SkillController(lib, goal, replan_period=0.0)
+    fit = ctrl.gp.fit
+
+    def slow_fit(X, U):
+        time.sleep(0.02)
+        return fit(X, U)
+
+    monkeypatch.setattr(ctrl.gp, "fit", slow_fit)
+    _run(env, ctrl, [0.5, 0.4], [0.8, 0.0], steps=10)
     rep = phase_report(ctrl.resynth_phases)
-    assert rep["resyntheses"] == ctrl.replans
-    assert sum(m["count"] for m in rep["modes"].values()) == ctrl.replans
-    assert set(rep["p99_made_of"]["mean_ms"]) == set(SkillController.PHASES)
+    fitted = [p for p in ctrl.resynth_phases if p[0] != "fallback"]
+    assert fitted and all(p[4] >= 0.02 for p in fitted)  # the GP fit, and only it, is slow
+    assert all(max(p[1], p[2], p[3], p[5]) < 0.02 for p in fitted)
+    assert rep["p99_made_of"]["median_ms"]["gp_fit"] >= 20
+    assert rep["resyntheses"] == ctrl.replans == sum(rep["modes"].values())
 
 
 def test_resynthesis_period_is_respected(block_library):

@@ -101,6 +101,10 @@ class Runner:
         """The library's own k = 1 query of one point, nothing around it."""
         raise NotImplementedError
 
+    def added(self):
+        """Points the library itself holds (what a timed add must grow)."""
+        return self.n
+
     def insert_call(self, q, j):
         """The library's own single-point add (q gets label j; call ``resize`` first).
         Only for indexes that grow one point at a time."""
@@ -124,6 +128,9 @@ class HnswlibRunner(Runner):
 
     def query_call(self, q):
         self.index.knn_query(q, k=1)
+
+    def added(self):
+        return self.index.get_current_count()
 
     def insert(self, q, j):
         self.index.add_items(q[None], [j])
@@ -152,6 +159,9 @@ class FaissRunner(Runner):
     def query_call(self, q):
         self.index.search(q[None], 1)
 
+    def added(self):
+        return self.index.ntotal
+
     def insert(self, q, j):
         self.index.add(q[None])
 
@@ -175,6 +185,9 @@ class UsearchRunner(Runner):
     def query_call(self, q):
         self.index.search(q, 1, threads=1)
 
+    def added(self):
+        return len(self.index)
+
     def insert(self, q, j):
         self.index.add(j, q, threads=1)
 
@@ -193,6 +206,9 @@ class CKDTreeRunner(Runner):
         self.tree, self.built = None, 0
 
     def query_call(self, q):
+        if self.built != self.n:  # the tree over every cell, as a query of all of them
+            self.tree = self._tree_cls(self.C[:self.n])
+            self.built = self.n
         self.tree.query(q)
 
     def search(self, q):
@@ -277,9 +293,12 @@ class DualGraphRunner:
         self.index.locate(q)
 
     def insert_call(self, q, j):
-        # a cell at q whatever its distance to the others: search and linking, as the
-        # other libraries' add (propose would merge a point within t instead)
-        self.index.insert_batch(q[None])
+        # q lies farther than t from every cell: an unhinted propose searches from the
+        # top (full beam) and links a new cell, as the other libraries' add does
+        self.index.propose(q)
+
+    def added(self):
+        return len(self.index)
 
     def dist_evals_per_op(self):
         return self.index.stats()["dist_evals_per_propose"]

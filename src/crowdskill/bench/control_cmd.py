@@ -60,6 +60,11 @@ def run(args):
     ctrl.cost_to_go()
     states = lib.cell_states[rng.integers(lib.n_cells, size=args.queries)]
     states = states + rng.normal(0, 0.2 * lib.cell_size, states.shape)
+    # one untimed re-synthesis of each kind first: numba compiles on first use
+    for x in states[:5]:
+        ctrl.reset()
+        ctrl.resynthesize(lib.locate(np.clip(x, 0, 1))[0], 0.0)
+    ctrl.resynth_phases.clear()
     lat = []
     for x in np.clip(states, 0, 1):
         ctrl.reset()
@@ -91,7 +96,8 @@ def run(args):
               "gp_points": len(X), "gp_fit_ms": fit_ms,
               "gp_predict_p50_ms": float(np.median(pl)),
               "gp_predict_p99_ms": float(np.percentile(pl, 99)), "sklearn": sk,
-              "modes": synthetic["modes"], "p99_made_of": synthetic["p99_made_of"]}
+              "modes": synthetic["modes"], "mode_latency": synthetic["mode_latency"],
+              "p99_made_of": synthetic["p99_made_of"]}
     print(f"re-synthesis at {lib.n_cells} cells: p50 {report['resynth_p50_ms']:.2f} ms, "
           f"p99 {report['resynth_p99_ms']:.2f} ms")
     _print_phases(synthetic)
@@ -122,25 +128,31 @@ def phase_report(phases):
     ph = np.array([p[1:] for p in phases], float) * 1e3
     tot = ph.sum(axis=1)
     out = {"resyntheses": len(tot), "resynth_p50_ms": float(np.median(tot)),
-           "resynth_p99_ms": float(np.percentile(tot, 99)), "modes": {}}
+           "resynth_p99_ms": float(np.percentile(tot, 99)), "modes": {},
+           "mode_latency": {}}
     for m in sorted(set(modes.tolist())):
         sel = tot[modes == m]
-        out["modes"][m] = {"count": int(len(sel)), "p50_ms": float(np.median(sel)),
-                           "p99_ms": float(np.percentile(sel, 99))}
+        out["modes"][m] = int(len(sel))
+        out["mode_latency"][m] = {"count": int(len(sel)), "p50_ms": float(np.median(sel)),
+                                  "p99_ms": float(np.percentile(sel, 99))}
     slow = tot >= np.percentile(tot, 99)
+    order = np.argsort(-tot)[:10]
     out["p99_made_of"] = {
         "calls": int(slow.sum()),
         "modes": {str(m): int(c) for m, c in zip(*np.unique(modes[slow], return_counts=True))},
-        "mean_ms": {n: float(v) for n, v in zip(names, ph[slow].mean(axis=0))}}
+        "mean_ms": {n: float(v) for n, v in zip(names, ph[slow].mean(axis=0))},
+        "median_ms": {n: float(v) for n, v in zip(names, np.median(ph[slow], axis=0))},
+        "slowest": [{"mode": str(modes[i]), **{n: float(v) for n, v in zip(names, ph[i])}}
+                    for i in order]}
     return out
 
 
 def _print_phases(rep):
-    for m, r in rep["modes"].items():
+    for m, r in rep["mode_latency"].items():
         print(f"  {m:<9} {r['count']:>6} calls: p50 {r['p50_ms']:.2f} ms, p99 {r['p99_ms']:.2f} ms")
     s = rep["p99_made_of"]
-    parts = ", ".join(f"{k} {v:.2f}" for k, v in s["mean_ms"].items())
-    print(f"  the slowest 1 % ({s['calls']} calls, modes {s['modes']}): mean ms {parts}")
+    parts = ", ".join(f"{k} {v:.2f}" for k, v in s["median_ms"].items())
+    print(f"  the slowest 1 % ({s['calls']} calls, modes {s['modes']}): median ms {parts}")
 
 
 def bottle(crowd, episodes, log=print):
@@ -163,8 +175,11 @@ def bottle(crowd, episodes, log=print):
     ctrl = bm.make_controller(lib, task.goal, p, seed=crowd)
     starts = starts_for("tuning", crowd, episodes, beneath_start, 11)
     log(f"  bottle: {lib.n_cells} cells, {episodes} episodes")
-    evaluate(task, {"crowdskill": ctrl}, starts, seed=0, env=env)
     members = getattr(ctrl, "members_", [ctrl])
+    evaluate(task, {"crowdskill": ctrl}, starts[:1], seed=0, env=env)  # compiles; untimed
+    for m in members:
+        m.resynth_phases.clear()
+    evaluate(task, {"crowdskill": ctrl}, starts, seed=0, env=env)
     rep = phase_report([p for m in members for p in m.resynth_phases])
     st = ctrl.stats()
     rep.update(crowd=crowd, cells=lib.n_cells, episodes=episodes, members=len(members),

@@ -181,7 +181,11 @@ def run_one(method, trajs, held, held_trajs, t, dim, kind, capacity, progress=No
                           locate_hint_p50_us=float(np.median(lat_h[nh]) * 1e6),
                           locate_hint_p99_us=float(np.percentile(lat_h[nh], 99) * 1e6))
     n_cells = int(runner.n)
-    calls = _library_calls(runner, held)
+    # adds are timed on held-out states farther than t from every cell: points that
+    # really make a cell, in every library
+    far = held[~near] if held_trajs is None else np.concatenate(
+        [held[~near], np.concatenate(held_trajs)[~nh]])
+    calls = _library_calls(runner, held[near], far)
     return {
         "method": runner.name, "data": kind, "dim": dim, "cells": n_cells,
         "points": int(len(Q)), "cell_size": t,
@@ -209,19 +213,25 @@ def _wilson(k, n, z=1.96):
     return [max(0.0, c - h), min(1.0, c + h)]
 
 
-def _library_calls(runner, held, n=1000):
-    """p50 of each library's own single k = 1 query (``query_us``) and single-point add
-    (``insert_us``, None for indexes that do not grow a point at a time), timed around
-    the call alone. Runs last: the adds change the index."""
-    Q = held[:n]
-    out = {"query_us": float(np.median(cp.time_calls(lambda q, i: runner.query_call(q), Q))
-                             * 1e6)}
+def _library_calls(runner, near, far, n=1000, seed=0):
+    """p50 of each library's own single k = 1 query (``query_us``, on held-out states
+    within t of a cell) and single-point add (``insert_us``, on held-out states farther
+    than t from every cell, in random order; None for indexes that do not grow a point
+    at a time), each timed around the call alone. Runs last: the adds change the index."""
+    out = {"query_us": None, "insert_us": None,
+           "insert_points": int(min(n, len(far)))}
+    if len(near):
+        lat = cp.time_calls(lambda q, i: runner.query_call(q), near[:n])
+        out["query_us"] = float(np.median(lat) * 1e6)
+    Q = far[np.random.default_rng(seed).permutation(len(far))[:n]]
+    if not len(Q):
+        return out
     try:
         start = runner.n
         runner.resize(len(runner.C) + len(Q))
         out["insert_us"] = float(np.median(cp.time_calls(runner.insert_call, Q, start)) * 1e6)
     except NotImplementedError:
-        out["insert_us"] = None
+        pass
     return out
 
 

@@ -24,44 +24,53 @@ def relative_mask(space, names):
     return mask
 
 
+def _n_rows(n):
+    """Rows a segment of n points gives: every point but the last (its one point if n = 1)."""
+    return max(n - 1, 1)
+
+
 def pairs(lib, segments, lookahead, rel=None):
     """GP inputs ``[x, target - x]`` (n, 2E), normalised, the ``rel`` columns of x zeroed,
-    and outputs u (n, C) from the points of ``segments``; the target of point i is point
-    i + ``lookahead`` of the same segment (its last point for the last ones)."""
-    X, U = [], []
-    for s in segments:
-        z = lib.space.encode(s.states)
-        n = len(z)
-        j = np.minimum(np.arange(n) + lookahead, n - 1)
-        keep = np.arange(n - 1) if n > 1 else np.arange(n)
-        here = z[keep]
-        if rel is not None and rel.any():
-            here = here.copy()
-            here[:, rel] = 0.0
-        X.append(np.hstack([here, z[j[keep]] - z[keep]]))
-        U.append(s.controls[keep])
-    if not X:
+    and outputs u (n, C) from the points of ``segments``, segment after segment; the
+    target of point i is point i + ``lookahead`` of the same segment (its last point for
+    the last ones). One encoding of all the segments' states, no per-segment loop."""
+    if not segments:
         return np.zeros((0, 2 * lib.space.encoded_dim)), np.zeros((0, lib.controls.dim))
-    return np.vstack(X), np.vstack(U)
+    lens = np.array([len(s.states) for s in segments])
+    first = np.concatenate([[0], np.cumsum(lens)[:-1]])
+    Z = lib.space.encode(np.concatenate([s.states for s in segments]))
+    C = np.concatenate([s.controls for s in segments])
+    nrows = np.maximum(lens - 1, 1)
+    seg = np.repeat(np.arange(len(segments)), nrows)
+    local = np.arange(nrows.sum()) - np.repeat(np.cumsum(nrows) - nrows, nrows)
+    i = first[seg] + local
+    j = first[seg] + np.minimum(local + lookahead, lens[seg] - 1)
+    here = Z[i]
+    if rel is not None and rel.any():
+        here[:, rel] = 0.0
+    return np.hstack([here, Z[j] - Z[i]]), C[i]
 
 
 class TrainingRows:
     """:func:`pairs` of segments, each segment's rows computed once (re-synthesis refits
-    on mostly the same segments every control period)."""
+    on mostly the same segments every control period); the segments not seen before
+    are computed in one batch."""
 
     def __init__(self, lib, lookahead, rel):
         self.lib, self.lookahead, self.rel = lib, int(lookahead), rel
         self._rows = {}
 
     def __call__(self, segments):
-        rows = []
-        for s in segments:
-            key = (s.id, s.demo_id, s.start)
-            if key not in self._rows:
-                self._rows[key] = pairs(self.lib, [s], self.lookahead, self.rel)
-            rows.append(self._rows[key])
-        if not rows:
+        if not segments:
             return pairs(self.lib, [], self.lookahead, self.rel)
+        keys = [(s.id, s.demo_id, s.start) for s in segments]
+        new = {k: s for k, s in zip(keys, segments) if k not in self._rows}
+        if new:
+            X, U = pairs(self.lib, list(new.values()), self.lookahead, self.rel)
+            ends = np.cumsum([_n_rows(len(s.states)) for s in new.values()])[:-1]
+            for k, x, u in zip(new, np.split(X, ends), np.split(U, ends)):
+                self._rows[k] = (x, u)
+        rows = [self._rows[k] for k in keys]
         return np.vstack([r[0] for r in rows]), np.vstack([r[1] for r in rows])
 
 
