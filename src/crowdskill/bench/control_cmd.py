@@ -162,17 +162,13 @@ def bottle(crowd, episodes, log=print):
     from ..evaluation import evaluate, starts_for
     from ..evaluation.seeds import role_of
     from ..jobs import bottle_methods as bm
-    from ..mentors.bottle import beneath_start, crowd_demonstrations
+    from ..mentors.bottle import beneath_start
     if role_of(crowd) != "tuning":
         raise SystemExit(f"--bottle-crowd {crowd} is a test crowd: latency is measured on "
                          f"tuning crowds")
     task = BottleTask(bm.FRAME)
     env = task.make_env()
-    demos = crowd_demonstrations(env, 50, seed=crowd)
-    p = {**bm.PARAMS["crowdskill"]}
-    p["cell_size"] = bm.cell_size(task.space, demos, p)
-    lib = bm.build_library(task.space, task.controls, demos, p)
-    ctrl = bm.make_controller(lib, task.goal, p, seed=crowd)
+    lib, ctrl = bm.crowd_controller(task, env, crowd)
     starts = starts_for("tuning", crowd, episodes, beneath_start, 11)
     log(f"  bottle: {lib.n_cells} cells, {episodes} episodes")
     members = getattr(ctrl, "members_", [ctrl])

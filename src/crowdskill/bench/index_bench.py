@@ -173,7 +173,8 @@ def run_one(method, trajs, held, held_trajs, t, dim, kind, capacity, progress=No
     hinted = {}
     if held_trajs is not None:
         got_h, lat_h = cp.time_hinted_locates(runner, held_trajs)
-        jh, dh = exact_nearest(C, np.concatenate(held_trajs))
+        H = np.concatenate(held_trajs)
+        jh, dh = exact_nearest(C, H)
         nh = dh <= t
         hinted = {"locate_hint_queries": int(nh.sum())}
         if nh.any():
@@ -183,8 +184,7 @@ def run_one(method, trajs, held, held_trajs, t, dim, kind, capacity, progress=No
     n_cells = int(runner.n)
     # adds are timed on held-out states farther than t from every cell: points that
     # really make a cell, in every library
-    far = held[~near] if held_trajs is None else np.concatenate(
-        [held[~near], np.concatenate(held_trajs)[~nh]])
+    far = held[~near] if held_trajs is None else np.concatenate([held[~near], H[~nh]])
     calls = _library_calls(runner, held[near], far)
     return {
         "method": runner.name, "data": kind, "dim": dim, "cells": n_cells,

@@ -34,15 +34,12 @@ def _hash(eps):
 def run(args):
     from ..envs.bottle import BottleTask
     from ..jobs import bottle_methods as bm
-    from ..mentors.bottle import beneath_start, crowd_demonstrations
+    from ..mentors.bottle import beneath_start
     prov = Provenance(seeds={"crowd": args.crowd, "starts": f"tuning stream of {args.crowd}"})
     task = BottleTask(bm.FRAME)
     env = task.make_env()
-    demos = crowd_demonstrations(env, 50, seed=args.crowd)
-    p = {**bm.PARAMS["crowdskill"]}
-    p["cell_size"] = bm.cell_size(task.space, demos, p)
-    lib = bm.build_library(task.space, task.controls, demos, p)
-    pols = {"crowdskill": bm.make_controller(lib, task.goal, p, seed=args.crowd)}
+    _, ctrl = bm.crowd_controller(task, env, args.crowd)
+    pols = {"crowdskill": ctrl}
     starts = starts_for("tuning", args.crowd, args.starts, beneath_start, 11)
     t0 = time.perf_counter()
     res, eps = evaluate(task, pols, starts, seed=0, env=env, keep=True)

@@ -81,6 +81,18 @@ def make_controller(lib, goal, params, hyper=None, seed=0):
     return SkillController(lib, goal, hyper=hyper, seed=seed, **kw)
 
 
+def crowd_controller(task, env, crowd, n_demos=50):
+    """The library and controller of one crowd's ``n_demos`` demonstrations, with
+    crowdskill's evaluation parameters (the cell size from that crowd's data): what the
+    benchmarks that time bottle episodes run. Returns ``(lib, controller)``."""
+    from ..mentors.bottle import crowd_demonstrations
+    demos = crowd_demonstrations(env, n_demos, seed=crowd)
+    p = {**PARAMS["crowdskill"]}
+    p["cell_size"] = cell_size(task.space, demos, p)
+    lib = build_library(task.space, task.controls, demos, p)
+    return lib, make_controller(lib, task.goal, p, seed=crowd)
+
+
 def make_open_loop(lib, goal, params, hyper=None):
     """The open-loop baseline: crowdskill's first route on this library, played by time."""
     return OpenLoopRoute(SkillController(lib, goal, replan_period=np.inf, hyper=hyper,

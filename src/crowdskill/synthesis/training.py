@@ -25,8 +25,9 @@ def relative_mask(space, names):
 
 
 def _n_rows(n):
-    """Rows a segment of n points gives: every point but the last (its one point if n = 1)."""
-    return max(n - 1, 1)
+    """Rows a segment of n points gives (n may be an array): every point but the last
+    (its one point if n = 1)."""
+    return np.maximum(n - 1, 1)
 
 
 def pairs(lib, segments, lookahead, rel=None):
@@ -40,7 +41,7 @@ def pairs(lib, segments, lookahead, rel=None):
     first = np.concatenate([[0], np.cumsum(lens)[:-1]])
     Z = lib.space.encode(np.concatenate([s.states for s in segments]))
     C = np.concatenate([s.controls for s in segments])
-    nrows = np.maximum(lens - 1, 1)
+    nrows = _n_rows(lens)
     seg = np.repeat(np.arange(len(segments)), nrows)
     local = np.arange(nrows.sum()) - np.repeat(np.cumsum(nrows) - nrows, nrows)
     i = first[seg] + local
@@ -67,7 +68,7 @@ class TrainingRows:
         new = {k: s for k, s in zip(keys, segments) if k not in self._rows}
         if new:
             X, U = pairs(self.lib, list(new.values()), self.lookahead, self.rel)
-            ends = np.cumsum([_n_rows(len(s.states)) for s in new.values()])[:-1]
+            ends = np.cumsum(_n_rows(np.array([len(s.states) for s in new.values()])))[:-1]
             for k, x, u in zip(new, np.split(X, ends), np.split(U, ends)):
                 self._rows[k] = (x, u)
         rows = [self._rows[k] for k in keys]
