@@ -228,27 +228,47 @@ def test_a_corrupt_index_snapshot_is_rebuilt_from_the_store(where, damage):
 
 def test_the_service_and_the_library_commands_on_each_engine(where, tmp_path):
     """``serve --store``: tokens and libraries on the server; an upload lands once,
-    ``library stats --store`` reads it back after the server stops."""
+    ``library stats --store`` reads it back after the server stops. On PostgreSQL the
+    server only logs uploads (answered ``queued``) and a ``crowdskill build`` process
+    builds them; ``GET /v1/demonstrations/ID`` says when."""
+    import contextlib
     import subprocess
     import sys
 
     import httpx
 
-    from crowdskill.service.testing import Server, add_mentor
+    from crowdskill.service.testing import Builder, Server, add_mentor, wait_built
     from test_service import H, demo_json
     store = PG if where("x").startswith("postgresql") else None
     data = tmp_path / "svc"
     tok = add_mentor(data, "ann", store=store)
     name = "block"
     key = uuid.uuid4().hex  # the server may outlive one test run: a fresh upload
-    with Server(data, store=store) as s:
+
+    def count(c):
+        r = c.get("/v1/libraries/block", headers=H(tok))
+        return r.json()["demonstrations"] if r.status_code == 200 else None
+
+    with Server(data, store=store) as s, (
+            Builder(store, name) if store else contextlib.nullcontext()):
         c = httpx.Client(base_url=s.url, timeout=30)
-        before = c.get("/v1/libraries/block", headers=H(tok)).json()["demonstrations"]
+        deadline = time.time() + 30
+        while (before := count(c)) is None and time.time() < deadline:
+            time.sleep(0.2)  # the builder publishes its first snapshot
+        answers = []
         for _ in range(2):
             r = c.post("/v1/demonstrations", params={"library": name}, json=demo_json(31),
                        headers=H(tok, **{"Idempotency-Key": key}))
             assert r.status_code == 201, r.text
-        after = c.get("/v1/libraries/block", headers=H(tok)).json()["demonstrations"]
+            answers.append(r.json())
+        assert [a["duplicate"] for a in answers] == [False, True]
+        assert answers[0]["queued"] == bool(store)
+        assert answers[0]["id"] == answers[1]["id"]
+        built = wait_built(c, answers[0]["id"], name, H(tok))
+        assert built["new_cells"] >= 0 and not built["deleted"]
+        deadline = time.time() + 30
+        while (after := count(c)) != before + 1 and time.time() < deadline:
+            time.sleep(0.2)  # readers see the builder's next snapshot
         assert after == before + 1
     args = (["--store", store, "block"] if store else
             [str(data / "libraries" / "block.sqlite")])

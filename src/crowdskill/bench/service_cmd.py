@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import sqlite3
 import tempfile
 import threading
 import time
@@ -23,18 +22,18 @@ def register(sub):
     p.set_defaults(func=run)
 
 
-def stored_uploads(path):
+def stored_uploads(location):
     """``(mentor, idempotency_key, content hash)`` of every demonstration stored (not
-    deleted) in the library file at ``path``; the content is everything the mentor
-    sent (not the server's id or receive time)."""
-    if not Path(path).is_file():
-        raise FileNotFoundError(path)
-    db = sqlite3.connect(str(path))  # not read-only: a killed server's WAL is replayed
+    deleted) in the library at ``location`` (a file, or a PostgreSQL location); the
+    content is everything the mentor sent (not the server's id or receive time)."""
+    from ..library.store import is_postgres, open_store
+    if not is_postgres(location) and not Path(location).is_file():
+        raise FileNotFoundError(location)
+    store = open_store(str(location), writer=False)  # a killed server's WAL is replayed
     try:
-        rows = db.execute("SELECT mentor, idempotency_key, task, source, outcome, meta, data "
-                          "FROM demonstrations WHERE deleted=0 ORDER BY id").fetchall()
+        rows = store.uploads()
     finally:
-        db.close()
+        store.close()
     out = []
     for mentor, key, *content in rows:
         h = hashlib.sha256()

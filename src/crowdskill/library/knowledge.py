@@ -121,16 +121,27 @@ class KnowledgeLibrary:
         self._load()
 
     @classmethod
-    def open(cls, path, create=None):
+    def open(cls, path, create=None, wait=False):
         """Reopen the library at ``path`` (index from its snapshot plus the cells added
         since, or rebuilt from the stored cells). ``create``: parameters for a new
-        library if none exists there."""
+        library if none exists there. ``wait``: wait for the writer lock instead of
+        raising :class:`~.store.LibraryLocked`."""
         path = str(path)
         if not store_exists(path):
             if create is None:
                 raise FileNotFoundError(f"{redact(path)}: no crowdskill library here")
             return cls(**create, path=path)
-        store = open_store(path)
+        return cls._from_store(open_store(path, wait=wait), path)
+
+    @classmethod
+    def from_snapshot(cls, data):
+        """A read-only library in memory from a published snapshot's bytes
+        (:mod:`.snapshot`): routes, locate and stats, as the builder had it."""
+        from .snapshot import SnapshotStore
+        return cls._from_store(SnapshotStore(data), None)
+
+    @classmethod
+    def _from_store(cls, store, path):
         try:
             p = store.get("params")
             if p.get("cost", "duration") != "duration":
@@ -166,7 +177,9 @@ class KnowledgeLibrary:
             self._archive.restore(Segment(sid, demo_id, src, dst, start, t, x, u, outcome,
                                           mentor, source))
         self._archive.restore(None, self._store.edges())
-        self._n_demos = len(self._store.demonstration_ids())
+        # ids of segments a full edge dropped are not handed out again
+        self._archive.next_id = max(self._archive.next_id, self._store.get("next_segment", 1))
+        self._n_demos = self._store.count_built()
         self._router.invalidate()
 
     def _store_name(self):
@@ -181,6 +194,14 @@ class KnowledgeLibrary:
         """Write the index snapshot (makes the next open fast)."""
         if self.path is not None and self.preallocated is None:
             self._store.save_snapshot(self._alloc.index)
+
+    def publish_snapshot(self, keep=3):
+        """Publish this library's snapshot (:mod:`.snapshot`) in its store, the newest
+        ``keep`` kept: what readers that never wait for the builder load. Returns
+        ``(version, log position)``."""
+        from .snapshot import dump
+        pos = self._store.applied_through()
+        return self._store.publish(dump(self, pos), pos, keep), pos
 
     def close(self):
         self.checkpoint()
@@ -237,7 +258,13 @@ class KnowledgeLibrary:
         return out
 
     def _add(self, demo, idempotency_key):
-        """One demonstration's pass, inside the caller's transaction."""
+        """One demonstration's pass, inside the caller's transaction: logged and applied
+        at once (the embedded library)."""
+        demo_id = self._store.insert_demonstration(demo, idempotency_key, 0)
+        self._store.append_log("add", demo_id, applied=True)
+        return self._apply_add(demo_id, demo)
+
+    def _apply_add(self, demo_id, demo):
         if self.policy.routes(demo):
             bounds, cells, created = self._alloc.allocate(demo.states)
             new_ids = np.flatnonzero(created)
@@ -246,17 +273,42 @@ class KnowledgeLibrary:
             bounds = cells = new_ids = np.zeros(0, np.int64)
             segs = []
         st = self._store
-        demo_id = st.insert_demonstration(demo, idempotency_key, len(new_ids))
+        st.set_new_cells(demo_id, len(new_ids))
         st.insert_cells(cells[new_ids], demo_id, demo.states[bounds[new_ids]])
         kept, dropped, touched = self._archive.admit(segs, demo_id)
         st.insert_segments(demo_id, kept)
         new_seg_ids = {s.id for s in segs}
         st.delete_segments([sid for sid in dropped if sid not in new_seg_ids])
         st.put_edges(self._archive.edge_counters(touched))
+        st.set_next_segment(self._archive.next_id)
         self._cell_states = np.vstack([self._cell_states, demo.states[bounds[new_ids]]])
         self._n_demos += 1
         self._router.invalidate()
         return AddResult(demo_id, int(len(new_ids)), len(kept), len(dropped))
+
+    def apply_pending(self, limit=256):
+        """Apply the log's pending entries (those that ingest processes appended), in the
+        log's order, each in its own transaction with its ``applied`` mark: what the one
+        builder of a library does (:mod:`.builder`). Returns ``[(pos, kind, demo_id)]``
+        applied."""
+        done = []
+        for pos, kind, demo_id in self._store.pending(limit):
+            try:
+                with self._store.transaction():
+                    if kind == "add":
+                        demo = self._store.load_demonstration(demo_id, self.space.dim,
+                                                              self.controls.dim)
+                        demo.meta.pop("_id", None)
+                        self._apply_add(demo_id, demo)
+                    else:
+                        self._store.drop_segments_of(demo_id)
+                        self._apply_delete(demo_id)
+                    self._store.mark_applied(pos)
+            except BaseException:
+                self._load()  # memory back to what was committed
+                raise
+            done.append((pos, kind, demo_id))
+        return done
 
     # -- cells and segments ------------------------------------------------------------
     def __len__(self):
@@ -265,6 +317,11 @@ class KnowledgeLibrary:
     @property
     def n_cells(self):
         return len(self._alloc)
+
+    @property
+    def next_segment_id(self):
+        """The id the next archived segment gets (ids are never handed out twice)."""
+        return self._archive.next_id
 
     @property
     def index(self):
@@ -366,11 +423,19 @@ class KnowledgeLibrary:
         """Summaries of the logged demonstrations (not deleted), optionally one mentor's."""
         return self._store.demonstration_summaries(mentor)
 
+    def demonstration_status(self, demo_id):
+        """``{"mentor", "built", "deleted", "new_cells"}`` of a logged demonstration, or
+        None (built: the library holds its cells and segments)."""
+        return self._store.log_status(demo_id)
+
     def delete_demonstration(self, demo_id):
         """Withdraw a demonstration: its archived segments leave the library, its row is
         marked deleted in the log (kept, so ids stay stable). Cells stay."""
         if not self._store.withdraw(demo_id):
             raise KeyError(f"no demonstration {demo_id}")
+        self._apply_delete(demo_id)
+
+    def _apply_delete(self, demo_id):
         self._archive.remove_demonstration(demo_id)
         self._n_demos -= 1
         self._router.invalidate()

@@ -29,13 +29,29 @@ import time
 import numpy as np
 
 from ..index import DualGraphIndex
+from .log import LogQueries, backfill, log_schema
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
+SQLITE_TYPES = {"blob": "BLOB", "real": "REAL", "serial": "INTEGER PRIMARY KEY",
+                "xid": "INTEGER NOT NULL DEFAULT 0"}
 
 
-def schema(blob="BLOB", real="REAL", serial="INTEGER PRIMARY KEY"):
+def schema(blob="BLOB", real="REAL", serial="INTEGER PRIMARY KEY",
+           xid="INTEGER NOT NULL DEFAULT 0"):
     """The tables, in an engine's column types (SQLite's REAL is 8 bytes; PostgreSQL
     needs DOUBLE PRECISION for that)."""
+    return _v1_tables(blob, real, serial) + log_schema(blob, real, serial, xid)
+
+
+def migrations(version, types):
+    """The statements that upgrade a schema at ``version`` to ``version + 1``, in an
+    engine's column ``types``."""
+    if version == 1:  # the log in an order a builder can trust (:mod:`.log`)
+        return log_schema(**types) + backfill()
+    raise ValueError(f"no migration from schema version {version}")
+
+
+def _v1_tables(blob, real, serial):
     return [
         """CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL)""",
         f"""CREATE TABLE IF NOT EXISTS demonstrations (
@@ -57,10 +73,6 @@ def schema(blob="BLOB", real="REAL", serial="INTEGER PRIMARY KEY"):
             src INTEGER NOT NULL, dst INTEGER NOT NULL, seen INTEGER NOT NULL,
             successes INTEGER NOT NULL, PRIMARY KEY (src, dst))""",
     ]
-
-
-# migrations[v] upgrades a schema at version v to v + 1
-MIGRATIONS: dict[int, list[str]] = {}
 
 
 class LibraryLocked(RuntimeError):
@@ -97,13 +109,16 @@ def redact(location):
     return urlunsplit(p._replace(netloc=netloc, query=urlencode(query)))
 
 
-def open_store(location, create_params=None):
+def open_store(location, create_params=None, writer=True, wait=False):
     """The store at ``location`` (a file path, ``":memory:"``, or a PostgreSQL URL with
-    ``library=NAME``); ``create_params``: make the library there if there is none."""
+    ``library=NAME``); ``create_params``: make the library there if there is none.
+    ``writer``: take the library's one writer lock (an ingest process that only appends
+    to the log does not); ``wait``: wait for it rather than raise
+    :class:`LibraryLocked`."""
     if is_postgres(location):
         from .store_postgres import PostgresStore
-        return PostgresStore(location, create_params)
-    return SQLiteStore(str(location), create_params)
+        return PostgresStore(location, create_params, writer, wait)
+    return SQLiteStore(str(location), create_params, writer, wait)
 
 
 def store_exists(location):
@@ -114,21 +129,24 @@ def store_exists(location):
     return os.path.exists(location) and has_library(location)
 
 
-class SQLStore:
+class SQLStore(LogQueries):
     """The queries over one library, for any engine with DB-API cursors.
 
     An engine implements ``_connect``, ``_execute(sql, args)``, ``_executemany``,
-    ``_begin``, ``_tables()`` (the table names present), ``_lock``/``_unlock``, ``bytes()``,
-    ``snapshot()`` and ``save_snapshot(index)``; SQL is written with ``?`` parameters.
+    ``_begin``, ``_tables()`` (the table names present), ``_lock(wait)``/``_unlock``,
+    ``bytes()``, ``snapshot()`` and ``save_snapshot(index)``, and names its column
+    ``types``; SQL is written with ``?`` parameters.
     """
 
-    schema = staticmethod(schema)
+    types = SQLITE_TYPES
 
-    def __init__(self, location, create_params=None):
+    def __init__(self, location, create_params=None, writer=True, wait=False):
         self.location = location
-        self._lock()
+        self.writer = bool(writer)
         try:
             self._connect()
+            if self.writer:
+                self._lock(wait)
             self._open(create_params)
         except BaseException:
             self.close()
@@ -152,7 +170,7 @@ class SQLStore:
         return redact(self.location)
 
     def _schema(self):
-        return schema()
+        return schema(**self.types)
 
     def _version(self):
         if "meta" not in self._tables():
@@ -164,9 +182,12 @@ class SQLStore:
         if version > SCHEMA_VERSION:
             raise ValueError(f"{self}: schema version {version} is newer than this "
                              f"crowdskill ({SCHEMA_VERSION})")
+        if version < SCHEMA_VERSION and not self.writer:
+            raise ValueError(f"{self}: schema version {version}; open it once with its "
+                             f"writer (the builder) to upgrade it to {SCHEMA_VERSION}")
         while version < SCHEMA_VERSION:
             with self.transaction():
-                for stmt in MIGRATIONS[version]:
+                for stmt in migrations(version, self.types):
                     self._execute(stmt)
                 version += 1
                 self._set("schema_version", version)
@@ -235,6 +256,14 @@ class SQLStore:
         d.meta.setdefault("_id", demo_id)
         return d
 
+    def uploads(self):
+        """What each stored (not deleted) demonstration's mentor sent, in id order:
+        ``(mentor, idempotency_key, task, source, outcome, meta, data)`` (an audit's
+        rows)."""
+        return [(r[0], r[1], r[2], r[3], r[4], r[5], bytes(r[6])) for r in self._execute(
+            "SELECT mentor, idempotency_key, task, source, outcome, meta, data FROM "
+            "demonstrations WHERE deleted=0 ORDER BY id").fetchall()]
+
     def find_idempotent(self, key):
         row = self._execute("SELECT id FROM demonstrations WHERE idempotency_key=?",
                             (key,)).fetchone()
@@ -274,13 +303,14 @@ class SQLStore:
             [tuple(int(v) for v in r) for r in rows])
 
     def withdraw(self, demo_id):
-        """Mark a demonstration deleted and drop its segments; False if there is none."""
+        """Mark a demonstration deleted, drop its segments and log the tombstone, applied
+        (the embedded library); False if there is none."""
         with self.transaction():
-            n = self._execute("UPDATE demonstrations SET deleted=1 WHERE id=? AND deleted=0",
-                              (int(demo_id),)).rowcount
+            n = self.mark_deleted(demo_id)
             if n:
-                self._execute("DELETE FROM segments WHERE demo_id=?", (int(demo_id),))
-        return bool(n)
+                self.drop_segments_of(demo_id)
+                self.append_log("delete", demo_id, applied=True)
+        return n
 
     def library_bytes(self):
         """Payload of the knowledge tables (cells, segments, edges), in bytes."""
@@ -321,7 +351,7 @@ class SQLiteStore(SQLStore):
         except sqlite3.DatabaseError as e:
             raise ValueError(f"{self}: not a crowdskill library ({e})") from e
 
-    def _lock(self):
+    def _lock(self, wait=False):
         """An exclusive lock on ``PATH.lock`` for as long as the store is open (the
         kernel releases it when the process dies, however it dies)."""
         self._lockfile = None
@@ -330,7 +360,7 @@ class SQLiteStore(SQLStore):
         import fcntl
         f = open(self.location + ".lock", "a+")
         try:
-            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            fcntl.flock(f, fcntl.LOCK_EX | (0 if wait else fcntl.LOCK_NB))
         except BlockingIOError:
             f.seek(0)
             who = f.read().strip() or "another process"

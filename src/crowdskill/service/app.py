@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import asyncio
 import json
-import threading
 from pathlib import Path
 
 import numpy as np
@@ -16,12 +15,10 @@ from starlette.websockets import WebSocketDisconnect
 from ..demonstrations import Demonstration, DemonstrationError
 from ..demonstrations.formats import read_parquet
 from ..goals import Region
-from ..library import KnowledgeLibrary
-from ..library.store import store_exists
 from ..routing import NoRoute
 from ..space import StateSpace
-from .auth import RateLimiter, Tokens
-from .writer import Writer
+from .auth import RateLimiter, SharedRateLimiter, Tokens
+from .libraries import Libraries
 
 MAX_BODY = 8 * 2 ** 20
 MAX_POINTS = 20_000
@@ -36,55 +33,6 @@ def rejected(e: DemonstrationError):
     return HTTPException(422, {"field": e.field, "row": e.row, "message": str(e)})
 
 
-def library_location(root, name, store=None):
-    """Where library ``name`` lives: ``ROOT/libraries/NAME.sqlite``, or the PostgreSQL
-    server ``store``."""
-    if store is not None:
-        from ..library.store_postgres import location
-        return location(store, name)
-    return str(Path(root) / "libraries" / f"{name}.sqlite")
-
-
-class Libraries:
-    def __init__(self, root, store=None):
-        self.root, self.store = Path(root), store
-        (self.root / "libraries").mkdir(parents=True, exist_ok=True)
-        self.open = {}
-        self.lock = threading.Lock()
-
-    def path(self, name):
-        from ..library.store_postgres import NAME
-        if not isinstance(name, str) or not NAME.match(name):
-            raise HTTPException(422, f"library name {name!r}: a string of ASCII letters, "
-                                     "digits, - and _ (at most 48)")
-        return library_location(self.root, name, self.store)
-
-    def get(self, name):
-        with self.lock:
-            if name not in self.open:
-                p = self.path(name)
-                if not store_exists(p):
-                    raise HTTPException(404, f"no library {name!r}")
-                self.open[name] = Writer(KnowledgeLibrary.open(p))
-            return self.open[name]
-
-    def create(self, name, params):
-        p = self.path(name)
-        with self.lock:
-            if store_exists(p):
-                raise HTTPException(409, f"library {name!r} exists")
-            try:  # the constructor checks its parameters before it makes the file
-                lib = KnowledgeLibrary(path=p, **params)
-            except (TypeError, ValueError) as e:
-                if self.store is None:  # never leave a half-made library
-                    for f in Path(p).parent.glob(Path(p).name + "*"):
-                        if f.suffix != ".lock":  # another process may hold it
-                            f.unlink()
-                raise HTTPException(422, f"library definition: {e}") from None
-            self.open[name] = Writer(lib)
-            return lib
-
-
 def create_app(data_dir, rate_per_minute=RATE_PER_MINUTE, max_body=MAX_BODY,
                max_points=MAX_POINTS, max_teleop=MAX_TELEOP, store=None):
     """The app over the libraries and tokens under ``data_dir``, or, with ``store`` (a
@@ -93,7 +41,8 @@ def create_app(data_dir, rate_per_minute=RATE_PER_MINUTE, max_body=MAX_BODY,
     data.mkdir(parents=True, exist_ok=True)
     tokens = Tokens(store or data / "auth.sqlite")
     libs = Libraries(data, store)
-    limiter = RateLimiter(rate_per_minute)
+    limiter = (SharedRateLimiter(store, rate_per_minute) if store
+               else RateLimiter(rate_per_minute))
     app = FastAPI(title="crowdskill", version="1",
                   description="Demonstration upload and skill synthesis for a crowd of mentors.")
     app.state.tokens, app.state.libraries = tokens, libs
@@ -201,38 +150,43 @@ def create_app(data_dir, rate_per_minute=RATE_PER_MINUTE, max_body=MAX_BODY,
             raise HTTPException(413, f"t: {len(demo)} points exceed the limit of {max_points}")
         if idempotency_key is not None and not 0 < len(idempotency_key) <= MAX_KEY:
             raise HTTPException(422, f"Idempotency-Key: 1 to {MAX_KEY} characters")
-        w = await asyncio.to_thread(libs.get, library)
+        h = await asyncio.to_thread(libs.get, library)
         # the pair, encoded so that no two (mentor, key) pairs give the same string
         key = None if idempotency_key is None else json.dumps([who[0], idempotency_key])
-        fut = w.submit(lambda lib: lib.add(demo, idempotency_key=key))
         try:
-            r = await asyncio.wrap_future(fut)
+            return await h.upload(demo, key)
         except DemonstrationError as e:
             raise rejected(e) from None
-        return {"id": r.demo_id, "new_cells": r.new_cells, "segments": r.segments,
-                "duplicate": r.duplicate}
+
+    @app.get("/v1/demonstrations/{demo_id}")
+    async def demonstration(demo_id: int, library: str, who=Depends(mentor)):
+        """One of this mentor's uploads: whether the library has built it yet, and the
+        new cells it brought (an upload to a logged library is answered ``queued``)."""
+        h = await asyncio.to_thread(libs.get, library)
+        s = await asyncio.to_thread(h.status, demo_id)
+        if s is None or s["mentor"] != who[0]:
+            raise HTTPException(404, f"no demonstration {demo_id} of {who[0]!r}")
+        return {"id": demo_id, **{k: v for k, v in s.items() if k != "mentor"}}
 
     @app.get("/v1/libraries/{name}")
     async def stats(name: str, who=Depends(mentor)):
-        w = await asyncio.to_thread(libs.get, name)
-        return await asyncio.to_thread(w.read, lambda lib: lib.stats())
+        h = await asyncio.to_thread(libs.get, name)
+        return await asyncio.to_thread(h.read, lambda lib: lib.stats())
 
     @app.get("/v1/libraries/{name}/demonstrations")
     async def mine(name: str, who=Depends(mentor)):
-        w = await asyncio.to_thread(libs.get, name)
-        rows = await asyncio.to_thread(w.read, lambda lib: lib.demonstrations(mentor=who[0]))
+        h = await asyncio.to_thread(libs.get, name)
+        rows = await asyncio.to_thread(h.mine, who[0])
         return {"mentor": who[0], "demonstrations": rows,
                 "new_cells": sum(r["new_cells"] for r in rows)}
 
     @app.delete("/v1/libraries/{name}/demonstrations/{demo_id}")
     async def delete(name: str, demo_id: int, who=Depends(mentor)):
-        def run(lib):
-            own = {r["id"] for r in lib.demonstrations(mentor=who[0])}
-            if demo_id not in own:
-                raise HTTPException(404, f"no demonstration {demo_id} of {who[0]!r}")
-            lib.delete_demonstration(demo_id)
-        w = await asyncio.to_thread(libs.get, name)
-        await asyncio.wrap_future(w.submit(run))
+        h = await asyncio.to_thread(libs.get, name)
+        own = {r["id"] for r in await asyncio.to_thread(h.mine, who[0])}
+        if demo_id not in own:
+            raise HTTPException(404, f"no demonstration {demo_id} of {who[0]!r}")
+        await h.delete(demo_id)
         return {"deleted": demo_id}
 
     @app.post("/v1/libraries/{name}/route")
@@ -250,8 +204,8 @@ def create_app(data_dir, rate_per_minute=RATE_PER_MINUTE, max_body=MAX_BODY,
                 raise HTTPException(404, {"leg": e.leg, "message": str(e)}) from None
             except (KeyError, TypeError, ValueError) as e:
                 raise HTTPException(422, f"route request: {e}") from None
-        w = await asyncio.to_thread(libs.get, name)
-        return await asyncio.to_thread(w.read, run)
+        h = await asyncio.to_thread(libs.get, name)
+        return await asyncio.to_thread(h.read, run)
 
     @app.get("/teleop", response_class=HTMLResponse, include_in_schema=False)
     async def teleop_page():
@@ -300,10 +254,10 @@ def create_app(data_dir, rate_per_minute=RATE_PER_MINUTE, max_body=MAX_BODY,
         sessions["active"] += 1
         try:
             try:
-                w = await asyncio.to_thread(libs.get, name)
+                h = await asyncio.to_thread(libs.get, name)
             except HTTPException as e:
                 return await refuse(e.detail, 4404)
-            await run_session(ws, w, name, who, receive, refuse)
+            await run_session(ws, h, name, who, receive, refuse)
         finally:
             sessions["active"] -= 1
 

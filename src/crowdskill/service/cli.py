@@ -1,4 +1,4 @@
-"""``crowdskill serve`` and ``crowdskill mentor add``."""
+"""``crowdskill serve``, ``crowdskill build`` and ``crowdskill mentor add``."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -19,6 +19,16 @@ def register(sub):
                    help="libraries and tokens on this PostgreSQL server (default: SQLite "
                         "files under --data)")
     s.set_defaults(func=_serve)
+    b = sub.add_parser("build", help="the one builder of a library: applies the log that "
+                                     "`serve --store` processes append to, publishes snapshots")
+    b.add_argument("--library", required=True,
+                   help="the library's name with --store, else its file")
+    b.add_argument("--store", default=None, metavar="postgresql://...")
+    b.add_argument("--publish-seconds", type=float, default=1.0,
+                   help="while uploads keep arriving, a snapshot at least this often")
+    b.add_argument("--once", action="store_true",
+                   help="stop when nothing is pending (default: run until killed)")
+    b.set_defaults(func=_build)
     m = sub.add_parser("mentor", help="manage mentors")
     ms = m.add_subparsers(dest="mentor_command", metavar="COMMAND")
     m.set_defaults(func=lambda a: m.print_help())
@@ -37,7 +47,7 @@ def builtin_library(root, name, store=None):
     exist."""
     from ..library import KnowledgeLibrary
     from ..library.store import store_exists
-    from .app import library_location
+    from .libraries import library_location
     p = library_location(root, name, store)
     if store_exists(p):
         return p
@@ -58,6 +68,20 @@ def _serve(args):
         builtin_library(args.data, name, args.store)
     uvicorn.run(create_app(args.data, rate_per_minute=args.rate_per_minute, store=args.store),
                 host=args.host, port=args.port, log_level="warning")
+
+
+def _build(args):
+    from ..library.builder import LibraryBuilder
+    from ..library.store import redact
+    where = args.library
+    if args.store is not None:
+        from ..library.store_postgres import location
+        where = location(args.store, args.library)
+    print(f"building {redact(where)} (waiting for its writer lock if another builder has "
+          "it)", flush=True)
+    b = LibraryBuilder(where, publish_seconds=args.publish_seconds)
+    b.run(once=args.once, log=lambda m: print(m, flush=True))
+    print(f"applied {b.applied} log entries", flush=True)
 
 
 def _add(args):

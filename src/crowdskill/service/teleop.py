@@ -102,8 +102,9 @@ class Malformed(ValueError):
     """A WebSocket message the protocol does not allow."""
 
 
-async def run_session(ws, w, name, who, receive, refuse):
-    """One teleoperation episode over the socket ``ws`` on library writer ``w``, for
+async def run_session(ws, h, name, who, receive, refuse):
+    """One teleoperation episode over the socket ``ws`` on library ``h`` (a
+    :mod:`.libraries` handle), for
     mentor ``who`` (see the service's ``/v1/teleop/NAME``): frames out in real time,
     commands in (``receive``), the episode into the library; ``refuse(message, code)``
     answers and closes."""
@@ -112,7 +113,7 @@ async def run_session(ws, w, name, who, receive, refuse):
     from starlette.websockets import WebSocketDisconnect
 
     from .writer import Busy
-    space = w.lib.space  # fixed for a library's life: no need to queue behind writes
+    space = h.space  # fixed for a library's life: no need to queue behind writes
     sess = await asyncio.to_thread(session_for, space, np.random.default_rng())
     if sess is None:
         return await refuse(f"no teleoperation for library {name!r}: no registered "
@@ -153,15 +154,22 @@ async def run_session(ws, w, name, who, receive, refuse):
     hz = len(ts) / max(loop.time() - t0, 1e-9)
     demo = record(sess, space, who[0], ts, xs, us, reached)
     try:
-        r = await asyncio.wrap_future(w.submit(lambda lib: lib.add(demo)))
+        r = await h.upload(demo, None)
     except Busy as e:
         return await refuse(f"{e.detail}: this episode was not stored", 4503)
-    total = await asyncio.wrap_future(w.submit(
-        lambda lib: sum(d["new_cells"] for d in lib.demonstrations(mentor=who[0]))))
+    new = r.get("new_cells")
+    for _ in range(30 if new is None else 0):  # queued: give the builder a moment
+        s = await asyncio.to_thread(h.status, r["id"])
+        if s["built"]:
+            new = s["new_cells"]
+            break
+        await asyncio.sleep(0.1)
+    rows = await asyncio.to_thread(h.mine, who[0])
+    total = sum(d["new_cells"] for d in rows)
     try:
-        await ws.send_json({"done": True, "demo_id": r.demo_id, "new_cells": r.new_cells,
-                            "total_new_cells": total, "frames_per_s": hz,
-                            "outcome": "success" if reached else "failure"})
+        await ws.send_json({"done": True, "demo_id": r["id"], "new_cells": new,
+                            "queued": new is None, "total_new_cells": total,
+                            "frames_per_s": hz, "outcome": "success" if reached else "failure"})
         await ws.close()
     except (WebSocketDisconnect, RuntimeError):
         pass

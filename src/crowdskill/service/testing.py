@@ -66,6 +66,54 @@ class Server:
         self.stop()
 
 
+class Builder:
+    """``crowdskill build --store STORE --library NAME`` in a subprocess (the one
+    builder of a library that ``serve --store`` processes log to); ``kill()`` sends
+    SIGKILL, ``start()`` restarts."""
+
+    def __init__(self, store, library, publish_seconds=0.5):
+        self.store, self.library, self.publish_seconds = store, library, publish_seconds
+        self.proc = None
+
+    def start(self):
+        cmd = [sys.executable, "-m", "crowdskill.cli", "build", "--store", self.store,
+               "--library", self.library, "--publish-seconds", str(self.publish_seconds)]
+        self.proc = subprocess.Popen(cmd, env=dict(os.environ, PYTHONUNBUFFERED="1"),
+                                     stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        return self
+
+    def kill(self):
+        self.proc.kill()
+        self.proc.wait()
+
+    def stop(self):
+        if self.proc and self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(10)
+            except subprocess.TimeoutExpired:
+                self.kill()
+
+    def __enter__(self):
+        return self.start()
+
+    def __exit__(self, *exc):
+        self.stop()
+
+
+def wait_built(client, demo_id, library, headers, timeout=30):
+    """Poll ``GET /v1/demonstrations/ID`` until the library has built the upload;
+    returns its status."""
+    deadline = time.time() + timeout
+    while time.time() < deadline:
+        r = client.get(f"/v1/demonstrations/{demo_id}", params={"library": library},
+                       headers=headers)
+        if r.status_code == 200 and r.json()["built"]:
+            return r.json()
+        time.sleep(0.1)
+    raise TimeoutError(f"demonstration {demo_id} was not built within {timeout} s")
+
+
 def add_mentor(data, name, admin=False, store=None):
     from pathlib import Path
 

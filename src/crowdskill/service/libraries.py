@@ -1,0 +1,140 @@
+"""The libraries a service process serves, by name, and what a request may do with one.
+
+Two kinds, one interface (``space``, ``upload``, ``status``, ``mine``, ``delete``,
+``read``):
+
+- :class:`LocalLibrary` (the embedded default, SQLite files under the data folder): this
+  process builds the library. Writes go through one writer thread (:mod:`.writer`), and
+  an upload is answered once its cells and segments are committed, with their counts.
+- :class:`LoggedLibrary` (``--store postgresql://...``): this process is one of any
+  number of ingest processes. An upload is validated and appended to the library's log
+  and answered ``queued``; the library's one builder (``crowdskill build``) applies it.
+  Reads (stats, routes) use the newest published snapshot and never wait for the builder.
+"""
+from __future__ import annotations
+
+import asyncio
+import threading
+from pathlib import Path
+
+from fastapi import HTTPException
+
+from ..library import KnowledgeLibrary
+from ..library.builder import LogWriter
+from ..library.store import store_exists
+from .writer import Writer
+
+
+def library_location(root, name, store=None):
+    """Where library ``name`` lives: ``ROOT/libraries/NAME.sqlite``, or the PostgreSQL
+    server ``store``."""
+    if store is not None:
+        from ..library.store_postgres import location
+        return location(store, name)
+    return str(Path(root) / "libraries" / f"{name}.sqlite")
+
+
+class LocalLibrary:
+    """A library this process writes, through one writer thread."""
+
+    def __init__(self, lib):
+        self.writer = Writer(lib)
+        self.space = lib.space
+
+    async def upload(self, demo, key):
+        r = await asyncio.wrap_future(self.writer.submit(
+            lambda lib: lib.add(demo, idempotency_key=key)))
+        return {"id": r.demo_id, "new_cells": r.new_cells, "segments": r.segments,
+                "duplicate": r.duplicate, "queued": False}
+
+    def status(self, demo_id):
+        return self.writer.read(lambda lib: lib.demonstration_status(demo_id))
+
+    def mine(self, mentor):
+        return self.writer.read(lambda lib: lib.demonstrations(mentor=mentor))
+
+    async def delete(self, demo_id):
+        await asyncio.wrap_future(self.writer.submit(
+            lambda lib: lib.delete_demonstration(demo_id)))
+
+    def read(self, fn):
+        return self.writer.read(fn)
+
+
+class LoggedLibrary:
+    """A library whose log this process appends to; its builder runs elsewhere."""
+
+    def __init__(self, location):
+        self.log = LogWriter(location)
+        self.space = self.log.space
+
+    async def upload(self, demo, key):
+        demo_id, duplicate = await asyncio.to_thread(self.log.append, demo, key)
+        return {"id": demo_id, "duplicate": duplicate, "queued": True}
+
+    def status(self, demo_id):
+        return self.log.status(demo_id)
+
+    def mine(self, mentor):
+        return self.log.demonstrations(mentor)
+
+    async def delete(self, demo_id):
+        if not await asyncio.to_thread(self.log.delete, demo_id):
+            raise KeyError(f"no demonstration {demo_id}")
+
+    def read(self, fn):
+        lib = self.log.library()
+        if lib is None:
+            raise HTTPException(503, "the library's builder has published no snapshot yet "
+                                     "(is `crowdskill build` running?)",
+                                headers={"Retry-After": "1"})
+        return fn(lib)
+
+
+class Libraries:
+    """The libraries under ``root`` (or on the PostgreSQL server ``store``), opened on
+    first use."""
+
+    def __init__(self, root, store=None):
+        self.root, self.store = Path(root), store
+        (self.root / "libraries").mkdir(parents=True, exist_ok=True)
+        self.open = {}
+        self.lock = threading.Lock()
+
+    def path(self, name):
+        from ..library.store_postgres import NAME
+        if not isinstance(name, str) or not NAME.match(name):
+            raise HTTPException(422, f"library name {name!r}: a string of ASCII letters, "
+                                     "digits, - and _ (at most 48)")
+        return library_location(self.root, name, self.store)
+
+    def _handle(self, p, lib=None):
+        if self.store is not None:
+            if lib is not None:
+                lib.close()  # made here; its builder writes it from now on
+            return LoggedLibrary(p)
+        return LocalLibrary(lib if lib is not None else KnowledgeLibrary.open(p))
+
+    def get(self, name):
+        with self.lock:
+            if name not in self.open:
+                p = self.path(name)
+                if not store_exists(p):
+                    raise HTTPException(404, f"no library {name!r}")
+                self.open[name] = self._handle(p)
+            return self.open[name]
+
+    def create(self, name, params):
+        p = self.path(name)
+        with self.lock:
+            if store_exists(p):
+                raise HTTPException(409, f"library {name!r} exists")
+            try:  # the constructor checks its parameters before it makes the file
+                lib = KnowledgeLibrary(path=p, **params)
+            except (TypeError, ValueError) as e:
+                if self.store is None:  # never leave a half-made library
+                    for f in Path(p).parent.glob(Path(p).name + "*"):
+                        if f.suffix != ".lock":  # another process may hold it
+                            f.unlink()
+                raise HTTPException(422, f"library definition: {e}") from None
+            self.open[name] = self._handle(p, lib)
