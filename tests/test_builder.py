@@ -137,9 +137,10 @@ def test_a_snapshot_is_the_library_read_only(tmp_path):
     assert differences(snap, lib) == []
     keys = ("cells", "edges", "segments", "demonstrations", "bytes", "log_bytes")
     assert {k: snap.stats()[k] for k in keys} == {k: lib.stats()[k] for k in keys}
-    assert snap.demonstrations() == lib.demonstrations()
     with pytest.raises(ReadOnly):
         snap.add(demos[0])
+    with pytest.raises(ReadOnly):
+        snap.demonstrations()
     with pytest.raises(ValueError):
         KnowledgeLibrary.from_snapshot(b"not a snapshot")
     lib.close()
@@ -173,17 +174,11 @@ def test_ingest_servers_log_and_the_builder_builds_through_http(tmp_path):
     """``serve --store``: an upload is answered queued, ``GET /v1/demonstrations/ID``
     follows it until built, reads come from the builder's snapshots, and a delete
     travels through the log as a tombstone."""
-    import os
-
     import httpx
 
     from crowdskill.service.testing import Builder, Server, add_mentor, wait_built
     from test_service import H, demo_json
-    pg = os.environ.get("CROWDSKILL_TEST_POSTGRES")
-    if not pg:
-        if os.environ.get("CROWDSKILL_REQUIRE_POSTGRES"):
-            pytest.fail("CROWDSKILL_TEST_POSTGRES is not set")
-        pytest.skip("no PostgreSQL server (set CROWDSKILL_TEST_POSTGRES)")
+    pg = _postgres()
     lib = f"ingest_{uuid.uuid4().hex[:8]}"
     ann, bob = (add_mentor(tmp_path, m, store=pg) for m in ("ann", "bob"))
     from crowdskill.service.cli import builtin_library
@@ -232,3 +227,44 @@ def test_ingest_servers_log_and_the_builder_builds_through_http(tmp_path):
     with KnowledgeLibrary.open(location(pg, lib)) as built:
         assert differences(built, ref, id_map) == []
         assert not any(s.demo_id == ids[1] for s in built.segments())
+
+
+def _postgres():
+    import os
+    pg = os.environ.get("CROWDSKILL_TEST_POSTGRES")
+    if not pg:
+        if os.environ.get("CROWDSKILL_REQUIRE_POSTGRES"):
+            pytest.fail("CROWDSKILL_TEST_POSTGRES is not set")
+        pytest.skip("no PostgreSQL server (set CROWDSKILL_TEST_POSTGRES)")
+    return pg
+
+
+def test_rate_limits_are_shared_by_every_ingest_process():
+    """Two ingest processes draw on one bucket per token: a mentor cannot double the
+    budget by spreading requests over servers."""
+    from crowdskill.service.auth import SharedRateLimiter
+    pg = _postgres()
+    a, b = SharedRateLimiter(pg, 6), SharedRateLimiter(pg, 6)
+    key = uuid.uuid4().hex
+    answers = [lim.allow(key) for lim in (a, b) * 4]
+    assert answers == [True] * 6 + [False] * 2
+    assert a.allow(uuid.uuid4().hex)  # another token has its own bucket
+
+
+def test_the_scale_benchmark_loses_and_duplicates_nothing(tmp_path):
+    """``bench scale --quick`` against the test server: every acknowledged upload stored
+    once through an ingest process's and the builder's SIGKILL, and the final snapshot
+    equal to the library rebuilt offline from the log."""
+    import json
+    import subprocess
+    import sys
+    pg = _postgres()
+    out = tmp_path / "scale.json"
+    subprocess.run([sys.executable, "-m", "crowdskill.cli", "bench", "scale", "--quick",
+                    "--store", pg, "--json", str(out)], check=True, timeout=600)
+    r = json.loads(out.read_text())
+    assert r["acknowledged"] == r["uploads"] == r["stored"] == 600
+    assert r["lost"] == 0 and r["duplicates"] == 0
+    assert r["snapshot_equals_rebuild"] and r["builder_lag_s"] is not None
+    assert [k["process"] for k in r["kills"]] == ["ingest-2", "builder"]
+    assert {"commit", "argv"} <= set(r["provenance"])

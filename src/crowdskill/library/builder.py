@@ -50,15 +50,8 @@ class LogWriter:
         demonstration raises :class:`~crowdskill.demonstrations.DemonstrationError`
         before anything is written."""
         demo = demo.validated(self.space, self.controls)
-        with self._lock:
-            if idempotency_key is not None:
-                prior = self._store.find_idempotent(idempotency_key)
-                if prior is not None:
-                    return prior, True
-            with self._store.transaction():
-                demo_id = self._store.insert_demonstration(demo, idempotency_key, 0)
-                self._store.append_log("add", demo_id, applied=False)
-        return demo_id, False
+        with self._lock, self._store.transaction():
+            return self._store.log_upload(demo, idempotency_key)
 
     def delete(self, demo_id):
         """Withdraw a demonstration: marked deleted at once, its segments leave the

@@ -262,7 +262,9 @@ class KnowledgeLibrary:
         at once (the embedded library)."""
         demo_id = self._store.insert_demonstration(demo, idempotency_key, 0)
         self._store.append_log("add", demo_id, applied=True)
-        return self._apply_add(demo_id, demo)
+        r = self._apply_add(demo_id, demo)
+        self._store.set_next_segment(self._archive.next_id)
+        return r
 
     def _apply_add(self, demo_id, demo):
         if self.policy.routes(demo):
@@ -280,21 +282,22 @@ class KnowledgeLibrary:
         new_seg_ids = {s.id for s in segs}
         st.delete_segments([sid for sid in dropped if sid not in new_seg_ids])
         st.put_edges(self._archive.edge_counters(touched))
-        st.set_next_segment(self._archive.next_id)
         self._cell_states = np.vstack([self._cell_states, demo.states[bounds[new_ids]]])
         self._n_demos += 1
         self._router.invalidate()
         return AddResult(demo_id, int(len(new_ids)), len(kept), len(dropped))
 
     def apply_pending(self, limit=256):
-        """Apply the log's pending entries (those that ingest processes appended), in the
-        log's order, each in its own transaction with its ``applied`` mark: what the one
-        builder of a library does (:mod:`.builder`). Returns ``[(pos, kind, demo_id)]``
-        applied."""
-        done = []
-        for pos, kind, demo_id in self._store.pending(limit):
-            try:
-                with self._store.transaction():
+        """Apply up to ``limit`` of the log's pending entries (those that ingest
+        processes appended), in the log's order, in one transaction with their
+        ``applied`` marks: what the one builder of a library does (:mod:`.builder`).
+        Returns ``[(pos, kind, demo_id)]`` applied."""
+        entries = self._store.pending(limit)
+        if not entries:
+            return []
+        try:
+            with self._store.transaction(), self._store.batched():
+                for pos, kind, demo_id in entries:
                     if kind == "add":
                         demo = self._store.load_demonstration(demo_id, self.space.dim,
                                                               self.controls.dim)
@@ -303,12 +306,12 @@ class KnowledgeLibrary:
                     else:
                         self._store.drop_segments_of(demo_id)
                         self._apply_delete(demo_id)
-                    self._store.mark_applied(pos)
-            except BaseException:
-                self._load()  # memory back to what was committed
-                raise
-            done.append((pos, kind, demo_id))
-        return done
+                self._store.mark_applied([pos for pos, _, _ in entries])
+                self._store.set_next_segment(self._archive.next_id)
+        except BaseException:
+            self._load()  # memory back to what was committed
+            raise
+        return entries
 
     # -- cells and segments ------------------------------------------------------------
     def __len__(self):

@@ -64,17 +64,31 @@ class LogQueries:
                              "RETURNING pos", (kind, int(demo_id), int(bool(applied)))
                              ).fetchone()[0]
 
+    def log_upload(self, demo, idempotency_key):
+        """An ingest process's upload (inside the caller's transaction): the raw row
+        and its pending entry, or, when the key is known, nothing. Returns ``(id,
+        duplicate)``. Two processes with one key race safely: the second waits on the
+        key's unique index and finds the first."""
+        demo_id = self.insert_demonstration(demo, idempotency_key, 0, on_conflict=True)
+        if demo_id is None:
+            return self.find_idempotent(idempotency_key), True
+        self.append_log("add", demo_id, applied=False)
+        return demo_id, False
+
     def pending(self, limit=256):
         """Entries to apply, in the log's order: ``[(pos, kind, demo_id)]``."""
         return [tuple(r) for r in self._execute(
             f"SELECT pos, kind, demo_id FROM log WHERE applied = 0 AND {self._finished} "
             "ORDER BY xid, pos LIMIT ?", (int(limit),)).fetchall()]
 
-    def mark_applied(self, pos):
-        n = self._execute("UPDATE log SET applied = 1 WHERE pos = ? AND applied = 0",
-                          (int(pos),)).rowcount
-        if n != 1:
-            raise RuntimeError(f"{self}: log entry {pos} was applied already (two builders?)")
+    def mark_applied(self, positions):
+        """Mark entries applied (inside the transaction that applied them)."""
+        ps = [int(p) for p in positions]
+        n = self._execute(f"UPDATE log SET applied = 1 WHERE applied = 0 AND pos IN "
+                          f"({','.join('?' * len(ps))})", ps).rowcount
+        if n != len(ps):
+            raise RuntimeError(f"{self}: {len(ps) - n} of these log entries were applied "
+                               "already (two builders?)")
 
     def log_entries(self):
         """The whole log in its order: ``[(pos, kind, demo_id, applied)]``."""
@@ -108,8 +122,8 @@ class LogQueries:
         self._set("next_segment", int(n))
 
     def set_new_cells(self, demo_id, n):
-        self._execute("UPDATE demonstrations SET new_cells = ? WHERE id = ?",
-                      (int(n), int(demo_id)))
+        self._many("UPDATE demonstrations SET new_cells = ? WHERE id = ?",
+                   [(int(n), int(demo_id))])
 
     def mark_deleted(self, demo_id):
         """Mark a logged demonstration deleted (the mentor's lists stop showing it at
@@ -118,7 +132,7 @@ class LogQueries:
                                   "deleted = 0", (int(demo_id),)).rowcount)
 
     def drop_segments_of(self, demo_id):
-        self._execute("DELETE FROM segments WHERE demo_id = ?", (int(demo_id),))
+        self._many("DELETE FROM segments WHERE demo_id = ?", [(int(demo_id),)])
 
     # -- snapshots -----------------------------------------------------------------------
     def publish(self, data, log_pos, keep=3):

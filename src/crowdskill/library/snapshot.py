@@ -1,8 +1,8 @@
 """A library's published snapshot: everything a route query or a robot needs (cells,
-the index, segments, edge counters, the demonstrations' summaries), as one ``.npz`` in
-bytes. The builder publishes one as the log advances (:mod:`.builder`); readers load the
+the index, segments, edge counters, statistics), as one ``.npz`` in bytes. The builder publishes one as the log advances (:mod:`.builder`); readers load the
 newest with :meth:`~.knowledge.KnowledgeLibrary.from_snapshot` and never wait for the
-builder. The raw log stays in the store: a snapshot holds no demonstration's points.
+builder. The raw log stays in the store: a snapshot holds no demonstration (its size stays
+bounded, as the library's does, however long the log grows).
 """
 from __future__ import annotations
 
@@ -34,7 +34,6 @@ def dump(lib, log_pos):
               "params": lib.params(), "next_segment": lib.next_segment_id,
               "demonstrations": st["demonstrations"],
               "bytes": {k: st[k] for k in ("bytes", "log_bytes", "file_bytes")},
-              "summaries": lib.demonstrations(),
               "segment_text": [[s.outcome, s.mentor, s.source] for s in segs]}
     arrays = dict(
         header=np.frombuffer(json.dumps(header).encode(), np.uint8),
@@ -97,10 +96,10 @@ class SnapshotStore:
         return io.BytesIO(self.a["index"].tobytes())
 
     def demonstration_summaries(self, mentor=None):
-        return [r for r in self.header["summaries"] if mentor is None or r["mentor"] == mentor]
+        raise ReadOnly("a snapshot lists no demonstrations; read the store's log")
 
     def demonstration_ids(self, include_deleted=False):
-        return [r["id"] for r in self.header["summaries"]]
+        raise ReadOnly("a snapshot lists no demonstrations; read the store's log")
 
     def library_bytes(self):
         return self.header["bytes"]["bytes"]

@@ -203,6 +203,25 @@ class SQLStore(LogQueries):
     def transaction(self):
         return _Transaction(self)
 
+    def batched(self):
+        """Inside a transaction: the many-row writes (cells, segments, edges, new-cell
+        counts) are queued and sent at the end, one statement per kind in the order each
+        kind first came: a builder applying a batch of entries pays a few round trips,
+        not a few per entry. (Each kind's rows keep their order; no kind's write depends
+        on a later kind's.)"""
+        return _Batched(self)
+
+    _buffer = None
+
+    def _many(self, sql, rows):
+        rows = list(rows)
+        if not rows:
+            return
+        if self._buffer is not None:
+            self._buffer.setdefault(sql, []).extend(rows)
+        else:
+            self._executemany(sql, rows)
+
     def close(self):
         if getattr(self, "db", None) is not None:
             self.db.close()
@@ -270,34 +289,38 @@ class SQLStore(LogQueries):
         return None if row is None else row[0]
 
     # -- writes (inside a transaction) --------------------------------------------------
-    def insert_demonstration(self, demo, idempotency_key, new_cells):
-        """Log one demonstration; returns its id."""
-        return self._execute(
+    def insert_demonstration(self, demo, idempotency_key, new_cells, on_conflict=False):
+        """Log one demonstration; returns its id (None when ``on_conflict`` and its
+        idempotency key is stored already)."""
+        row = self._execute(
             "INSERT INTO demonstrations (mentor, task, source, outcome, n_points, "
             "duration, meta, idempotency_key, received, new_cells, data) "
-            "VALUES (?,?,?,?,?,?,?,?,?,?,?) RETURNING id",
+            "VALUES (?,?,?,?,?,?,?,?,?,?,?)"
+            + (" ON CONFLICT (idempotency_key) DO NOTHING" if on_conflict else "")
+            + " RETURNING id",
             (demo.mentor, demo.task, demo.source, demo.outcome, len(demo),
              float(demo.duration), json.dumps(demo.meta), idempotency_key, time.time(),
-             int(new_cells), pack_points(demo.t, demo.states, demo.controls))).fetchone()[0]
+             int(new_cells), pack_points(demo.t, demo.states, demo.controls))).fetchone()
+        return None if row is None else row[0]
 
     def insert_cells(self, ids, demo_id, states):
-        self._executemany("INSERT INTO cells (id, demo_id, state) VALUES (?,?,?)",
+        self._many("INSERT INTO cells (id, demo_id, state) VALUES (?,?,?)",
                           [(int(i), int(demo_id), np.ascontiguousarray(x, np.float64).tobytes())
                            for i, x in zip(ids, states)])
 
     def insert_segments(self, demo_id, segments):
-        self._executemany(
+        self._many(
             "INSERT INTO segments (id, demo_id, src, dst, start, duration, outcome, data) "
             "VALUES (?,?,?,?,?,?,?,?)",
             [(int(s.id), int(demo_id), int(s.src), int(s.dst), int(s.start), float(s.duration),
               s.outcome, pack_points(s.t, s.states, s.controls)) for s in segments])
 
     def delete_segments(self, ids):
-        self._executemany("DELETE FROM segments WHERE id=?", [(int(sid),) for sid in ids])
+        self._many("DELETE FROM segments WHERE id=?", [(int(sid),) for sid in ids])
 
     def put_edges(self, rows):
         """Edge counters ``(src, dst, seen, successes)``, inserted or replaced."""
-        self._executemany(
+        self._many(
             "INSERT INTO edges VALUES (?,?,?,?) ON CONFLICT (src, dst) DO UPDATE SET "
             "seen = excluded.seen, successes = excluded.successes",
             [tuple(int(v) for v in r) for r in rows])
@@ -442,6 +465,22 @@ def snapshot_bytes(index):
     buf = io.BytesIO()
     index.save(buf)
     return buf.getvalue()
+
+
+class _Batched:
+    def __init__(self, store):
+        self.store = store
+
+    def __enter__(self):
+        self.store._buffer = {}
+        return self.store
+
+    def __exit__(self, exc_type, exc, tb):
+        buf, self.store._buffer = self.store._buffer, None
+        if exc_type is None:
+            for sql, rows in buf.items():
+                self.store._executemany(sql, rows)
+        return False
 
 
 class _Transaction:
