@@ -63,3 +63,19 @@ def test_sampled_check_counts_only_the_sampled_decisions():
     assert score_decisions(ex.centres, Q, ids, created, 0.05, sample=len(Q)) == full
     half = score_decisions(ex.centres, Q, ids, created, 0.05, sample=1500)
     assert 60 < half[1] < 140  # about half of them, never more than were made
+
+
+def test_calibration_reaches_the_target_in_a_few_passes_in_24d(monkeypatch):
+    """Trajectory cells grow like t^-2..3 in any dimension; a first guess of t^-(D/2)
+    moved t by 3 % a pass in 24-D and did not arrive in 12 passes."""
+    from crowdskill.bench import index_bench
+    calls = []
+
+    def count(points, dim, t):  # cells ~ t^-2.5, 1.4x the target at the start
+        calls.append(t)
+        return int(1.4e6 * (t / 0.1) ** -2.5)
+
+    monkeypatch.setattr(index_bench, "_count_cells", count)
+    t = index_bench._calibrate(lambda t: None, 24, 1_000_000, 0.1, lambda m: None)
+    assert abs(1.4e6 * (t / 0.1) ** -2.5 - 1e6) <= 0.05 * 1e6
+    assert len(calls) <= 4

@@ -69,8 +69,12 @@ def _count_cells(trajs, dim, t):
 
 
 def _calibrate(gen, dim, cells, t, log):
-    """Secant search on log t for the cell size that ends near ``cells`` cells."""
-    lo = hi = None
+    """Secant search on log t for the cell size that ends near ``cells`` cells. Before
+    a bracket exists each step assumes cells ~ t^-k with k from the last two passes
+    (2 at first: trajectory cells grow like t^-2..3 whatever the dimension; a guess of
+    D/2 moved t by 3 % a pass in 24-D), clamped to [0.5, D/2]; overshooting only makes
+    the bracket sooner."""
+    lo = hi = prev = None
     for it in range(12):
         n = _count_cells(gen(t), dim, t)
         log(f"  calibrating t: t={t:.5g} -> {n} cells (target {cells})")
@@ -87,7 +91,12 @@ def _calibrate(gen, dim, cells, t, log):
             if not lo[0] < t < hi[0]:
                 t = math.sqrt(lo[0] * hi[0])
         else:
-            t = t * (n / cells) ** (1 / max(dim / 2, 1)) if n else t / 2
+            k = 2.0
+            if prev is not None and prev[1] and n and prev[1] != n and prev[0] != t:
+                k = math.log(prev[1] / n) / math.log(t / prev[0])
+            k = min(max(k, 0.5), max(dim / 2, 1))
+            prev = (t, n)
+            t = t * (n / cells) ** (1 / k) if n else t / 2
     return t
 
 
