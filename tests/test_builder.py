@@ -73,41 +73,67 @@ def test_a_malformed_upload_is_refused_before_the_log(where):
 
 
 def test_a_late_commit_is_neither_skipped_nor_applied_out_of_order(where):
-    """Entry A takes its position first and commits last. A builder that read
-    ``pos > last`` would apply B, then never see A; this one waits for A's transaction
-    to end and applies A before B (PostgreSQL: many ingest processes write at once;
-    SQLite has one writer at a time, so commit order is position order there)."""
+    """Upload A's transaction starts first (its id is taken at its first insert) but
+    writes its log entry after B's and commits last, so A's position is the larger. A
+    builder that read ``pos > last`` would apply B and never see A; one that ordered by
+    position would apply B first. This one waits for A's transaction to end and applies
+    A, then B, and a snapshot after one entry says it reflects one (PostgreSQL: many
+    ingest processes write at once; SQLite has one writer at a time, so commit order is
+    position order there)."""
     p = where("late")
     if not p.startswith("postgresql"):
         pytest.skip("SQLite serialises writers: a late commit cannot happen")
     a, b = block_demos(2)
     new_library(p).close()
     slow = open_store(p, writer=False)
-    inside, release = threading.Event(), threading.Event()
+    inside, release, got = threading.Event(), threading.Event(), {}
 
     def commit_late():
         with slow.transaction():
-            slow.append_log("add", slow.insert_demonstration(a, "a", 0), applied=False)
+            got["a"] = slow.insert_demonstration(a, "a", 0)
             inside.set()
             release.wait(30)
+            got["pos"] = slow.append_log("add", got["a"], applied=False)
 
     t = threading.Thread(target=commit_late)
     t.start()
     assert inside.wait(30)
     w = LogWriter(p)
     b_id, _ = w.append(b, "b")
-    builder = LibraryBuilder(p).run(once=True)
-    assert builder.applied == 0  # B is younger than a transaction still running
+    assert LibraryBuilder(p).run(once=True).applied == 0  # B is younger than A
     release.set()
     t.join()
-    LibraryBuilder(p).run(once=True)
-    entries = open_store(p, writer=False).log_entries()
-    assert [d for _, _, d, applied in entries if applied] == [b_id - 1, b_id]
+    b_pos = [pos for pos, _, d, _ in open_store(p, writer=False).log_entries() if d == b_id]
+    assert got["pos"] > b_pos[0]  # A's entry came last by position
+    with KnowledgeLibrary.open(p, wait=True) as lib:
+        assert [d for _, _, d in lib.apply_pending(1)] == [got["a"]]
+        assert lib.publish_snapshot()[1] == 1
+        assert [d for _, _, d in lib.apply_pending()] == [b_id]
+        assert {s.demo_id for s in lib.segments()} == {got["a"], b_id}
+        assert min(lib.segment_ids()) in {s.id for s in lib.segments() if s.demo_id == got["a"]}
     ref, id_map = replay(p)
     with KnowledgeLibrary.open(p) as lib:
         assert differences(lib, ref, id_map) == []
         assert lib.stats()["demonstrations"] == 2
     slow.close()
+    w.close()
+
+
+def test_a_tombstone_in_a_batch_keeps_the_batch_in_order(where):
+    """One batch: delete X (added earlier), add A, delete A. Queued writes are flushed
+    before a tombstone, so A's segments leave the tables as they leave memory."""
+    p = where("tomb")
+    x, a = block_demos(2)
+    w, (x_id,) = _ingested(p, [x])
+    LibraryBuilder(p).run(once=True)
+    assert w.delete(x_id)
+    a_id, _ = w.append(a, "a")
+    assert w.delete(a_id)
+    assert LibraryBuilder(p).run(once=True).applied == 3
+    ref, id_map = replay(p)
+    with KnowledgeLibrary.open(p) as lib:
+        assert lib.segments() == [] and lib.stats()["demonstrations"] == 0
+        assert differences(lib, ref, id_map) == []
     w.close()
 
 
@@ -181,13 +207,9 @@ def test_ingest_servers_log_and_the_builder_builds_through_http(tmp_path):
     pg = _postgres()
     lib = f"ingest_{uuid.uuid4().hex[:8]}"
     ann, bob = (add_mentor(tmp_path, m, store=pg) for m in ("ann", "bob"))
-    from crowdskill.service.cli import builtin_library
     from crowdskill.library.store_postgres import location
-    builtin_library(tmp_path, "block", pg)  # the registered task's spaces ...
-    with KnowledgeLibrary.open(location(pg, "block")) as block:  # ... for a fresh name
-        KnowledgeLibrary(block.space, block.controls, cell_size=block.cell_size,
-                         segment_points=block.segment_points,
-                         path=location(pg, lib)).close()
+    from crowdskill.service.cli import builtin_library
+    builtin_library(tmp_path, "block", pg, library=lib)  # the block's, under a fresh name
     with Server(tmp_path, store=pg, libraries=()) as s, Builder(pg, lib):
         c = httpx.Client(base_url=s.url, timeout=30)
         ids = []
@@ -195,8 +217,8 @@ def test_ingest_servers_log_and_the_builder_builds_through_http(tmp_path):
             r = c.post("/v1/demonstrations", params={"library": lib}, json=demo_json(40 + i),
                        headers=H(ann))
             assert r.status_code == 201 and r.json()["queued"], r.text
+            assert r.json()["new_cells"] is None  # the key stays; the builder counts later
             ids.append(r.json()["id"])
-        assert all(wait_built(c, i, lib, H(ann))["new_cells"] >= 0 for i in ids)
         assert sum(wait_built(c, i, lib, H(ann))["new_cells"] for i in ids) > 0
         assert c.get(f"/v1/demonstrations/{ids[0]}", params={"library": lib},
                      headers=H(bob)).status_code == 404
@@ -266,5 +288,6 @@ def test_the_scale_benchmark_loses_and_duplicates_nothing(tmp_path):
     assert r["acknowledged"] == r["uploads"] == r["stored"] == 600
     assert r["lost"] == 0 and r["duplicates"] == 0
     assert r["snapshot_equals_rebuild"] and r["builder_lag_s"] is not None
+    assert r["unbuilt"] == 0 and r["snapshot_entries"] >= r["stored"]
     assert [k["process"] for k in r["kills"]] == ["ingest-2", "builder"]
     assert {"commit", "argv"} <= set(r["provenance"])

@@ -265,7 +265,7 @@ def test_the_service_and_the_library_commands_on_each_engine(where, tmp_path):
         assert answers[0]["queued"] == bool(store)
         assert answers[0]["id"] == answers[1]["id"]
         built = wait_built(c, answers[0]["id"], name, H(tok))
-        assert built["new_cells"] >= 0 and not built["deleted"]
+        assert isinstance(built["new_cells"], int) and not built["deleted"]
         deadline = time.time() + 30
         while (after := count(c)) != before + 1 and time.time() < deadline:
             time.sleep(0.2)  # readers see the builder's next snapshot

@@ -5,8 +5,10 @@ processes (``crowdskill serve --store``) and the library's one builder (``crowds
 build``) on loopback. Many mentors upload the block's demonstrations from worker threads
 in bounded retry loops (the same idempotency key on every retry, to whichever ingest
 process answers). First one ingest process takes a share of the uploads (the
-single-process rate); then three take the rest, and midway one ingest process and,
-separately, the builder are SIGKILLed and restarted. The audit reads the database:
+single-process rate, after an untimed warm-up); then three take an equal share (the
+three-process rate, after a short warm-up), with no faults in either window; then
+the rest, during which one ingest process and, separately, the builder are SIGKILLed
+and restarted. The audit reads the database:
 every acknowledged upload stored exactly once (duplicates counted by key and by
 content), the builder's lag after the last upload, and the final snapshot against a
 library rebuilt offline from the log.
@@ -128,21 +130,29 @@ def _wait_acked(up, n, threads):
 
 
 def caught_up(location, timeout=120):
-    """Wait until the builder has applied the whole log and published a snapshot of it;
-    returns the time it happened (perf_counter), or None at the timeout."""
+    """Wait until the builder has published a snapshot of the whole log (every upload
+    acknowledged so far); returns the time it happened (perf_counter), or None at the
+    timeout."""
     from ..library.store import open_store
     s = open_store(location, writer=False)
     try:
         deadline = time.perf_counter() + timeout
         while time.perf_counter() < deadline:
-            last = s.log_entries()[-1][0] if not s.pending(1) else None
             v = s.latest_version()
-            if last is not None and v is not None and v[1] >= last:
+            if v is not None and v[1] == s.log_length():
                 return time.perf_counter()
             time.sleep(0.05)
     finally:
         s.close()
     return None
+
+
+def _rate(up, work, bar):
+    """Upload ``work`` and wait for it; uploads per second over it."""
+    threads, t0 = up.run(work, bar)
+    for t in threads:
+        t.join()
+    return len(work) / (time.perf_counter() - t0)
 
 
 def run(args):
@@ -164,41 +174,40 @@ def run(args):
         url = cluster.start()
     tmp = tempfile.TemporaryDirectory()
     servers, builder = [], None
+    n = args.uploads
+    # warm-up (untimed), one process timed, three processes timed, then the faults
+    cuts = [0, int(0.05 * n), int(0.25 * n), int(0.27 * n), int(0.47 * n), n]
     try:
-        print(f"{args.mentors} mentors, {args.uploads} uploads, {args.workers} at a time")
+        print(f"{args.mentors} mentors, {n} uploads, {args.workers} at a time")
         name = f"{LIBRARY}_scale_{int(time.time())}"
-        builtin_library(tmp.name, LIBRARY, url)  # the registered task's spaces, for a fresh
-        with KnowledgeLibrary.open(location(url, LIBRARY)) as block:  # library of our own
-            KnowledgeLibrary(block.space, block.controls, cell_size=block.cell_size,
-                             segment_points=block.segment_points,
-                             path=location(url, name)).close()
+        builtin_library(tmp.name, LIBRARY, url, library=name)
         where = location(url, name)
         tokens = Tokens(url).add_many([f"scale-{i}" for i in range(args.mentors)])
-        data = bodies(args.uploads)
+        data = bodies(n)
         builder = Builder(url, name).start()
         servers = [Server(tmp.name, store=url, libraries=()).start()]
         up = Uploads(servers, name, tokens, data, args.workers)
-        one = int(0.15 * args.uploads)
         kills = []
-        with progress.bar(total=args.uploads, desc="uploads", unit="demo") as bar:
-            threads, t0 = up.run(range(one), bar)
-            for t in threads:
-                t.join()
-            rate_one = one / (time.perf_counter() - t0)
+        with progress.bar(total=n, desc="uploads", unit="demo") as bar:
+            _rate(up, range(cuts[0], cuts[1]), bar)
+            rate_one = _rate(up, range(cuts[1], cuts[2]), bar)
             servers += [Server(tmp.name, store=url, libraries=()).start() for _ in range(2)]
-            threads, t1 = up.run(range(one, args.uploads), bar)
-            _wait_acked(up, int(0.4 * args.uploads), threads)
+            _rate(up, range(cuts[2], cuts[3]), bar)
+            rate_three = _rate(up, range(cuts[3], cuts[4]), bar)
+            threads, t4 = up.run(range(cuts[4], n), bar)
+            faulty = n - cuts[4]
+            _wait_acked(up, cuts[4] + faulty // 3, threads)
             kills.append({"process": "ingest-2", "at_upload": len(up.acked)})
             servers[1].kill()
             servers[1].start()
-            _wait_acked(up, int(0.6 * args.uploads), threads)
+            _wait_acked(up, cuts[4] + 2 * faulty // 3, threads)
             kills.append({"process": "builder", "at_upload": len(up.acked)})
             builder.kill()
             builder.start()
             for t in threads:
                 t.join()
             t_last = time.perf_counter()
-            rate_three = (args.uploads - one) / (t_last - t1)
+            rate_kills = faulty / (t_last - t4)
         t_caught = caught_up(where)
         lag = None if t_caught is None else t_caught - t_last
         for s in servers:
@@ -207,24 +216,32 @@ def run(args):
         rows = stored_uploads(where)
         st = open_store(where, writer=False)
         stored_ids = set(st.demonstration_ids())
+        unbuilt = st.log_length() - st.applied_count()
         latest = st.latest_version()
         snap = KnowledgeLibrary.from_snapshot(st.snapshot_data(latest[0]))
         st.close()
         print("rebuilding the library offline from the log ...")
         ref, id_map = replay(where)
         diff = differences(snap, ref, id_map)
-        acked_ids = {i for _, i in up.acked.values()}
+        stored_keys = {(m, k) for m, k, _ in rows}
+        lost = {k for k, (m, i) in up.acked.items()
+                if i not in stored_ids or (f"scale-{m}", json.dumps([f"scale-{m}", f"u{k}"]))
+                not in stored_keys}
         lat = np.array(up.latency) * 1e3
-        report = {"mentors": args.mentors, "uploads": args.uploads,
+        report = {"mentors": args.mentors, "uploads": n,
                   "acknowledged": len(up.acked), "stored": len(stored_ids),
-                  "duplicates": count_duplicates(rows),
-                  "lost": len(acked_ids - stored_ids), "ingest_processes": 3,
+                  "duplicates": count_duplicates(rows), "lost": len(lost),
+                  "ingest_processes": 3,
                   "uploads_per_s": rate_three, "uploads_per_s_one_process": rate_one,
-                  "speedup": rate_three / rate_one,
+                  "speedup": rate_three / rate_one, "uploads_per_s_with_kills": rate_kills,
+                  "rate_windows": {"warm_up": cuts[1] - cuts[0], "one_process": cuts[2] - cuts[1],
+                                   "three_warm_up": cuts[3] - cuts[2],
+                                   "three_processes": cuts[4] - cuts[3], "with_kills": faulty},
                   "p99_ms": float(np.percentile(lat, 99)), "p50_ms": float(np.median(lat)),
-                  "kills": kills, "builder_lag_s": lag,
+                  "kills": kills, "builder_lag_s": lag, "unbuilt": unbuilt,
                   "snapshot_equals_rebuild": not diff, "snapshot_differences": diff,
                   "cells": snap.n_cells, "snapshot_version": latest[0],
+                  "snapshot_entries": latest[1],
                   "connection_errors_retried": up.errors, "workers": args.workers}
     finally:
         for s in servers:

@@ -76,14 +76,14 @@ class LogWriter:
         first one; looked for at most every ``refresh_seconds``."""
         now = time.monotonic()
         if now - self._checked >= self.refresh_seconds:
-            with self._lock:
+            with self._lock:  # fetch under the connection's lock, decode outside it
                 latest = self._store.latest_version()
                 self._checked = now
-                if latest is not None and latest[0] != self._version:
-                    data = self._store.snapshot_data(latest[0])
-                    if data is not None:  # pruned meanwhile: the next look finds a newer one
-                        self._lib = KnowledgeLibrary.from_snapshot(data)
-                        self._version = latest[0]
+                data = (self._store.snapshot_data(latest[0]) if latest is not None
+                        and latest[0] != self._version else None)
+            if data is not None:  # None: pruned meanwhile; the next look finds a newer one
+                self._lib = KnowledgeLibrary.from_snapshot(data)
+                self._version = latest[0]
         return self._lib
 
     @property
@@ -135,9 +135,9 @@ class LibraryBuilder:
                     self.published.append(lib.publish_snapshot(self.keep))
                     dirty, last = False, now
                     if log:
-                        log(f"published snapshot {self.published[-1][0]} at log position "
-                            f"{self.published[-1][1]} ({lib.n_cells} cells, "
-                            f"{self.applied} entries applied)")
+                        log(f"published snapshot {self.published[-1][0]} of the log's "
+                            f"first {self.published[-1][1]} entries ({lib.n_cells} cells, "
+                            f"{self.applied} applied by this builder)")
                 if not done:
                     if once:
                         break

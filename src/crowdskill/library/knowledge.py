@@ -198,10 +198,10 @@ class KnowledgeLibrary:
     def publish_snapshot(self, keep=3):
         """Publish this library's snapshot (:mod:`.snapshot`) in its store, the newest
         ``keep`` kept: what readers that never wait for the builder load. Returns
-        ``(version, log position)``."""
+        ``(version, log entries it reflects)``."""
         from .snapshot import dump
-        pos = self._store.applied_through()
-        return self._store.publish(dump(self, pos), pos, keep), pos
+        n = self._store.applied_count()
+        return self._store.publish(dump(self, n), n, keep), n
 
     def close(self):
         self.checkpoint()
@@ -298,12 +298,13 @@ class KnowledgeLibrary:
         try:
             with self._store.transaction(), self._store.batched():
                 for pos, kind, demo_id in entries:
-                    if kind == "add":
+                    if kind == "add":  # batched: adds' writes commute kind by kind
                         demo = self._store.load_demonstration(demo_id, self.space.dim,
                                                               self.controls.dim)
                         demo.meta.pop("_id", None)
                         self._apply_add(demo_id, demo)
-                    else:
+                    else:  # a tombstone: the batch's queued inserts go first
+                        self._store.flush()
                         self._store.drop_segments_of(demo_id)
                         self._apply_delete(demo_id)
                 self._store.mark_applied([pos for pos, _, _ in entries])
@@ -471,7 +472,8 @@ class KnowledgeLibrary:
             raise ValueError(f"cannot change {sorted(unknown)}")
         kw.update(changes)
         new = KnowledgeLibrary(path=path, **kw)
-        ids = list(self._store.demonstration_ids())
+        live = set(self._store.demonstration_ids())  # in the log's order, not by id
+        ids = [d for _, kind, d, _ in self._store.log_entries() if kind == "add" and d in live]
         if order_seed is not None:
             ids = [ids[i] for i in np.random.default_rng(order_seed).permutation(len(ids))]
         for demo_id in ids:

@@ -36,13 +36,16 @@ def log_schema(blob, real, serial, xid):
         """CREATE INDEX IF NOT EXISTS log_pending ON log (xid, pos) WHERE applied = 0""",
         """CREATE INDEX IF NOT EXISTS log_demo ON log (demo_id)""",
         f"""CREATE TABLE IF NOT EXISTS snapshots (
-            version {serial}, log_pos INTEGER NOT NULL, created {real} NOT NULL,
+            version {serial}, entries INTEGER NOT NULL, created {real} NOT NULL,
             data {blob} NOT NULL)""",
     ]
 
 
 def backfill():
-    """Version 1 -> 2: every logged demonstration (and deletion) was applied already."""
+    """Version 1 -> 2: every logged demonstration (and deletion) was applied already.
+    Version 1 kept no order of deletions among the adds, so the history is logged as
+    every add, then every deletion: the builder goes on from the stored tables, and a
+    :func:`~.builder.replay` of an upgraded library's log is a rebuild, not its tables."""
     return ["INSERT INTO log (kind, demo_id, applied) SELECT 'add', id, 1 FROM "
             "demonstrations ORDER BY id",
             "INSERT INTO log (kind, demo_id, applied) SELECT 'delete', id, 1 FROM "
@@ -107,10 +110,16 @@ class LogQueries:
         return {"mentor": row[0], "built": bool(row[1]), "deleted": bool(row[2]),
                 "new_cells": int(row[3])}
 
-    def applied_through(self):
-        """The position of the last applied entry (0 for none)."""
-        row = self._execute("SELECT MAX(pos) FROM log WHERE applied = 1").fetchone()
-        return int(row[0] or 0)
+    def applied_count(self):
+        """How many entries are applied. Entries are applied in the log's order and an
+        entry that becomes pending later sorts after every applied one, so the applied
+        entries are always the first ``applied_count()`` of the log: the count says how
+        far a library (or a snapshot) reflects it. (The largest applied position does
+        not: a transaction may take its id early and its position late.)"""
+        return int(self._execute("SELECT COUNT(*) FROM log WHERE applied = 1").fetchone()[0])
+
+    def log_length(self):
+        return int(self._execute("SELECT COUNT(*) FROM log").fetchone()[0])
 
     def count_built(self):
         """Demonstrations the library holds: adds applied less deletions applied."""
@@ -132,22 +141,22 @@ class LogQueries:
                                   "deleted = 0", (int(demo_id),)).rowcount)
 
     def drop_segments_of(self, demo_id):
-        self._many("DELETE FROM segments WHERE demo_id = ?", [(int(demo_id),)])
+        self._execute("DELETE FROM segments WHERE demo_id = ?", (int(demo_id),))
 
     # -- snapshots -----------------------------------------------------------------------
-    def publish(self, data, log_pos, keep=3):
-        """Store a snapshot (bytes) reflecting the log through ``log_pos``; the newest
-        ``keep`` stay. Returns its version."""
+    def publish(self, data, entries, keep=3):
+        """Store a snapshot (bytes) reflecting the log's first ``entries`` entries; the
+        newest ``keep`` stay. Returns its version."""
         with self.transaction():
-            v = self._execute("INSERT INTO snapshots (log_pos, created, data) VALUES (?,?,?) "
-                              "RETURNING version", (int(log_pos), time.time(), data)
+            v = self._execute("INSERT INTO snapshots (entries, created, data) VALUES (?,?,?) "
+                              "RETURNING version", (int(entries), time.time(), data)
                               ).fetchone()[0]
             self._execute("DELETE FROM snapshots WHERE version <= ?", (int(v) - int(keep),))
         return int(v)
 
     def latest_version(self):
-        """``(version, log_pos)`` of the newest snapshot, or None."""
-        row = self._execute("SELECT version, log_pos FROM snapshots ORDER BY version DESC "
+        """``(version, entries)`` of the newest snapshot, or None."""
+        row = self._execute("SELECT version, entries FROM snapshots ORDER BY version DESC "
                             "LIMIT 1").fetchone()
         return None if row is None else (int(row[0]), int(row[1]))
 

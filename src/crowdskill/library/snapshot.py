@@ -21,16 +21,16 @@ class ReadOnly(RuntimeError):
     """A snapshot is read; the library's one builder writes."""
 
 
-def dump(lib, log_pos):
-    """The snapshot of ``lib`` (a :class:`KnowledgeLibrary`) reflecting the log through
-    position ``log_pos``, as bytes."""
+def dump(lib, entries):
+    """The snapshot of ``lib`` (a :class:`KnowledgeLibrary`) reflecting the log's first
+    ``entries`` entries, as bytes."""
     segs = sorted(lib.segments(), key=lambda s: s.id)
     blobs = [pack_points(s.t, s.states, s.controls) for s in segs]
     edges = sorted(lib.edges())
     counters = [(a, b, lib.edge_stats(a, b)["seen"], lib.edge_stats(a, b)["successes"])
                 for a, b in edges]
     st = lib.stats()
-    header = {"format": FORMAT, "version": FORMAT_VERSION, "log_pos": int(log_pos),
+    header = {"format": FORMAT, "version": FORMAT_VERSION, "entries": int(entries),
               "params": lib.params(), "next_segment": lib.next_segment_id,
               "demonstrations": st["demonstrations"],
               "bytes": {k: st[k] for k in ("bytes", "log_bytes", "file_bytes")},
@@ -66,10 +66,10 @@ class SnapshotStore:
         if self.header.get("format") != FORMAT or self.header.get("version") != FORMAT_VERSION:
             raise ValueError("not a crowdskill library snapshot of a supported version")
         self.a = a
-        self.log_pos = int(self.header["log_pos"])
+        self.entries = int(self.header["entries"])
 
     def __str__(self):
-        return f"library snapshot at log position {self.log_pos}"
+        return f"library snapshot of the log's first {self.entries} entries"
 
     def get(self, key, default=None):
         return {"params": self.header["params"],

@@ -204,12 +204,20 @@ class SQLStore(LogQueries):
         return _Transaction(self)
 
     def batched(self):
-        """Inside a transaction: the many-row writes (cells, segments, edges, new-cell
-        counts) are queued and sent at the end, one statement per kind in the order each
-        kind first came: a builder applying a batch of entries pays a few round trips,
-        not a few per entry. (Each kind's rows keep their order; no kind's write depends
-        on a later kind's.)"""
+        """Inside a transaction: the many-row writes of adds (new-cell counts, cells,
+        segments, evictions, edge counters) are queued and sent at the end (or at
+        :meth:`flush`), one statement per kind in the order each kind first came: a
+        builder applying a batch of entries pays a few round trips, not a few per entry.
+        Adds' writes commute kind by kind (ids are never reused, an eviction removes an
+        older segment, the last counter of an edge wins); anything else flushes first."""
         return _Batched(self)
+
+    def flush(self):
+        """Send the queued writes now, in their order."""
+        if self._buffer:
+            buf, self._buffer = self._buffer, {}
+            for sql, rows in buf.items():
+                self._executemany(sql, rows)
 
     _buffer = None
 
@@ -476,10 +484,9 @@ class _Batched:
         return self.store
 
     def __exit__(self, exc_type, exc, tb):
-        buf, self.store._buffer = self.store._buffer, None
         if exc_type is None:
-            for sql, rows in buf.items():
-                self.store._executemany(sql, rows)
+            self.store.flush()
+        self.store._buffer = None
         return False
 
 

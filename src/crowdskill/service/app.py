@@ -184,9 +184,12 @@ def create_app(data_dir, rate_per_minute=RATE_PER_MINUTE, max_body=MAX_BODY,
     async def delete(name: str, demo_id: int, who=Depends(mentor)):
         h = await asyncio.to_thread(libs.get, name)
         own = {r["id"] for r in await asyncio.to_thread(h.mine, who[0])}
-        if demo_id not in own:
-            raise HTTPException(404, f"no demonstration {demo_id} of {who[0]!r}")
-        await h.delete(demo_id)
+        try:
+            if demo_id not in own:
+                raise KeyError(demo_id)
+            await h.delete(demo_id)
+        except KeyError:  # not this mentor's, or deleted meanwhile by a concurrent request
+            raise HTTPException(404, f"no demonstration {demo_id} of {who[0]!r}") from None
         return {"deleted": demo_id}
 
     @app.post("/v1/libraries/{name}/route")

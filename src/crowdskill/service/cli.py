@@ -41,14 +41,14 @@ def register(sub):
     a.set_defaults(func=_add)
 
 
-def builtin_library(root, name, store=None):
+def builtin_library(root, name, store=None, library=None):
     """Create the library of the registered task ``name`` (its spaces and library
     defaults, :mod:`crowdskill.tasks`) under ``root`` (or on ``store``) if it does not
-    exist."""
+    exist, named ``library`` (default: the task's name)."""
     from ..library import KnowledgeLibrary
     from ..library.store import store_exists
     from .libraries import library_location
-    p = library_location(root, name, store)
+    p = library_location(root, library or name, store)
     if store_exists(p):
         return p
     task = tasks.get(name)

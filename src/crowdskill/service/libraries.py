@@ -70,7 +70,9 @@ class LoggedLibrary:
 
     async def upload(self, demo, key):
         demo_id, duplicate = await asyncio.to_thread(self.log.append, demo, key)
-        return {"id": demo_id, "duplicate": duplicate, "queued": True}
+        # the builder counts the cells later: GET /v1/demonstrations/ID says
+        return {"id": demo_id, "new_cells": None, "segments": None, "duplicate": duplicate,
+                "queued": True}
 
     def status(self, demo_id):
         return self.log.status(demo_id)

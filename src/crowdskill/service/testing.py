@@ -16,8 +16,33 @@ def free_port():
         return s.getsockname()[1]
 
 
-class Server:
-    """``crowdskill serve`` on loopback; ``kill()`` sends SIGKILL, ``start()`` restarts."""
+class _Process:
+    """A crowdskill command in a subprocess: ``kill()`` sends SIGKILL, ``stop()``
+    terminates, ``start()`` (re)starts."""
+
+    proc = None
+
+    def kill(self):
+        self.proc.kill()
+        self.proc.wait()
+
+    def stop(self):
+        if self.proc and self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(10)
+            except subprocess.TimeoutExpired:
+                self.kill()
+
+    def __enter__(self):
+        return self.start()
+
+    def __exit__(self, *exc):
+        self.stop()
+
+
+class Server(_Process):
+    """``crowdskill serve`` on loopback."""
 
     def __init__(self, data, port=None, libraries=("block",), rate_per_minute=100_000,
                  store=None):
@@ -47,33 +72,13 @@ class Server:
                 time.sleep(0.2)
         raise TimeoutError("server did not start")
 
-    def kill(self):
-        self.proc.kill()
-        self.proc.wait()
 
-    def stop(self):
-        if self.proc and self.proc.poll() is None:
-            self.proc.terminate()
-            try:
-                self.proc.wait(10)
-            except subprocess.TimeoutExpired:
-                self.kill()
-
-    def __enter__(self):
-        return self.start()
-
-    def __exit__(self, *exc):
-        self.stop()
-
-
-class Builder:
-    """``crowdskill build --store STORE --library NAME`` in a subprocess (the one
-    builder of a library that ``serve --store`` processes log to); ``kill()`` sends
-    SIGKILL, ``start()`` restarts."""
+class Builder(_Process):
+    """``crowdskill build --store STORE --library NAME`` (the one builder of a library
+    that ``serve --store`` processes log to)."""
 
     def __init__(self, store, library, publish_seconds=0.5):
         self.store, self.library, self.publish_seconds = store, library, publish_seconds
-        self.proc = None
 
     def start(self):
         cmd = [sys.executable, "-m", "crowdskill.cli", "build", "--store", self.store,
@@ -81,24 +86,6 @@ class Builder:
         self.proc = subprocess.Popen(cmd, env=dict(os.environ, PYTHONUNBUFFERED="1"),
                                      stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
         return self
-
-    def kill(self):
-        self.proc.kill()
-        self.proc.wait()
-
-    def stop(self):
-        if self.proc and self.proc.poll() is None:
-            self.proc.terminate()
-            try:
-                self.proc.wait(10)
-            except subprocess.TimeoutExpired:
-                self.kill()
-
-    def __enter__(self):
-        return self.start()
-
-    def __exit__(self, *exc):
-        self.stop()
 
 
 def wait_built(client, demo_id, library, headers, timeout=30):
