@@ -291,3 +291,27 @@ def test_the_scale_benchmark_loses_and_duplicates_nothing(tmp_path):
     assert r["unbuilt"] == 0 and r["snapshot_entries"] >= r["stored"]
     assert [k["process"] for k in r["kills"]] == ["ingest-2", "builder"]
     assert {"commit", "argv"} <= set(r["provenance"])
+
+
+def test_a_library_travels_as_its_snapshot():
+    """Pickled (a Ray worker's copy), a library is its snapshot: the same cells, index
+    and segments, deletions included (a rebuild from the raw log would not keep a
+    deleted demonstration's cells), and read-only."""
+    import pickle
+    lib = new_library()
+    demos = block_demos(6)
+    for d in demos:
+        lib.add(d)
+    lib.delete_demonstration(2)
+    copy = pickle.loads(pickle.dumps(lib))
+    assert differences(copy, lib) == [] and copy.n_cells == lib.n_cells
+    start, goal = demos[0].states[0], demos[0].states[-1]
+    assert copy.route(start, goal).segments == lib.route(start, goal).segments
+    assert copy.locate(start) == lib.locate(start)
+    with pytest.raises(ReadOnly):
+        copy.add(demos[0])
+    grid = np.stack(np.meshgrid(np.linspace(0, 1, 9), np.linspace(-1, 1, 9)), -1).reshape(-1, 2)
+    pre = new_library(preallocated=grid)
+    for d in demos:
+        pre.add(d)
+    assert differences(pickle.loads(pickle.dumps(pre)), pre) == []

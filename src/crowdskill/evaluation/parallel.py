@@ -4,10 +4,12 @@ a machine's cores or a cluster.
 ``RayEpisodes(address=None, workers=None)`` starts (or joins, with ``address``) a Ray
 instance on first use and keeps ``workers`` actors warm: each makes the task's
 environment once, receives each policy once (a policy travels by pickle; its library
-as its raw log, rebuilt on the worker, :meth:`KnowledgeLibrary.__reduce__`), and then
-runs the episodes it is handed. Episode ``i`` gets seed ``seed + i`` as in the serial
-runner and every episode starts from ``policy.reset``, so the results are the serial
-run's, episode for episode, whichever worker ran it (tested).
+as its snapshot, :meth:`KnowledgeLibrary.__reduce__`), and then runs the episodes it is
+handed, the next one whenever it finishes one (bottle episodes last 2-12 s: handed out
+in turn in advance, one worker idled while the other finished). Episode ``i`` gets seed
+``seed + i`` as in the serial runner and every episode starts from ``policy.reset``, so
+the results are the serial run's, episode for episode, whichever worker ran it
+(tested).
 
 ``crowdskill eval bottle|gym --ray [ADDRESS]`` routes every :func:`evaluate` through it
 (:func:`use`).
@@ -67,14 +69,21 @@ class RayEpisodes:
             key = next(_counter)
             ref = ray.put(policy)
             ray.get([a.load.remote(key, ref) for a in self._actors])
-            pending = {}
-            for i, s in enumerate(starts):
-                a = self._actors[i % len(self._actors)]
-                pending[a.run.remote(key, s, seed + i, keep)] = i
+            todo, pending = list(enumerate(starts))[::-1], {}
+
+            def hand(actor):  # the next episode to a worker that is free
+                if todo:
+                    i, s = todo.pop()
+                    pending[actor.run.remote(key, s, seed + i, keep)] = (i, actor)
+
+            for a in self._actors:
+                hand(a)
             eps = [None] * len(starts)
             while pending:
                 done, _ = ray.wait(list(pending), num_returns=1)
-                eps[pending.pop(done[0])] = ray.get(done[0])
+                i, actor = pending.pop(done[0])
+                eps[i] = ray.get(done[0])
+                hand(actor)
                 if bar is not None:
                     bar.update(1)
             out[name] = summarise(eps)

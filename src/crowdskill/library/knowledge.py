@@ -445,15 +445,13 @@ class KnowledgeLibrary:
         self._router.invalidate()
 
     def __reduce__(self):
-        """A library travels (pickle, a Ray worker) as its parameters and raw log, and the
-        receiver rebuilds it in memory by the same way in, so it gets the same cells and
-        segments: a library file or server connection cannot travel, and a worker on
-        another machine could not reach it. (A deleted demonstration's cells stay in the
-        sender's library but not in the rebuild.)"""
-        demos = [self.demonstration(i) for i in self._store.demonstration_ids()]
-        for d in demos:
-            d.meta.pop("_id", None)
-        return (_from_log, (self._constructor_params(), demos))
+        """A library travels (pickle, a Ray worker) as its snapshot (:mod:`.snapshot`):
+        the receiver gets the same cells, index and segments, read-only, in
+        milliseconds. A library file or server connection cannot travel, and a worker on
+        another machine could not reach it; rebuilding from the raw log there (as it
+        used to) cost each Ray worker seconds per library."""
+        from .snapshot import dump
+        return (KnowledgeLibrary.from_snapshot, (dump(self, self._store.applied_count()),))
 
     def _constructor_params(self):
         return dict(space=self.space, controls=self.controls, **self._sizes(),
@@ -484,10 +482,3 @@ class KnowledgeLibrary:
                 progress(1)
         return new
 
-
-def _from_log(params, demos):
-    """The library of ``params`` with ``demos`` added in order (unpickling)."""
-    lib = KnowledgeLibrary(**params)
-    for d in demos:
-        lib.add(d)
-    return lib

@@ -44,7 +44,9 @@ def dump(lib, entries):
         seg_offsets=np.cumsum([0] + [len(b) for b in blobs]).astype(np.int64),
         seg_data=np.frombuffer(b"".join(blobs), np.uint8),
         edges=np.array(counters, np.int64).reshape(-1, 4),
-        index=np.frombuffer(snapshot_bytes(lib.index), np.uint8))
+        # pre-allocated cells are located by exact search, rebuilt from the cells
+        index=np.frombuffer(snapshot_bytes(lib.index) if lib.preallocated is None else b"",
+                            np.uint8))
     buf = io.BytesIO()
     np.savez(buf, **arrays)
     return buf.getvalue()
@@ -93,7 +95,7 @@ class SnapshotStore:
         return int(self.header["demonstrations"])
 
     def snapshot(self):
-        return io.BytesIO(self.a["index"].tobytes())
+        return io.BytesIO(self.a["index"].tobytes()) if len(self.a["index"]) else None
 
     def demonstration_summaries(self, mentor=None):
         raise ReadOnly("a snapshot lists no demonstrations; read the store's log")
