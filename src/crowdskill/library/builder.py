@@ -118,7 +118,7 @@ class LibraryBuilder:
         self.batch = int(batch)
         self.keep = int(keep)
         self.applied = 0
-        self.published = []     # (version, log position)
+        self.published = []     # (version, log entries it reflects)
 
     def run(self, stop=None, once=False, log=None):
         """Build until ``stop`` (a :class:`threading.Event`) is set; with ``once``, until
@@ -155,13 +155,7 @@ def replay(location, path=None):
     src = open_store(str(location), writer=False)
     ids = {}
     try:
-        p = src.get("params")
-        lib = KnowledgeLibrary(StateSpace.from_dict(p["space"]),
-                               StateSpace.from_dict(p["controls"]),
-                               **{k: p[k] for k in ("cell_size", "segment_points",
-                                                    "max_segments_per_edge",
-                                                    "max_segments_per_cell")},
-                               index_params=p.get("index_params"), path=path)
+        lib = KnowledgeLibrary.from_params(src.get("params"), path=path)
         for _, kind, demo_id, _ in src.log_entries():
             if kind == "add":
                 d = src.load_demonstration(demo_id, lib.space.dim, lib.controls.dim)

@@ -141,15 +141,20 @@ class KnowledgeLibrary:
         return cls._from_store(SnapshotStore(data), None)
 
     @classmethod
+    def from_params(cls, p, **kw):
+        """A new library with the parameters :meth:`params` wrote (``p``), and ``kw``
+        (``path=...``)."""
+        return cls(StateSpace.from_dict(p["space"]), StateSpace.from_dict(p["controls"]),
+                   **{k: p.get(k) for k in _SIZES}, index_params=p.get("index_params"), **kw)
+
+    @classmethod
     def _from_store(cls, store, path):
         try:
             p = store.get("params")
             if p.get("cost", "duration") != "duration":
                 raise ValueError(f"{redact(path)}: made with edge cost {p['cost']!r}, which "
                                  "this version no longer offers (routes cost duration)")
-            lib = cls(StateSpace.from_dict(p["space"]), StateSpace.from_dict(p["controls"]),
-                      **{k: p.get(k) for k in _SIZES}, index_params=p.get("index_params"),
-                      path=path, _store=store)
+            lib = cls.from_params(p, path=path, _store=store)
             if p.get("preallocated"):
                 lib.preallocated = np.array(store.cells()[1]).reshape(-1, lib.space.dim)
             lib._load()
@@ -260,13 +265,14 @@ class KnowledgeLibrary:
     def _add(self, demo, idempotency_key):
         """One demonstration's pass, inside the caller's transaction: logged and applied
         at once (the embedded library)."""
-        demo_id = self._store.insert_demonstration(demo, idempotency_key, 0)
-        self._store.append_log("add", demo_id, applied=True)
-        r = self._apply_add(demo_id, demo)
+        r = self._apply_add(demo, idempotency_key=idempotency_key)
         self._store.set_next_segment(self._archive.next_id)
         return r
 
-    def _apply_add(self, demo_id, demo):
+    def _apply_add(self, demo, logged_id=None, idempotency_key=None):
+        """Cells, segments and edges of one demonstration: logged here and applied at
+        once (``logged_id`` None, the embedded library), or the entry ``logged_id`` an
+        ingest process logged (the builder)."""
         if self.policy.routes(demo):
             bounds, cells, created = self._alloc.allocate(demo.states)
             new_ids = np.flatnonzero(created)
@@ -275,7 +281,12 @@ class KnowledgeLibrary:
             bounds = cells = new_ids = np.zeros(0, np.int64)
             segs = []
         st = self._store
-        st.set_new_cells(demo_id, len(new_ids))
+        if logged_id is None:
+            demo_id = st.insert_demonstration(demo, idempotency_key, len(new_ids))
+            st.append_log("add", demo_id, applied=True)
+        else:
+            demo_id = logged_id
+            st.set_new_cells(demo_id, len(new_ids))
         st.insert_cells(cells[new_ids], demo_id, demo.states[bounds[new_ids]])
         kept, dropped, touched = self._archive.admit(segs, demo_id)
         st.insert_segments(demo_id, kept)
@@ -302,7 +313,7 @@ class KnowledgeLibrary:
                         demo = self._store.load_demonstration(demo_id, self.space.dim,
                                                               self.controls.dim)
                         demo.meta.pop("_id", None)
-                        self._apply_add(demo_id, demo)
+                        self._apply_add(demo, logged_id=demo_id)
                     else:  # a tombstone: the batch's queued inserts go first
                         self._store.flush()
                         self._store.drop_segments_of(demo_id)

@@ -27,8 +27,8 @@ def dump(lib, entries):
     segs = sorted(lib.segments(), key=lambda s: s.id)
     blobs = [pack_points(s.t, s.states, s.controls) for s in segs]
     edges = sorted(lib.edges())
-    counters = [(a, b, lib.edge_stats(a, b)["seen"], lib.edge_stats(a, b)["successes"])
-                for a, b in edges]
+    stats = [lib.edge_stats(a, b) for a, b in edges]
+    counters = [(a, b, e["seen"], e["successes"]) for (a, b), e in zip(edges, stats)]
     st = lib.stats()
     header = {"format": FORMAT, "version": FORMAT_VERSION, "entries": int(entries),
               "params": lib.params(), "next_segment": lib.next_segment_id,
