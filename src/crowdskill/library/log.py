@@ -53,11 +53,23 @@ def backfill():
 
 
 class LogQueries:
-    """The log's and snapshots' queries, for :class:`~.store.SQLStore`. An engine
+    """The log's and snapshots' queries, the base of :class:`~.store.SQLStore`. An engine
     supplies ``_finished``: the SQL condition on ``xid`` under which every entry's
-    transaction has ended."""
+    transaction has ended, and the three statement hooks below."""
 
     _finished = "1 = 1"
+
+    def _execute(self, sql, args=()):
+        """Run one statement (``?`` placeholders) and return its cursor."""
+        raise NotImplementedError
+
+    def _many(self, sql, rows):
+        """Run one statement for every row (queued while the store is batched)."""
+        raise NotImplementedError
+
+    def _set(self, key, value):
+        """Store ``value`` (JSON) under ``key`` in the library's meta table."""
+        raise NotImplementedError
 
     def append_log(self, kind, demo_id, applied):
         """One entry (inside the caller's transaction); returns its position."""
