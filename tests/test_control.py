@@ -363,3 +363,30 @@ def test_in_a_goal_cell_but_outside_the_goal_the_controller_moves_in():
     assert step[0] > 0.005  # toward the goal, as far as the local data move
     reached, ctrl = _plane_run(lib, goal, state)
     assert reached, ctrl.decision
+
+
+def test_a_holding_target_closes_hold_pull_of_the_gap_to_the_archived_state():
+    """Holding, the target is an archived motion made from the state's own position
+    plus ``hold_pull`` of the way to the archived state it started from: 1 gives the
+    archived state's own future, 0 the motion alone."""
+    from crowdskill.space import StateSpace
+    from crowdskill.synthesis.targets import TargetSelector
+    space = StateSpace(["a", "b"], [0.0, 0.0], [1.0, 1.0])
+    goal = Region(space, {"a": (0.0, 1.0), "b": (0.0, 1.0)})
+    rows = np.array([[0.50, 0.50, 0.01, 0.00],    # [z, dz]
+                     [0.60, 0.40, -0.02, 0.01]])
+    z = np.array([0.40, 0.45])
+    for pull in (0.0, 0.3, 1.0):
+        sel = TargetSelector(space, goal, np.zeros(2, bool), hold_pull=pull).fit(
+            rows, holding=True)
+        t = sel(z)
+        wanted = [z + r[2:] + pull * (r[:2] - z) for r in rows]
+        centre = np.array([0.5, 0.5])
+        best = min(wanted, key=lambda w: ((w - centre) ** 2).sum())
+        step = np.clip(best - z, -np.abs(rows[:, 2:]).max(0), np.abs(rows[:, 2:]).max(0))
+        assert np.allclose(t, z + step)
+    assert not np.allclose(
+        TargetSelector(space, goal, np.zeros(2, bool), hold_pull=0.0).fit(rows, True)(z),
+        TargetSelector(space, goal, np.zeros(2, bool), hold_pull=1.0).fit(rows, True)(z))
+    with pytest.raises(ValueError, match="hold_pull"):
+        TargetSelector(space, goal, np.zeros(2, bool), hold_pull=1.5)

@@ -25,7 +25,8 @@ from .discretization import sobol_cells, sobol_spacing
 # the defaults: each method's first candidate (a tie goes to it, and is reported)
 DEFAULTS = {
     "crowdskill": {"cell_size_factor": 1.0, "segment_points": 5, "lookahead": 3, "horizon": 4,
-                   "min_step": 0.0, "stall_seconds": None, "fallback_distance": 2.0},
+                   "min_step": 0.0, "stall_seconds": None, "fallback_distance": 2.0,
+                   "hold_pull": 1.0},
     "bc": {"hidden": [64, 64], "alpha": 1e-3, "max_iter": 400},
     "knn": {"k": 5, "scale": "standard"},
     "sobol": {"cells": 1 << 10, "spacing": 1.0},
@@ -46,7 +47,7 @@ def candidates(method, ours=None, n=CANDIDATES_PER_METHOD):
         return out[:max(1, n // 2)]
     if method == "crowdskill-knobs":
         base = ours or D["crowdskill"]
-        out = [{**base, **c} for c in ({"lookahead": 5}, {"horizon": 8},
+        out = [{**base, **c} for c in ({"lookahead": 5}, {"hold_pull": 0.3},
                                        {"fallback_distance": 4.0}, {"stall_seconds": 1.0})]
         return out[:n - max(1, n // 2)]
     if method == "bc":
@@ -106,7 +107,8 @@ def make_controller(desc, lib, p, notes=None, where="crowdskill", replan_period=
                             lookahead=p["lookahead"], horizon=p["horizon"],
                             relative=desc.ignore, min_step=p["min_step"],
                             stall_seconds=p["stall_seconds"],
-                            fallback_distance=p.get("fallback_distance", 2.0), seed=seed)
+                            fallback_distance=p.get("fallback_distance", 2.0),
+                            hold_pull=p.get("hold_pull", 1.0), seed=seed)
     for w in caught:
         if notes is not None:
             notes.add(where, str(w.message))

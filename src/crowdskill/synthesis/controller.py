@@ -22,7 +22,7 @@ from ..gp import LocalGP
 from ..goals import Region
 from ..routing import NoRoute
 from .recovery import Approach, Reachability, StallWatch
-from .targets import TargetSelector
+from .targets import HOLD_PULL, TargetSelector
 from .training import (TrainingRows, fit_hyperparameters, hold_segments, model_input,
                        nearest_rows, relative_mask, route_segments)
 
@@ -81,6 +81,9 @@ class SkillController:
     stall_seconds : float, optional
         Stalled routes give way after this long (:class:`~.recovery.StallWatch`).
         None: off.
+    hold_pull : float
+        At the goal, the fraction of the gap to an archived state that a target asks
+        for (:class:`~.targets.TargetSelector`).
     hyper : GPHyperparameters, optional
         Fitted on a sample of the library when not given.
     fallback_distance : float
@@ -93,7 +96,7 @@ class SkillController:
 
     def __init__(self, library, goal, via=(), replan_period=0.0, lookahead=3, horizon=4,
                  max_points=250, hyper=None, fallback_distance=2.0, relative=(),
-                 min_step=0.0, stall_seconds=None, seed=0):
+                 min_step=0.0, stall_seconds=None, hold_pull=HOLD_PULL, seed=0):
         if replan_period is None or not replan_period >= 0:
             raise ValueError("replan_period must be >= 0 seconds (open-loop playback is "
                              "crowdskill.baselines.OpenLoopRoute)")
@@ -120,7 +123,8 @@ class SkillController:
         self.hyper = hyper or fit_hyperparameters(library, lookahead, self.rel, seed=seed)
         self.gp = LocalGP(self.hyper)
         self.rows = TrainingRows(library, lookahead, self.rel)
-        self.select = TargetSelector(library.space, goal, self.rel, min_step)
+        self.select = TargetSelector(library.space, goal, self.rel, min_step,
+                                     hold_pull=hold_pull)
         self.reach = Reachability(library, self._target_cells)
         self.approach = Approach(library, self.hyper, self.rows, self.rel, max_points)
         self.stall = None if stall_seconds is None else StallWatch(stall_seconds)

@@ -4,9 +4,13 @@ Along a route the target is the future (``lookahead`` points on, in its own segm
 the nearest archived point that moves at least ``min_step``: the nearest point is often
 in a mentor's pause, and steering toward its future asks for no motion, so a tool at
 rest would stay at rest. At the goal (holding) it is, of the demonstrated motions from
-the nearest states, the one that ends closest to the goal's centre; in a goal cell but
-not yet in the goal region, the demonstrated state in the region nearest its centre
-(the nearest one lies on its edge), or the centre when the data show none (a cell can
+the nearest states, the one that ends closest to the goal's centre, made from the
+state's own position: its motion, plus a fraction ``hold_pull`` of the way to the
+archived state it started from (asking for the whole way in one lookahead, on an
+unstable system, saturates the control and overshoots); in a goal cell but
+not yet in the goal region, ``hold_pull`` of the way to the demonstrated state in the
+region nearest its centre (the nearest one lies on its edge), or the centre when the
+data show none (a cell can
 be larger than the region: holding where the cell's data rest left the point a cell's
 width from a small goal). The step toward
 the target is clipped to the largest change the local data show: a target across a jump
@@ -17,6 +21,11 @@ from __future__ import annotations
 import numpy as np
 
 from ..goals import Region
+
+# 1: a holding target is the archived state's own future, as it always was; a task
+# whose system is unstable may do better with less (a tuned knob of ``eval gym``;
+# docs/design.md, "Holding an unstable system")
+HOLD_PULL = 1.0
 
 
 class TargetSelector:
@@ -33,11 +42,17 @@ class TargetSelector:
         Normalised distance over ``lookahead`` points a target's source must move.
     hold_candidates : int
         Nearest archived states whose motions compete when holding.
+    hold_pull : float in [0, 1]
+        When holding, the fraction of the gap to an archived state that its motion's
+        target closes (1: the archived state's own future).
     """
 
-    def __init__(self, space, goal, rel, min_step=0.0, hold_candidates=8):
+    def __init__(self, space, goal, rel, min_step=0.0, hold_candidates=8, hold_pull=HOLD_PULL):
+        if not 0.0 <= float(hold_pull) <= 1.0:
+            raise ValueError(f"hold_pull must be in [0, 1], not {hold_pull!r}")
         self.space, self.goal, self.rel = space, goal, rel
         self.min_step = float(min_step)
+        self.hold_pull = float(hold_pull)
         self.hold_candidates = int(hold_candidates)
 
     def fit(self, X, holding):
@@ -67,14 +82,20 @@ class TargetSelector:
                 if self.goal_ref_ is None:
                     return self._goal_centre(z)
                 F = self.goal_ref_ + own
-                return F[int(np.argmin(((F - self._goal_centre(z)) ** 2).sum(1)))]
+                f = F[int(np.argmin(((F - self._goal_centre(z)) ** 2).sum(1)))]
+                return z + self.hold_pull * (f - z)
             near = np.argsort(((H[:, :E] - zq) ** 2).sum(1))[:self.hold_candidates]
-            F = H[near, :E] + H[near, E:] + own
+            F = self._pulled(z, own, H[near])
             c = self._goal_centre(z)
             return F[int(np.argmin(((F - c) ** 2).sum(1)))]
         H = self.route_ref_
         i = int(np.argmin(((H[:, :E] - zq) ** 2).sum(1)))
         return H[i, :E] + H[i, E:2 * E] + own
+
+    def _pulled(self, z, own, R):
+        """Each row's motion from ``z``, plus ``hold_pull`` of the way to its state."""
+        E = len(z)
+        return z + R[:, E:] + self.hold_pull * (R[:, :E] + own - z)
 
     def _in_goal(self, X):
         """Rows ``[z, dz]`` whose future state lies in the goal region (all of them when
