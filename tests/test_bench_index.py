@@ -79,3 +79,53 @@ def test_calibration_reaches_the_target_in_a_few_passes_in_24d(monkeypatch):
     t = index_bench._calibrate(lambda t: None, 24, 1_000_000, 0.1, lambda m: None)
     assert abs(1.4e6 * (t / 0.1) ** -2.5 - 1e6) <= 0.05 * 1e6
     assert len(calls) <= 4
+
+
+def _reference_score(C, Q, ids, created, t):
+    """The exact rule, decision by decision, by brute force."""
+    fn = fm = 0
+    n = 0
+    for q, j, c in zip(np.asarray(Q, float), ids, created):
+        d = np.linalg.norm(np.asarray(C[:n], float) - q, axis=1)
+        if c:
+            fn += bool(len(d) and d.min() <= t)
+            n += 1
+        else:
+            dj = d[j]
+            fm += bool(dj > t * (1 + 1e-6) or np.any(np.delete(d, j) <= dj * (1 - 1e-6)))
+    return fn, fm
+
+
+@pytest.mark.parametrize("dim", [3, 24])
+def test_the_checker_agrees_with_brute_force_on_false_new_cells_and_merges(dim):
+    """Merges turned into new cells (false "new" by construction) and merges sent to a
+    cell that is not the nearest are counted as the exact rule counts them, across the
+    checker's query blocks."""
+    from crowdskill.bench import verify
+    from crowdskill.index import ExactIndex
+    rng = np.random.default_rng(dim)
+    t = 0.12 if dim == 3 else 1.3
+    Q = rng.random((2600, dim)).astype(np.float32)
+    ids, created = ExactIndex(dim, t).propose_batch(Q)
+    flip = set(rng.choice(np.flatnonzero(~created), 30, replace=False).tolist())
+    C, new_ids, new_created, remap = [], [], [], {}
+    for i in range(len(Q)):
+        if created[i] or i in flip:
+            if created[i]:
+                remap[int(ids[i])] = len(C)
+            new_ids.append(len(C))
+            C.append(Q[i])
+            new_created.append(True)
+        else:
+            new_ids.append(remap[int(ids[i])])
+            new_created.append(False)
+    C, ids, created = np.array(C), np.array(new_ids), np.array(new_created)
+    merges = np.flatnonzero(~created)
+    bad = rng.choice(merges, 25, replace=False)
+    ids[bad] = (ids[bad] + 1) % int(ids[bad].max() + 1)
+    want = _reference_score(C, Q, ids, created, t)
+    assert want[0] >= 30 and want[1] >= 25
+    assert verify.score_decisions(C, Q, ids, created, t) == want
+    j, d = verify.exact_nearest(C, Q[:300])
+    D = np.linalg.norm(C[None].astype(float) - Q[:300, None].astype(float), axis=2)
+    assert np.array_equal(j, D.argmin(1)) and np.allclose(d, D.min(1))

@@ -288,3 +288,64 @@ def test_every_library_name_is_its_own_library(where):
     lib.close()
     new_library(b).close()
     assert store_exists(b)
+
+
+def _drop_connection(store):
+    """The server ends this store's session, as a restart or an idle timeout would."""
+    import psycopg
+    with psycopg.connect(store.conninfo, autocommit=True) as admin:
+        admin.execute("SELECT pg_terminate_backend(%s)", (store.db.info.backend_pid,))
+
+
+def test_a_dropped_postgres_connection_is_made_again_and_a_writer_keeps_its_lock(where):
+    """The statement that meets a dead connection fails; the next one runs on a new
+    session, a writer holding its lock again; a transaction cut off midway leaves
+    nothing behind (its rest never runs in the new session)."""
+    p = where("drop")
+    if not p.startswith("postgresql"):
+        pytest.skip("SQLite has no connection to lose")
+    import psycopg
+    lib = new_library(p)
+    demos = block_demos(3)
+    lib.add(demos[0])
+    store = lib._store
+    _drop_connection(store)
+    with pytest.raises(psycopg.OperationalError):
+        lib.add(demos[1])  # met the dead connection: failed, nothing written
+    assert lib.stats()["demonstrations"] == 1  # a new session, the same library
+    with pytest.raises(LibraryLocked):  # the writer took its lock again
+        KnowledgeLibrary.open(p)
+    assert lib.add(demos[1]).new_cells >= 0
+    # cut off inside a transaction: its later statements must not run in a new session,
+    # even where the caller goes on after the first error
+    with pytest.raises(psycopg.OperationalError):
+        with store.transaction():
+            store.append_log("delete", 1, applied=True)
+            _drop_connection(store)
+            with pytest.raises(psycopg.OperationalError):
+                store.append_log("delete", 2, applied=True)
+            store.append_log("delete", 3, applied=True)
+    assert [e for e in store.log_entries() if e[1] == "delete"] == []
+    reader = open_store(p, writer=False)
+    _drop_connection(reader)
+    with pytest.raises(psycopg.OperationalError):
+        reader.get("params")
+    assert reader.get("params")["segment_points"] == lib.segment_points
+    reader.close()
+    lib.close()
+
+
+def test_a_writer_whose_lock_was_taken_while_it_was_cut_off_stops(where):
+    p = where("taken")
+    if not p.startswith("postgresql"):
+        pytest.skip("SQLite has no connection to lose")
+    import psycopg
+    lib = new_library(p)
+    lib.add(block_demos(1)[0])
+    _drop_connection(lib._store)
+    other = KnowledgeLibrary.open(p)  # the lock went with the dropped session
+    with pytest.raises(psycopg.OperationalError):
+        lib.stats()
+    with pytest.raises(LibraryLocked):
+        lib.stats()
+    other.close()

@@ -3,15 +3,70 @@
 A method's decisions are replayed against its own cells: decision i saw the cells
 created before it (``n_before[i]`` of them, in creation order), so the exact decision
 is "merge into the exact nearest of those if within t, else new". This is exact and
-needs no second index run; the nearest-neighbour searches use a KD-tree over the
-method's final centres, restricted to earlier ids. Each check is exact; on long streams
-a uniform random sample of the decisions is checked (in 12-D a KD-tree ball query at
-1e6 cells costs about a millisecond, so all 5e6 decisions would take hours).
+needs no second index run. The nearest earlier cell of every checked decision is found
+by brute force: faiss's flat search (BLAS) proposes each query's nearest cells among
+those created before its block of queries, the cells created within the block's range
+are compared directly, and every candidate's distance is recomputed in float64. (A
+KD-tree, used before, is close to brute force in 24-D and took over half an hour at 1e6
+cells; this is minutes.) On long streams a uniform random sample of the decisions is
+checked.
 """
 from __future__ import annotations
 
 import numpy as np
-from scipy.spatial import cKDTree
+
+CANDIDATES = 8   # float32 proposals per query, re-ranked in float64
+BLOCK = 1024     # queries per flat search
+
+
+def _flat_index(dim):
+    try:
+        import faiss
+    except ImportError as e:  # the bench extra
+        raise ImportError("the exact checks need faiss: pip install 'crowdskill[bench]'") from e
+    return faiss.IndexFlatL2(dim)
+
+
+def _distances(Q, C, I):
+    """float64 distances of each row of Q (B, D) to its candidate rows I (B, k) of C;
+    inf where I < 0."""
+    d = np.sqrt(((Q[:, None, :] - C[np.maximum(I, 0)]) ** 2).sum(2))
+    return np.where(I >= 0, d, np.inf)
+
+
+def nearest_earlier(centres, Q, n_before, exclude=None):
+    """Distance (N,) from each row of Q to its nearest cell among the first
+    ``n_before[i]`` centres, leaving out the cell ``exclude[i]`` (inf: none)."""
+    C = np.asarray(centres, np.float64)
+    Q = np.asarray(Q, np.float64)
+    n_before = np.asarray(n_before, np.int64)
+    exclude = np.full(len(Q), -1) if exclude is None else np.asarray(exclude, np.int64)
+    C32, Q32 = np.ascontiguousarray(C, np.float32), np.ascontiguousarray(Q, np.float32)
+    index = _flat_index(C.shape[1])
+    out = np.full(len(Q), np.inf)
+    order = np.argsort(n_before, kind="stable")
+    for b in range(0, len(order), BLOCK):
+        rows = order[b:b + BLOCK]
+        lo, hi = int(n_before[rows[0]]), int(n_before[rows[-1]])
+        if lo > index.ntotal:
+            index.add(C32[index.ntotal:lo])
+        q, ex = Q[rows], exclude[rows][:, None]
+        best = np.full(len(rows), np.inf)
+        if index.ntotal:
+            _, I = index.search(Q32[rows], min(CANDIDATES, index.ntotal))
+            I = np.where(I == ex, -1, I)
+            best = _distances(q, C, I).min(1)
+        if hi > lo:  # cells created within the block's range: only those before each query
+            J = np.arange(lo, hi)[None, :]
+            d = np.sqrt(np.maximum((q * q).sum(1)[:, None] + (C[lo:hi] ** 2).sum(1)[None, :]
+                                   - 2.0 * q @ C[lo:hi].T, 0.0))
+            d = np.where((J < n_before[rows][:, None]) & (J != ex), d, np.inf)
+            j = np.argmin(d, axis=1)  # re-measured directly: the expansion loses digits
+            ok = np.isfinite(d[np.arange(len(rows)), j])
+            dj = np.where(ok, np.sqrt(((q - C[lo + j]) ** 2).sum(1)), np.inf)
+            best = np.minimum(best, dj)
+        out[rows] = best
+    return out
 
 
 def score_decisions(centres, Q, ids, created, t, sample=None, seed=0):
@@ -27,36 +82,37 @@ def score_decisions(centres, Q, ids, created, t, sample=None, seed=0):
     """
     centres = np.asarray(centres, np.float64)
     Q = np.asarray(Q, np.float64)
-    ids = np.asarray(ids)
+    ids = np.asarray(ids, np.int64)
     created = np.asarray(created, bool)
     n_before = np.concatenate([[0], np.cumsum(created)[:-1]])
-    tree = cKDTree(centres)
-    checked = np.ones(len(Q), bool)
+    idx = np.arange(len(Q))
     if sample is not None and sample < len(Q):
-        checked[:] = False
-        checked[np.random.default_rng(seed).choice(len(Q), int(sample), replace=False)] = True
+        idx = np.sort(np.random.default_rng(seed).choice(len(Q), int(sample), replace=False))
+    new = created[idx]
+    d_other = nearest_earlier(centres, Q[idx], n_before[idx], np.where(new, -1, ids[idx]))
     # new cells: was an earlier cell within t?
-    new_idx = np.flatnonzero(created & checked)
-    false_new = 0
-    for i, nb in zip(new_idx, tree.query_ball_point(Q[new_idx], t, workers=-1)):
-        if any(j < n_before[i] for j in nb):
-            false_new += 1
-    # merges: was a strictly closer earlier cell available?
-    mer = np.flatnonzero(~created & checked)
-    d_given = np.linalg.norm(Q[mer] - centres[ids[mer]], axis=1)
-    false_merge = int((d_given > t * (1 + 1e-6)).sum())
-    ok = d_given <= t * (1 + 1e-6)
-    mer, d_given = mer[ok], d_given[ok]
-    for i, dg, nb in zip(mer, d_given, tree.query_ball_point(Q[mer], d_given * (1 - 1e-6),
-                                                             workers=-1)):
-        for j in nb:
-            if j < n_before[i] and j != ids[i]:
-                false_merge += 1
-                break
-    return false_new, false_merge
+    false_new = int((d_other[new] <= t).sum())
+    # merges: beyond t, or a strictly closer earlier cell available?
+    m = idx[~new]
+    d_given = np.linalg.norm(Q[m] - centres[ids[m]], axis=1)
+    far = d_given > t * (1 + 1e-6)
+    closer = ~far & (d_other[~new] <= d_given * (1 - 1e-6))
+    return false_new, int(far.sum() + closer.sum())
 
 
 def exact_nearest(centres, Q):
     """Exact nearest cell of each row of Q: (ids, distances)."""
-    d, j = cKDTree(np.asarray(centres, np.float64)).query(np.asarray(Q, np.float64))
-    return j, d
+    C = np.asarray(centres, np.float64)
+    Q = np.asarray(Q, np.float64)
+    index = _flat_index(C.shape[1])
+    index.add(np.ascontiguousarray(C, np.float32))
+    ids = np.zeros(len(Q), np.int64)
+    dist = np.zeros(len(Q))
+    for b in range(0, len(Q), BLOCK):
+        q = Q[b:b + BLOCK]
+        _, I = index.search(np.ascontiguousarray(q, np.float32), min(CANDIDATES, len(C)))
+        d = _distances(q, C, I)
+        k = np.argmin(d, axis=1)
+        ids[b:b + BLOCK] = I[np.arange(len(q)), k]
+        dist[b:b + BLOCK] = d[np.arange(len(q)), k]
+    return ids, dist

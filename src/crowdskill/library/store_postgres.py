@@ -7,6 +7,12 @@ A location is the server's URL with the library's name:
 SQLite file; the cell index's snapshot is a row of ``index_snapshot``. A session
 advisory lock per library makes a second writer fail at once, as the file lock does,
 and PostgreSQL releases it when the writer's connection ends, however it ends.
+
+A connection the server drops (a restart, a failover, an idle timeout) is made again at
+the next statement outside a transaction; the statement or transaction that met the
+dead connection fails (its outcome is unknown, and an upload's retry is idempotent), and
+a writer takes its lock again or raises :class:`~.store.LibraryLocked` if another
+process took it in between.
 """
 from __future__ import annotations
 
@@ -90,31 +96,56 @@ class PostgresStore(SQLStore):
             "CREATE TABLE IF NOT EXISTS index_snapshot (id INTEGER PRIMARY KEY, "
             "data BYTEA NOT NULL)"]
 
+    _in_transaction = False
+
+    def _live(self):
+        """Connect again if the server dropped the connection, outside a transaction
+        only: inside one, the rest of it must fail, not run in a new session."""
+        if self.db is not None and not self.db.broken:
+            return
+        if self._in_transaction:
+            return  # the statement raises; the transaction's exit ends it
+        try:
+            if self.db is not None:
+                self.db.close()
+        finally:
+            self.db = None
+        self._connect()
+        if self.writer:  # the lock went with the old session
+            self._lock(wait=False)
+
     def _execute(self, sql, args=()):
+        if sql in ("COMMIT", "ROLLBACK"):
+            self._in_transaction = False
+        else:
+            self._live()
         return self.db.execute(sql.replace("?", "%s"), args)
 
     def _executemany(self, sql, rows):
+        self._live()
         with self.db.cursor() as cur:
             cur.executemany(sql.replace("?", "%s"), rows)
 
     def _begin(self):
+        self._live()
         self.db.execute("BEGIN")
+        self._in_transaction = True
 
     def _tables(self):
-        return {r[0] for r in self.db.execute(
+        return {r[0] for r in self._execute(
             "SELECT table_name FROM information_schema.tables WHERE table_schema = %s",
             (self.schema_name,))}
 
     def bytes(self):
-        return int(self.db.execute(
+        return int(self._execute(
             "SELECT COALESCE(SUM(pg_total_relation_size(c.oid)), 0) FROM pg_class c "
             "JOIN pg_namespace n ON n.oid = c.relnamespace WHERE n.nspname = %s AND "
             "c.relkind = 'r'", (self.schema_name,)).fetchone()[0])
 
     def snapshot(self):
-        row = self.db.execute("SELECT data FROM index_snapshot WHERE id = 0").fetchone()
+        row = self._execute("SELECT data FROM index_snapshot WHERE id = 0").fetchone()
         return None if row is None else io.BytesIO(bytes(row[0]))
 
     def save_snapshot(self, index):
-        self.db.execute("INSERT INTO index_snapshot VALUES (0, %s) ON CONFLICT (id) DO "
+        self._execute("INSERT INTO index_snapshot VALUES (0, %s) ON CONFLICT (id) DO "
                         "UPDATE SET data = excluded.data", (snapshot_bytes(index),))
