@@ -16,6 +16,7 @@ from crowdskill.synthesis import SkillController
 class BlockTask:
     """The block of the paper's Fig. 2 as a harness task (starts: [x, v])."""
     max_steps = 300
+    space = BlockEnv().state_space()
     controls = BlockEnv().control_space()
 
     def make_env(self):
@@ -74,3 +75,39 @@ def test_ray_episodes_are_the_serial_episodes(ray_runner):
     assert serial["crowdskill"].solved == par["crowdskill"].solved
     assert serial["crowdskill"].modes == par["crowdskill"].modes
     assert serial["crowdskill"].successes > 0  # the episodes compared are real ones
+
+
+def test_a_practice_round_on_ray_grows_the_library_the_serial_round_grows(ray_runner):
+    """Self-practice runs its attempts through the harness, so on Ray workers too; the
+    round's controller plans on the library as the round began, so the attempts, and the
+    library they leave, are the serial round's."""
+    from crowdskill.jobs.self_practice import practice_round
+    env = BlockEnv()
+    task = BlockTask()
+    goal = Region(env.state_space(), {"x": (0.77, 0.83), "v": (-0.05, 0.05)})
+    starts = [[0.5, 0.4], [0.2, 0.2], [0.3, -0.3], [0.6, 0.0], [0.1, 0.1], [0.4, 0.0]]
+
+    def library():
+        rng = np.random.default_rng(1)
+        lib = KnowledgeLibrary(env.state_space(), env.control_space(), cell_size=0.05,
+                               segment_points=5)
+        for i in range(12):
+            a, b = rng.uniform(0.05, 0.95, 2)
+            lib.add(record(env, pd_mentor(b, kp=rng.uniform(3, 8), kd=rng.uniform(2, 4),
+                                          noise=0.4, rng=rng), [a, 0.0], 100, seed=i))
+        return lib
+
+    def grown(runner):
+        lib = library()
+        before = lib.stats()["demonstrations"]
+        use(runner)
+        try:
+            eps = practice_round(task, lib, SkillController(lib, goal), starts, "block")
+        finally:
+            use(None)
+        segs = [(s.src, s.dst, h(s.states)) for s in lib.segments()]
+        return lib.stats()["demonstrations"] - before, [h(e.controls) for e in eps], segs
+
+    serial, par = grown(None), grown(ray_runner)
+    assert serial[0] == len(starts)
+    assert serial == par

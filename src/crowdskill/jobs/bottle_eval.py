@@ -18,7 +18,7 @@ import numpy as np
 
 from .. import progress
 from ..envs.bottle import BottleTask
-from ..evaluation import (Provenance, evaluate, parallel, run_episode, starts_for, summarise,
+from ..evaluation import (Provenance, evaluate, parallel, starts_for, summarise,
                           write_result)
 from ..evaluation.seeds import DEFAULT_TEST_CROWDS, role_of
 from ..mentors.bottle import beneath_start, crowd_demonstrations, turned_start
@@ -239,14 +239,12 @@ def _sweep(task, env, demos, params, starts, at_one, seed, log):
 def _practice(task, env, lib, ctrl, params, plan, seed, s_seed, starts, first, log):
     """Rounds of self-practice: the robot's attempts from practice starts join the
     library (its failures are logged, not routed), then the evaluation starts again."""
-    from .self_practice import as_demonstration
+    from .self_practice import practice_round
     curve = [first]
     for r in range(plan["rounds"]):
         prac = starts_for("practice", s_seed, plan["starts"], beneath_start, r)
         with progress.bar(total=2 * len(prac), desc=f"practice round {r + 1}", unit="ep") as bar:
-            for s in prac:
-                lib.add(as_demonstration(run_episode(task, env, ctrl, s), task, "bottle"))
-                bar.update(1)
+            practice_round(task, lib, ctrl, prac, "bottle", bar=bar, env=env)
             ctrl = make_controller(lib, task.goal, params, hyper=ctrl.hyper, seed=seed)
             curve.append(evaluate(task, {"c": ctrl}, starts, bar=bar, env=env)["c"].successes)
         log(f"  self-practice round {r + 1}: {curve[-1]}/{len(starts)} ({lib.n_cells} cells)")
