@@ -262,3 +262,39 @@ def test_a_failing_crowd_leaves_the_others_written(tmp_path, monkeypatch):
         main(["eval", "bottle", "--quick", "--starts", "1", "--no-baselines", "--rounds", "0",
               "--crowd-seeds", "1", "2", "--out", str(tmp_path), "--json", str(js)])
     assert [c["seed"] for c in json.loads(js.read_text())["crowds"]] == [2]
+
+
+def test_eval_reads_a_stored_library_itself_or_its_log_while_it_is_written(
+        crowd_library, tmp_path):
+    """`eval bottle --library` evaluates the library a crowd built; while its writer
+    holds it, the same library replayed from its log."""
+    import json
+
+    from crowdskill.cli import main
+    from crowdskill.library import KnowledgeLibrary
+    env, demos, lib, params = crowd_library
+    path = str(tmp_path / "bottle.sqlite")
+    lib.rebuild(path=path).close()
+    js = tmp_path / "stored.json"
+    assert main(["eval", "bottle", "--library", path, "--starts", "1", "--json", str(js)]) == 0
+    r = json.loads(js.read_text())
+    assert r["cells"] == lib.n_cells and r["demonstrations"] == len(demos)
+    assert [f["name"] for f in r["start_families"]] == ["beneath", "turned"]
+    assert all(f["starts"] == 1 and sum(f["modes"].values()) > 0 for f in r["start_families"])
+    assert r["provenance"]["seeds"]["role"] == "test"
+    writer = KnowledgeLibrary.open(path)  # a server holds it now
+    try:
+        js2 = tmp_path / "snap.json"
+        assert main(["eval", "bottle", "--library", path, "--starts", "1", "--json",
+                     str(js2)]) == 0
+        r2 = json.loads(js2.read_text())
+        assert r2["cells"] == r["cells"]
+        assert [f["solved"] for f in r2["start_families"]] == [
+            f["solved"] for f in r["start_families"]]
+    finally:
+        writer.close()
+    with pytest.raises(SystemExit, match="not a bottle library"):
+        block = KnowledgeLibrary(env.space.__class__(["x", "v"], [0, -1], [1, 1]),
+                                 env.controls, path=str(tmp_path / "block.sqlite"))
+        block.close()
+        main(["eval", "bottle", "--library", str(tmp_path / "block.sqlite")])

@@ -65,6 +65,12 @@ def _args(p):
     p.add_argument("--params", type=Path, default=None,
                    help="every method's parameters from this `crowdskill tune bottle` JSON "
                         "(its 'chosen'; default: the built-in PARAMS)")
+    p.add_argument("--library", default=None, metavar="PATH|NAME",
+                   help="evaluate this stored library (a file, or a library name with "
+                        "--store), the crowd the service collected, instead of simulated "
+                        "crowds: crowdskill only, --starts per family (default 50)")
+    p.add_argument("--store", default=None, metavar="postgresql://...",
+                   help="with --library: the library of that name on this server")
     parallel.add_argument(p)
     p.add_argument("--jobs", type=int, default=1,
                    help="crowds evaluated at once, one process each (success counts do not "
@@ -295,6 +301,12 @@ def _resumable(js, plan, prov):
 
 
 def run(args):
+    if getattr(args, "library", None):
+        from .stored_eval import run_stored
+        parallel.from_args(args)
+        return run_stored(args, START_FAMILIES, _params(args.params))
+    if getattr(args, "store", None):
+        raise SystemExit("--store names the server of a --library")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     if getattr(args, "ray", None) and getattr(args, "jobs", 1) > 1:
