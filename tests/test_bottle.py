@@ -266,8 +266,9 @@ def test_a_failing_crowd_leaves_the_others_written(tmp_path, monkeypatch):
 
 def test_eval_reads_a_stored_library_itself_or_its_log_while_it_is_written(
         crowd_library, tmp_path):
-    """`eval bottle --library` evaluates the library a crowd built; while its writer
-    holds it, the same library replayed from its log."""
+    """`eval bottle --library` evaluates the library a crowd built, replayed from its
+    log, and leaves the file as it was, also while its writer holds it."""
+    import hashlib
     import json
 
     from crowdskill.cli import main
@@ -275,6 +276,7 @@ def test_eval_reads_a_stored_library_itself_or_its_log_while_it_is_written(
     env, demos, lib, params = crowd_library
     path = str(tmp_path / "bottle.sqlite")
     lib.rebuild(path=path).close()
+    digest = hashlib.sha256(open(path, "rb").read()).hexdigest()
     js = tmp_path / "stored.json"
     assert main(["eval", "bottle", "--library", path, "--starts", "1", "--json", str(js)]) == 0
     r = json.loads(js.read_text())
@@ -282,6 +284,7 @@ def test_eval_reads_a_stored_library_itself_or_its_log_while_it_is_written(
     assert [f["name"] for f in r["start_families"]] == ["beneath", "turned"]
     assert all(f["starts"] == 1 and sum(f["modes"].values()) > 0 for f in r["start_families"])
     assert r["provenance"]["seeds"]["role"] == "test"
+    assert hashlib.sha256(open(path, "rb").read()).hexdigest() == digest
     writer = KnowledgeLibrary.open(path)  # a server holds it now
     try:
         js2 = tmp_path / "snap.json"

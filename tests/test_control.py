@@ -390,3 +390,14 @@ def test_a_holding_target_closes_hold_pull_of_the_gap_to_the_archived_state():
         TargetSelector(space, goal, np.zeros(2, bool), hold_pull=1.0).fit(rows, True)(z))
     with pytest.raises(ValueError, match="hold_pull"):
         TargetSelector(space, goal, np.zeros(2, bool), hold_pull=1.5)
+    # in a goal cell but outside the region: hold_pull of the way to the demonstrated
+    # state in the region nearest its centre
+    small = Region(space, {"a": (0.45, 0.55), "b": (0.45, 0.55)})
+    rows_in = np.array([[0.50, 0.50, 0.01, 0.00], [0.40, 0.40, 0.02, 0.03]])  # one ends inside
+    z = np.array([0.60, 0.58])
+    f = rows_in[0, :2] + rows_in[0, 2:]
+    for pull in (0.3, 1.0):
+        sel = TargetSelector(space, small, np.zeros(2, bool), hold_pull=pull).fit(
+            rows_in, holding=True)
+        lim = np.abs(rows_in[:, 2:]).max(0)
+        assert np.allclose(sel(z), z + np.clip(pull * (f - z), -lim, lim))

@@ -97,6 +97,13 @@ def test_a_practice_round_on_ray_grows_the_library_the_serial_round_grows(ray_ru
                                           noise=0.4, rng=rng), [a, 0.0], 100, seed=i))
         return lib
 
+    class Counted:  # says whether the round went through the runner
+        calls = 0
+
+        def evaluate(self, *a, **kw):
+            Counted.calls += 1
+            return ray_runner.evaluate(*a, **kw)
+
     def grown(runner):
         lib = library()
         before = lib.stats()["demonstrations"]
@@ -108,6 +115,7 @@ def test_a_practice_round_on_ray_grows_the_library_the_serial_round_grows(ray_ru
         segs = [(s.src, s.dst, h(s.states)) for s in lib.segments()]
         return lib.stats()["demonstrations"] - before, [h(e.controls) for e in eps], segs
 
-    serial, par = grown(None), grown(ray_runner)
+    serial, par = grown(None), grown(Counted())
+    assert Counted.calls == 1
     assert serial[0] == len(starts)
     assert serial == par

@@ -297,55 +297,56 @@ def _drop_connection(store):
         admin.execute("SELECT pg_terminate_backend(%s)", (store.db.info.backend_pid,))
 
 
-def test_a_dropped_postgres_connection_is_made_again_and_a_writer_keeps_its_lock(where):
+def test_a_dropped_postgres_connection_is_made_again_for_a_reader(where):
     """The statement that meets a dead connection fails; the next one runs on a new
-    session, a writer holding its lock again; a transaction cut off midway leaves
-    nothing behind (its rest never runs in the new session)."""
+    session; a transaction cut off midway leaves nothing behind (its rest never runs in
+    the new session, even where the caller goes on after the first error)."""
     p = where("drop")
+    if not p.startswith("postgresql"):
+        pytest.skip("SQLite has no connection to lose")
+    import psycopg
+    lib = new_library(p)
+    lib.add(block_demos(1)[0])
+    lib.close()
+    reader = open_store(p, writer=False)
+    _drop_connection(reader)
+    with pytest.raises(psycopg.OperationalError):
+        reader.get("params")
+    assert reader.get("params")["segment_points"] == lib.segment_points
+    assert reader.count_built() == 1
+    with pytest.raises(psycopg.OperationalError):
+        with reader.transaction():
+            reader.append_log("delete", 1, applied=True)
+            _drop_connection(reader)
+            with pytest.raises(psycopg.OperationalError):
+                reader.append_log("delete", 2, applied=True)
+            reader.append_log("delete", 3, applied=True)
+    assert [e for e in reader.log_entries() if e[1] == "delete"] == []
+    reader.close()
+
+
+def test_a_writer_that_lost_its_connection_stops_and_writes_nothing(where):
+    """Its lock went with the session and another writer may take it: the lost writer
+    raises at every later call, and the other writer works on."""
+    p = where("taken")
     if not p.startswith("postgresql"):
         pytest.skip("SQLite has no connection to lose")
     import psycopg
     lib = new_library(p)
     demos = block_demos(3)
     lib.add(demos[0])
-    store = lib._store
-    _drop_connection(store)
-    with pytest.raises(psycopg.OperationalError):
-        lib.add(demos[1])  # met the dead connection: failed, nothing written
-    assert lib.stats()["demonstrations"] == 1  # a new session, the same library
-    with pytest.raises(LibraryLocked):  # the writer took its lock again
-        KnowledgeLibrary.open(p)
-    assert lib.add(demos[1]).new_cells >= 0
-    # cut off inside a transaction: its later statements must not run in a new session,
-    # even where the caller goes on after the first error
-    with pytest.raises(psycopg.OperationalError):
-        with store.transaction():
-            store.append_log("delete", 1, applied=True)
-            _drop_connection(store)
-            with pytest.raises(psycopg.OperationalError):
-                store.append_log("delete", 2, applied=True)
-            store.append_log("delete", 3, applied=True)
-    assert [e for e in store.log_entries() if e[1] == "delete"] == []
-    reader = open_store(p, writer=False)
-    _drop_connection(reader)
-    with pytest.raises(psycopg.OperationalError):
-        reader.get("params")
-    assert reader.get("params")["segment_points"] == lib.segment_points
-    reader.close()
-    lib.close()
-
-
-def test_a_writer_whose_lock_was_taken_while_it_was_cut_off_stops(where):
-    p = where("taken")
-    if not p.startswith("postgresql"):
-        pytest.skip("SQLite has no connection to lose")
-    import psycopg
-    lib = new_library(p)
-    lib.add(block_demos(1)[0])
     _drop_connection(lib._store)
+    with pytest.raises((psycopg.OperationalError, LibraryLocked)):
+        lib.add(demos[1])  # met the dead connection: failed, nothing written
+    for _ in range(2):
+        with pytest.raises(LibraryLocked, match="lost its connection"):
+            lib.add(demos[1])
     other = KnowledgeLibrary.open(p)  # the lock went with the dropped session
-    with pytest.raises(psycopg.OperationalError):
+    assert other.stats()["demonstrations"] == 1
+    other.add(demos[2])
+    with pytest.raises(LibraryLocked, match="lost its connection"):
         lib.stats()
     with pytest.raises(LibraryLocked):
-        lib.stats()
+        lib.close()  # its index snapshot cannot be written; the connection is closed
+    assert other.stats()["demonstrations"] == 2
     other.close()

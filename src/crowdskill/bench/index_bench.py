@@ -133,7 +133,8 @@ def make_runner(method, dim, t, capacity, hnsw_m=16, hnsw_ef=50):
     raise ValueError(f"unknown method {method!r}")
 
 
-def run_one(method, trajs, held, held_trajs, t, dim, kind, capacity, progress=None):
+def run_one(method, trajs, held, held_trajs, t, dim, kind, capacity, progress=None,
+            check_sample=CHECK_SAMPLE):
     """Stream ``trajs`` through a fresh runner of ``method`` and score it."""
     _release_memory()
     rss0 = peak = _rss_mb()
@@ -172,7 +173,7 @@ def run_one(method, trajs, held, held_trajs, t, dim, kind, capacity, progress=No
     ids = np.concatenate(ids)
     created = np.concatenate(created)
     C = np.array(runner.C[:runner.n])
-    checked = len(Q) if len(Q) <= CHECK_ALL_UP_TO else CHECK_SAMPLE
+    checked = len(Q) if len(Q) <= CHECK_ALL_UP_TO else check_sample
     fn, fm = score_decisions(C, Q, ids, created, t, sample=checked)
     wrong = fn + fm
     j_ex, d_ex = exact_nearest(C, held)

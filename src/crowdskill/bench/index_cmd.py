@@ -31,6 +31,13 @@ def register(sub):
     p.add_argument("--methods", nargs="+", default=ALL_METHODS, choices=ALL_METHODS)
     p.add_argument("--quick", action="store_true", help="1e4 cells, a minute or so")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--cell-size", type=float, default=None,
+                   help="the cell size t (default: calibrated so that the stream ends near "
+                        "--cells cells; one configuration only)")
+    p.add_argument("--check-sample", type=int, default=ib.CHECK_SAMPLE,
+                   help=f"decisions checked exactly on streams longer than "
+                        f"{ib.CHECK_ALL_UP_TO:,} (a uniform sample; default "
+                        f"{ib.CHECK_SAMPLE:,})")
     p.add_argument("--json", type=Path, default=None, help="write the results here")
     p.add_argument("--plots", type=Path, default=None,
                    help="folder for PNG plots (default: next to --json, else ./out)")
@@ -38,6 +45,9 @@ def register(sub):
 
 
 def run(args):
+    if args.cell_size is not None and len(args.dim) * len(args.data) * len(args.cells or [0]) > 1:
+        raise SystemExit("--cell-size fixes one configuration's t: give one --dim, --data "
+                         "and --cells")
     prov = Provenance()
     cells_list = args.cells or ([10_000] if args.quick else [100_000])
     runs = []
@@ -68,7 +78,8 @@ def run(args):
 
 def _run_config(kind, dim, cells, args):
     print(f"\n== {kind} stream, D={dim}, ~{cells} cells ==")
-    trajs, t, held, held_trajs = ib.make_stream(kind, dim, cells, seed=args.seed)
+    trajs, t, held, held_trajs = ib.make_stream(kind, dim, cells, seed=args.seed,
+                                                cell_size=args.cell_size)
     n_pts = sum(len(x) for x in trajs)
     print(f"  t = {t:.5g}, {n_pts} points, {len(held)} held-out states")
     out = []
@@ -80,7 +91,7 @@ def _run_config(kind, dim, cells, args):
             continue  # uniform points have no trajectory, so no hint to leave out
         with progress.bar(total=n_pts, desc=f"  {name}", unit="pt") as bar:
             res = ib.run_one(name, trajs, held, held_trajs, t, dim, kind, int(cells * 1.2),
-                             progress=bar.update)
+                             progress=bar.update, check_sample=args.check_sample)
         out.append(res)
     return out
 

@@ -4,12 +4,14 @@ A method's decisions are replayed against its own cells: decision i saw the cell
 created before it (``n_before[i]`` of them, in creation order), so the exact decision
 is "merge into the exact nearest of those if within t, else new". This is exact and
 needs no second index run. The nearest earlier cell of every checked decision is found
-by brute force: faiss's flat search (BLAS) proposes each query's nearest cells among
-those created before its block of queries, the cells created within the block's range
-are compared directly, and every candidate's distance is recomputed in float64. (A
-KD-tree, used before, is close to brute force in 24-D and took over half an hour at 1e6
-cells; this is minutes.) On long streams a uniform random sample of the decisions is
-checked.
+by brute force: faiss's flat search (BLAS, float32, on centred data) proposes each
+query's nearest cells among those created before its block of queries, the cells
+created within the block's range are compared directly, and every candidate's distance
+is recomputed in float64. Where float32 could have ranked a nearer cell out of the
+candidates (the best candidate lies within twice the rounding bound of the farthest),
+that query is compared with every earlier cell in float64. (A KD-tree, used before, is
+close to brute force in 24-D and took over half an hour at 1e6 cells; this is minutes.)
+On long streams a uniform random sample of the decisions is checked.
 """
 from __future__ import annotations
 
@@ -34,14 +36,39 @@ def _distances(Q, C, I):
     return np.where(I >= 0, d, np.inf)
 
 
+def _unsure(q, d, full, c_norm2):
+    """Rows whose float64 best candidate (``d`` (B, k), inf for none) may not be nearer
+    than every cell float32 left out: the farthest candidate lies within twice a
+    rounding bound of the best, the bound of a float32 squared distance
+    ``|q|^2 + |c|^2 - 2 q.c`` (D + 2 roundings of at most 2^-24 relative each), doubled
+    for the rounding of the coordinates themselves. ``full``: the search
+    returned every cell, so nothing was left out."""
+    if full:
+        return np.zeros(len(q), bool)
+    fin = np.where(np.isfinite(d), d, -np.inf)
+    err = (q.shape[1] + 2) * 2.0 ** -24 * ((q * q).sum(1) + c_norm2) * 2.0
+    return d.min(1) ** 2 > fin.max(1) ** 2 - 2.0 * err
+
+
+def _direct(q, C, keep):
+    """float64 distance from q (D,) to its nearest row of C where ``keep`` (inf: none)."""
+    if not keep.any():
+        return np.inf, -1
+    d = np.sqrt(((C[keep] - q) ** 2).sum(1))
+    j = int(np.argmin(d))
+    return float(d[j]), int(np.flatnonzero(keep)[j])
+
+
 def nearest_earlier(centres, Q, n_before, exclude=None):
     """Distance (N,) from each row of Q to its nearest cell among the first
     ``n_before[i]`` centres, leaving out the cell ``exclude[i]`` (inf: none)."""
-    C = np.asarray(centres, np.float64)
-    Q = np.asarray(Q, np.float64)
+    m = np.asarray(centres, np.float64).mean(0) if len(centres) else 0.0
+    C = np.asarray(centres, np.float64) - m  # centred: smaller norms, smaller rounding
+    Q = np.asarray(Q, np.float64) - m
     n_before = np.asarray(n_before, np.int64)
     exclude = np.full(len(Q), -1) if exclude is None else np.asarray(exclude, np.int64)
     C32, Q32 = np.ascontiguousarray(C, np.float32), np.ascontiguousarray(Q, np.float32)
+    c_norm2 = float((C * C).sum(1).max()) if len(C) else 0.0
     index = _flat_index(C.shape[1])
     out = np.full(len(Q), np.inf)
     order = np.argsort(n_before, kind="stable")
@@ -55,7 +82,11 @@ def nearest_earlier(centres, Q, n_before, exclude=None):
         if index.ntotal:
             _, I = index.search(Q32[rows], min(CANDIDATES, index.ntotal))
             I = np.where(I == ex, -1, I)
-            best = _distances(q, C, I).min(1)
+            d = _distances(q, C, I)
+            best = d.min(1)
+            for r in np.flatnonzero(_unsure(q, d, index.ntotal <= CANDIDATES, c_norm2)):
+                keep = np.arange(index.ntotal) != ex[r, 0]
+                best[r] = _direct(q[r], C[:index.ntotal], keep)[0]
         if hi > lo:  # cells created within the block's range: only those before each query
             J = np.arange(lo, hi)[None, :]
             d = np.sqrt(np.maximum((q * q).sum(1)[:, None] + (C[lo:hi] ** 2).sum(1)[None, :]
@@ -102,12 +133,15 @@ def score_decisions(centres, Q, ids, created, t, sample=None, seed=0):
 
 def exact_nearest(centres, Q):
     """Exact nearest cell of each row of Q: (ids, distances)."""
-    C = np.asarray(centres, np.float64)
-    Q = np.asarray(Q, np.float64)
+    m = np.asarray(centres, np.float64).mean(0)
+    C = np.asarray(centres, np.float64) - m
+    Q = np.asarray(Q, np.float64) - m
+    c_norm2 = float((C * C).sum(1).max())
     index = _flat_index(C.shape[1])
     index.add(np.ascontiguousarray(C, np.float32))
     ids = np.zeros(len(Q), np.int64)
     dist = np.zeros(len(Q))
+    everything = np.ones(len(C), bool)
     for b in range(0, len(Q), BLOCK):
         q = Q[b:b + BLOCK]
         _, I = index.search(np.ascontiguousarray(q, np.float32), min(CANDIDATES, len(C)))
@@ -115,4 +149,6 @@ def exact_nearest(centres, Q):
         k = np.argmin(d, axis=1)
         ids[b:b + BLOCK] = I[np.arange(len(q)), k]
         dist[b:b + BLOCK] = d[np.arange(len(q)), k]
+        for r in np.flatnonzero(_unsure(q, d, len(C) <= CANDIDATES, c_norm2)):
+            dist[b + r], ids[b + r] = _direct(q[r], C, everything)
     return ids, dist

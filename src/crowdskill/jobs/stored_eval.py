@@ -1,7 +1,7 @@
 """``crowdskill eval bottle --library NAME [--store URL]``: the controller of a library
 the crowd built (through the service, a file or a PostgreSQL server) on fresh starts of
-each family, in place of simulated crowds. The library is only read: opened, or, while
-its writer (a server, a builder) holds it, replayed from its log."""
+each family, in place of simulated crowds. The library is only read (replayed in memory
+from its log), so a server or builder may go on writing it."""
 from __future__ import annotations
 
 from .. import progress
@@ -11,20 +11,16 @@ from ..evaluation.seeds import DEFAULT_TEST_CROWDS, role_of
 
 
 def open_read_only(location):
-    """The library at ``location`` to read: the library itself, or, while another
-    process writes it, the same library replayed in memory from its log (what its
-    builder does; the bottle's controller rebuilds the library in other orders, which
-    needs the raw log, and a published snapshot holds none)."""
-    from ..library import KnowledgeLibrary
+    """The library at ``location`` replayed in memory from its log (every logged
+    demonstration, in the log's order; what its builder does), the store opened for
+    reading only: no lock is taken, nothing is migrated or written, so a server or
+    builder may go on writing it. (A published snapshot would not do: the bottle's
+    controller rebuilds the library in other orders, which needs the raw log.)"""
     from ..library.builder import replay
-    from ..library.store import LibraryLocked, redact, store_exists
+    from ..library.store import redact, store_exists
     if not store_exists(location):
         raise SystemExit(f"{redact(location)}: no crowdskill library here")
-    try:
-        return KnowledgeLibrary.open(location)
-    except LibraryLocked:
-        print(f"{redact(location)} is open in another process: replaying its log")
-        return replay(location)[0]
+    return replay(location)[0]
 
 
 def run_stored(args, families, params):

@@ -209,8 +209,10 @@ class KnowledgeLibrary(LibraryView):
         return self._store.publish(dump(self, n), n, keep), n
 
     def close(self):
-        self.checkpoint()
-        self._store.close()
+        try:
+            self.checkpoint()
+        finally:
+            self._store.close()
 
     def __enter__(self):
         return self

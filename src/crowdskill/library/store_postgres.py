@@ -9,10 +9,13 @@ advisory lock per library makes a second writer fail at once, as the file lock d
 and PostgreSQL releases it when the writer's connection ends, however it ends.
 
 A connection the server drops (a restart, a failover, an idle timeout) is made again at
-the next statement outside a transaction; the statement or transaction that met the
-dead connection fails (its outcome is unknown, and an upload's retry is idempotent), and
-a writer takes its lock again or raises :class:`~.store.LibraryLocked` if another
-process took it in between.
+the next statement outside a transaction, for a reader or an ingest process; the
+statement or transaction that met the dead connection fails (its outcome is unknown,
+and an upload's retry is idempotent). A writer does not go on: its lock went with the
+session, another writer may have taken it and changed the library meanwhile, and the
+writer's memory would not know; every later call raises
+:class:`~.store.LibraryLocked` (a builder exits, and its restart rebuilds from the
+tables).
 """
 from __future__ import annotations
 
@@ -97,10 +100,15 @@ class PostgresStore(SQLStore):
             "data BYTEA NOT NULL)"]
 
     _in_transaction = False
+    _lost = False
 
     def _live(self):
         """Connect again if the server dropped the connection, outside a transaction
-        only: inside one, the rest of it must fail, not run in a new session."""
+        only (inside one, the rest of it must fail, not run in a new session), and for a
+        reader only."""
+        if self._lost:
+            raise LibraryLocked(f"{self}: the writer lost its connection to the server and "
+                                "its lock with it; open the library again")
         if self.db is not None and not self.db.broken:
             return
         if self._in_transaction:
@@ -110,9 +118,10 @@ class PostgresStore(SQLStore):
                 self.db.close()
         finally:
             self.db = None
+        if self.writer:
+            self._lost = True
+            self._live()  # raises
         self._connect()
-        if self.writer:  # the lock went with the old session
-            self._lock(wait=False)
 
     def _execute(self, sql, args=()):
         if sql in ("COMMIT", "ROLLBACK"):
