@@ -52,15 +52,21 @@ def ray_runner():
     r.close()
 
 
-def test_ray_episodes_are_the_serial_episodes(ray_runner):
+def block_library(n, seed):
+    """A block library from ``n`` noisy PD mentors' demonstrations (``seed``)."""
     env = BlockEnv()
-    rng = np.random.default_rng(0)
+    rng = np.random.default_rng(seed)
     lib = KnowledgeLibrary(env.state_space(), env.control_space(), cell_size=0.05,
                            segment_points=5)
-    for i in range(30):
+    for i in range(n):
         a, b = rng.uniform(0.05, 0.95, 2)
         lib.add(record(env, pd_mentor(b, kp=rng.uniform(3, 8), kd=rng.uniform(2, 4),
                                       noise=0.4, rng=rng), [a, 0.0], 100, seed=i))
+    return lib
+
+
+def test_ray_episodes_are_the_serial_episodes(ray_runner):
+    lib = block_library(30, seed=0)
     goal = Region(lib.space, {"x": (0.77, 0.83), "v": (-0.05, 0.05)})
     pols = {"crowdskill": SkillController(lib, goal, replan_period=0.0)}
     starts = [[0.5, 0.4], [0.2, 0.2], [0.3, -0.3], [0.6, 0.0], [0.1, 0.1]]
@@ -87,16 +93,6 @@ def test_a_practice_round_on_ray_grows_the_library_the_serial_round_grows(ray_ru
     goal = Region(env.state_space(), {"x": (0.77, 0.83), "v": (-0.05, 0.05)})
     starts = [[0.5, 0.4], [0.2, 0.2], [0.3, -0.3], [0.6, 0.0], [0.1, 0.1], [0.4, 0.0]]
 
-    def library():
-        rng = np.random.default_rng(1)
-        lib = KnowledgeLibrary(env.state_space(), env.control_space(), cell_size=0.05,
-                               segment_points=5)
-        for i in range(12):
-            a, b = rng.uniform(0.05, 0.95, 2)
-            lib.add(record(env, pd_mentor(b, kp=rng.uniform(3, 8), kd=rng.uniform(2, 4),
-                                          noise=0.4, rng=rng), [a, 0.0], 100, seed=i))
-        return lib
-
     class Counted:  # says whether the round went through the runner
         calls = 0
 
@@ -105,7 +101,7 @@ def test_a_practice_round_on_ray_grows_the_library_the_serial_round_grows(ray_ru
             return ray_runner.evaluate(*a, **kw)
 
     def grown(runner):
-        lib = library()
+        lib = block_library(12, seed=1)
         before = lib.stats()["demonstrations"]
         use(runner)
         try:
