@@ -401,3 +401,55 @@ def test_a_holding_target_closes_hold_pull_of_the_gap_to_the_archived_state():
             rows_in, holding=True)
         lim = np.abs(rows_in[:, 2:]).max(0)
         assert np.allclose(sel(z), z + np.clip(pull * (f - z), -lim, lim))
+
+
+def test_outside_the_goal_the_target_is_its_centre_where_the_region_bounds_it():
+    """At the goal but outside the region, the target is the region's centre in the
+    dimensions it bounds (a demonstrated state on the region's edge, where the local
+    data only graze it, held the point just outside) and the demonstrated in-goal
+    state in the others."""
+    from crowdskill.space import StateSpace
+    from crowdskill.synthesis.targets import TargetSelector
+    space = StateSpace(["a", "b", "c"], [0.0] * 3, [1.0] * 3)
+    goal = Region(space, {"a": (0.4, 0.6), "b": (0.4, 0.6)})
+    # one archived motion ends inside, on the region's edge (a = 0.59), with c = 0.8
+    rows = np.array([[0.70, 0.50, 0.75, -0.11, 0.0, 0.05],
+                     [0.90, 0.90, 0.20, 0.20, 0.20, 0.20]])
+    z = np.array([0.72, 0.55, 0.30])
+    sel = TargetSelector(space, goal, np.zeros(3, bool), hold_pull=1.0).fit(rows, True)
+    assert np.allclose(sel(z), [0.52, 0.50, 0.50])  # the centre in a, b; c toward 0.8, clipped
+    half = TargetSelector(space, goal, np.zeros(3, bool), hold_pull=0.5).fit(rows, True)
+    assert np.allclose(half(z), z + np.clip(0.5 * (np.array([0.5, 0.5, 0.8]) - z), -0.2, 0.2))
+
+
+def test_a_state_a_goal_cell_could_hold_is_at_the_goal():
+    """A state whose nearest cell is not a goal cell but which lies within t of a goal
+    cell's centre holds (toward the goal) instead of following its own cell's route:
+    the cells between a goal cell and the goal region may have no motion into it, and
+    their routes lead back, which made a hold step and a route step undo each other."""
+    lib = _plane_library()
+    goal = _plane_goal(lib, [0.5, 0.5], 0.008)
+    targets = set(lib.target_cells(goal).tolist())
+    C = lib.cell_states
+    t = lib.cell_size
+    pair = None
+    for a in targets:  # b before the goal: the data lead from it to the goal
+        for b in range(len(C)):
+            if (b not in targets and C[b, 0] < C[a, 0] < 0.5
+                    and np.linalg.norm(C[a] - C[b]) < 1.8 * t):
+                pair = (a, b)
+    assert pair is not None
+    a, b = pair
+    state = C[a] + 0.55 * (C[b] - C[a])
+    cell, dist = lib.locate(state)
+    assert cell not in targets and np.linalg.norm(state - C[a]) <= t
+    ctrl = SkillController(lib, goal, min_step=0.005)
+    ctrl.reset(state)
+    ctrl(state, 0.0)
+    assert ctrl.decision.mode == "hold", ctrl.decision
+    far = C[b] + 0.5 * (C[b] - C[a])  # farther out: no goal cell within t
+    far = far if np.min(np.linalg.norm(C[list(targets)] - far, axis=1)) > t else C[b] - [t, 0]
+    assert np.min(np.linalg.norm(C[list(targets)] - far, axis=1)) > t
+    ctrl.reset(far)
+    ctrl(far, 0.0)
+    assert ctrl.decision.mode == "route"

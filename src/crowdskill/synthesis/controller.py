@@ -114,6 +114,7 @@ class SkillController:
         self.seed = seed
         self._target_cells = library.target_cells(goal)
         self.targets = set(self._target_cells.tolist())
+        self._target_centres = library.index.centres[self._target_cells]
         self.no_route = None
         self._fallback_reason = None
         if not len(self._target_cells):
@@ -199,6 +200,20 @@ class SkillController:
         re-synthesizes its members in turn."""
         self._defer = True
 
+    def _goal_cell_near(self, z, cell):
+        """The goal cell nearest normalised state ``z`` when its centre lies within the
+        cell size t (so ``z`` could have joined it), else ``cell``. A state is at the goal
+        when a goal cell could hold it, not only when its nearest cell is one: the cells
+        between a goal cell and a goal region larger than a cell may have no archived
+        motion into the region, and their routes lead away, so a controller pushed out
+        of the goal cell by its own hold step was sent back by the route, and back again
+        (a livelock, docs/design.md, "Goals smaller than a cell")."""
+        if not len(self._target_cells):
+            return cell
+        d2 = ((self._target_centres - z) ** 2).sum(1)
+        j = int(np.argmin(d2))
+        return int(self._target_cells[j]) if d2[j] <= self.lib.cell_size ** 2 else cell
+
     def _route_from(self, cell):
         w = None if self.stall is None else self.stall.weights(self.lib.graph())
         return self.lib.route_from_cell(cell, self.goal, self.via, targets=self._target_cells,
@@ -216,6 +231,8 @@ class SkillController:
         self.t_plan = t
         segs = []
         self.route, self._route_cells = None, set()
+        if cell not in self.targets and z is not None:
+            cell = self._goal_cell_near(z, cell)
         start = cell
         if cell not in self.targets:
             try:

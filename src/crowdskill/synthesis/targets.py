@@ -7,12 +7,13 @@ rest would stay at rest. At the goal (holding) it is, of the demonstrated motion
 the nearest states, the one that ends closest to the goal's centre, made from the
 state's own position: its motion, plus a fraction ``hold_pull`` of the way to the
 archived state it started from (asking for the whole way in one lookahead, on an
-unstable system, saturates the control and overshoots); in a goal cell but
-not yet in the goal region, ``hold_pull`` of the way to the demonstrated state in the
-region nearest its centre (the nearest one lies on its edge), or the centre when the
-data show none (a cell can
-be larger than the region: holding where the cell's data rest left the point a cell's
-width from a small goal). The step toward
+unstable system, saturates the control and overshoots); at the goal but
+not yet in the goal region, ``hold_pull`` of the way to the region's centre in the
+dimensions it bounds, and elsewhere to the demonstrated state in the region nearest
+that centre (the centre itself when the data show none). Holding where the cell's
+data rest left the point a cell's width from a small goal; and a target on the
+region's edge, where the local data only graze it, is a fixed point of the closed
+loop just outside (docs/design.md, "Goals smaller than a cell"). The step toward
 the target is clipped to the largest change the local data show: a target across a jump
 between stitched segments would otherwise demand forces nobody applied.
 """
@@ -83,7 +84,7 @@ class TargetSelector:
                     return self._goal_centre(z)
                 F = self.goal_ref_ + own
                 f = F[int(np.argmin(((F - self._goal_centre(z)) ** 2).sum(1)))]
-                return z + self.hold_pull * (f - z)
+                return z + self.hold_pull * (self._goal_centre(f) - z)
             near = np.argsort(((H[:, :E] - zq) ** 2).sum(1))[:self.hold_candidates]
             F = self._pulled(z, own, H[near])
             c = self._goal_centre(z)
