@@ -415,11 +415,11 @@ def test_outside_the_goal_the_target_is_its_centre_where_the_region_bounds_it():
     # one archived motion ends inside, on the region's edge (a = 0.59), with c = 0.8
     rows = np.array([[0.70, 0.50, 0.75, -0.11, 0.0, 0.05],
                      [0.90, 0.90, 0.20, 0.20, 0.20, 0.20]])
-    z = np.array([0.72, 0.55, 0.30])
+    z = np.array([0.72, 0.55, 0.70])
     sel = TargetSelector(space, goal, np.zeros(3, bool), hold_pull=1.0).fit(rows, True)
-    assert np.allclose(sel(z), [0.52, 0.50, 0.50])  # the centre in a, b; c toward 0.8, clipped
+    assert np.allclose(sel(z), [0.52, 0.50, 0.80])  # the centre in a (clipped), b; c: 0.8
     half = TargetSelector(space, goal, np.zeros(3, bool), hold_pull=0.5).fit(rows, True)
-    assert np.allclose(half(z), z + np.clip(0.5 * (np.array([0.5, 0.5, 0.8]) - z), -0.2, 0.2))
+    assert np.allclose(half(z), [0.61, 0.525, 0.75])
 
 
 def test_a_state_a_goal_cell_could_hold_is_at_the_goal():
@@ -447,6 +447,9 @@ def test_a_state_a_goal_cell_could_hold_is_at_the_goal():
     ctrl.reset(state)
     ctrl(state, 0.0)
     assert ctrl.decision.mode == "hold", ctrl.decision
+    assert (ctrl.decision.target - state)[0] > 0  # toward the goal
+    reached, _ = _plane_run(lib, goal, state)
+    assert reached
     far = C[b] + 0.5 * (C[b] - C[a])  # farther out: no goal cell within t
     far = far if np.min(np.linalg.norm(C[list(targets)] - far, axis=1)) > t else C[b] - [t, 0]
     assert np.min(np.linalg.norm(C[list(targets)] - far, axis=1)) > t
