@@ -114,7 +114,6 @@ class SkillController:
         self.seed = seed
         self._target_cells = library.target_cells(goal)
         self.targets = set(self._target_cells.tolist())
-        self._target_centres = library.index.centres[self._target_cells]
         self.no_route = None
         self._fallback_reason = None
         if not len(self._target_cells):
@@ -200,19 +199,28 @@ class SkillController:
         re-synthesizes its members in turn."""
         self._defer = True
 
-    def _goal_cell_near(self, z, cell):
-        """The goal cell nearest normalised state ``z`` when its centre lies within the
-        cell size t (so ``z`` could have joined it), else ``cell``. A state is at the goal
-        when a goal cell could hold it, not only when its nearest cell is one: the cells
-        between a goal cell and a goal region larger than a cell may have no archived
-        motion into the region, and their routes lead away, so a controller pushed out
-        of the goal cell by its own hold step was sent back by the route, and back again
-        (a livelock, docs/design.md, "Goals smaller than a cell")."""
-        if not len(self._target_cells):
+    def _plan_cell(self, z, cell):
+        """The cell to plan from at normalised state ``z``, whose nearest cell is ``cell``:
+        of the cells that could hold ``z`` (centre within the cell size t: ``cell``, its
+        dual-graph neighbours and the goal cells), the one with the least cost to the
+        goal (``cell`` itself among equals, else the nearest); ``cell`` where none of
+        them has a route.
+
+        Why not always the nearest cell: a state is at the goal when a goal cell could
+        hold it, and the cells between a goal cell and a goal region larger than a cell
+        may have no archived motion into the region, so their routes lead away and a
+        controller pushed out of the goal cell by its own hold step was sent back and
+        forth. The same two-cell livelock happens away from the goal where two
+        neighbouring cells' routes point opposite ways (docs/design.md, "Goals smaller
+        than a cell" and "Two cells that send each other back")."""
+        near = np.unique(np.concatenate([[cell], self.lib.index.neighbours(cell),
+                                         self._target_cells]).astype(np.int64))
+        d2 = ((self.lib.index.centres[near] - z) ** 2).sum(1)
+        keep = d2 <= self.lib.cell_size ** 2
+        ctg = self.cost_to_go()[near[keep]]
+        if not np.isfinite(ctg).any():
             return cell
-        d2 = ((self._target_centres - z) ** 2).sum(1)
-        j = int(np.argmin(d2))
-        return int(self._target_cells[j]) if d2[j] <= self.lib.cell_size ** 2 else cell
+        return int(near[keep][np.lexsort((d2[keep], near[keep] != cell, ctg))[0]])
 
     def _route_from(self, cell):
         w = None if self.stall is None else self.stall.weights(self.lib.graph())
@@ -232,7 +240,7 @@ class SkillController:
         segs = []
         self.route, self._route_cells = None, set()
         if cell not in self.targets and z is not None:
-            cell = self._goal_cell_near(z, cell)
+            cell = self._plan_cell(z, cell)
         start = cell
         if cell not in self.targets:
             try:
