@@ -50,6 +50,29 @@ def test_generation_reproduces_byte_for_byte(tmp_path):
     assert not np.array_equal(a["observations"], c["observations"])
 
 
+def test_play_dataset_loads_with_ogbench_and_the_oracle_moves_the_cube(tmp_path):
+    """cube-single-play by the play recipe: 1,001-step episodes that OGBench's loader
+    reads, and in them the plan oracle picks the cube up and puts it elsewhere, task
+    after task."""
+    import ogbench
+    name = "cube-single-play-v0"
+    ogbench_data.write(tmp_path, name, episodes=1, seed=3)
+    env, train, val = ogbench.make_env_and_datasets(name, dataset_path=str(tmp_path / f"{name}.npz"))
+    assert train["observations"].shape == (1000, 28) and train["actions"].shape == (1000, 5)
+    assert val["observations"].shape == (1000, 28)
+    raw = np.load(tmp_path / f"{name}.npz")
+    assert raw["terminals"].sum() == 1 and raw["terminals"][-1] == 1
+    assert np.abs(raw["actions"]).max() <= 1.0
+    cube = raw["qpos"][:, env.unwrapped.model.joint("object_joint_0").qposadr[0]:][:, :3]
+    assert cube[:, 2].max() > 0.1  # lifted off the table (it rests at z = 0.02)
+    moves = np.linalg.norm(np.diff(cube[cube[:, 2] < 0.03][:, :2], axis=0), axis=1)
+    assert (moves > 0.05).sum() >= 2  # set down somewhere new, at least twice
+    with pytest.raises(SystemExit, match="only pointmaze"):  # not yet read into a library
+        main(["import", "ogbench", str(tmp_path / f"{name}.npz"),
+              "--library", str(tmp_path / "lib.sqlite")])
+    assert not (tmp_path / "lib.sqlite").exists()
+
+
 def test_maze_helpers():
     task = OGBenchTask(NAME)
     m = task.maze_map

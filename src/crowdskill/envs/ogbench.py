@@ -27,7 +27,7 @@ from ..space import StateSpace
 class DatasetSpec:
     """How a dataset is made: its environment, kind, episodes and steps per episode."""
     env_id: str
-    kind: str          # "stitch" or "navigate"
+    kind: str          # "stitch", "navigate" or "play"
     episodes: int
     steps: int
 
@@ -39,6 +39,7 @@ DATASETS = {
     "pointmaze-medium-navigate-v0": DatasetSpec("pointmaze-medium-v0", "navigate", 1000, 1001),
     "pointmaze-large-navigate-v0": DatasetSpec("pointmaze-large-v0", "navigate", 1000, 1001),
     "pointmaze-giant-navigate-v0": DatasetSpec("pointmaze-giant-v0", "navigate", 500, 2001),
+    "cube-single-play-v0": DatasetSpec("cube-single-v0", "play", 1000, 1001),
 }
 
 # OGBench paper main table and two later methods (success, fraction of 1)
@@ -158,6 +159,10 @@ class OGBenchTask:
     def __init__(self, dataset):
         self.dataset = dataset
         self.spec = spec(dataset)
+        if self.spec.kind == "play":
+            raise ValueError(f"{dataset}: a manipulation dataset; `crowdskill data ogbench` "
+                             "generates it, but only pointmaze datasets are evaluated or "
+                             "imported so far")
         env = make_env(self.spec.env_id)
         u = env.unwrapped
         self.maze_map = np.asarray(u.maze_map)

@@ -9,7 +9,16 @@ current goal) plus Gaussian noise of standard deviation 0.5, clipped to [-1, 1].
 search steps away, no termination at the goal. *Navigate*: episodes of 1,001 steps (giant:
 2,001) from a free cell, the goal a uniformly drawn free cell that is no straight hallway,
 a new one each time the current one is reached. Starts and goals are jittered by the
-environment's reset. Files: ``NAME.npz`` (training) and ``NAME-val.npz`` (10 % more
+environment's reset.
+
+Manipulation recipe (*play*): the environment in data-collection mode (no termination at
+the goal, 1,001 steps an episode), driven by OGBench's plan oracle for its objects
+(``CubePlanOracle`` for the cubes, plan noise 0.1, smoothed over 0.5 steps); each time the
+oracle is done, the environment draws a new random task (``set_new_target``) and the
+oracle plans it: 1,000 episodes of chained pick-and-place. The oracle's noise comes from
+the global ``np.random``, seeded per episode like the resets.
+
+Files: ``NAME.npz`` (training) and ``NAME-val.npz`` (10 % more
 episodes from another stream), keys ``observations``, ``actions``, ``terminals`` (1 on
 each episode's last row), ``qpos``, ``qvel``.
 """
@@ -26,6 +35,8 @@ from ..envs.ogbench import (Oracle, SeededGlobalRandom, free_cells, grid_distanc
                             is_hallway, make_env, spec)
 
 NOISE = 0.5
+PLAY_NOISE, PLAY_SMOOTHING = 0.1, 0.5
+COLUMNS = ("observations", "actions", "terminals", "qpos", "qvel")
 SPLITS = {"train": 0, "val": 1}
 
 
@@ -57,14 +68,31 @@ def generate(dataset, episodes=None, seed=0, split="train", bar=None):
     n = episodes if episodes is not None else sp.episodes
     if split == "val":
         n = max(1, n // 10)
+    rng = np.random.default_rng([seed, SPLITS[split]])
+    make = _play if sp.kind == "play" else _maze
+    cols = {k: [] for k in COLUMNS}
+    for ep in make(sp, n, rng, cols):
+        if bar is not None:
+            bar.update(1)
+    return {k: np.asarray(v, np.float32) for k, v in cols.items()}
+
+
+def _record(cols, u, ob, a, last):
+    cols["observations"].append(np.asarray(ob, np.float32))
+    cols["actions"].append(np.asarray(a, np.float32))
+    cols["terminals"].append(float(last))
+    cols["qpos"].append(u.data.qpos.astype(np.float32).copy())
+    cols["qvel"].append(u.data.qvel.astype(np.float32).copy())
+
+
+def _maze(sp, n, rng, cols):
+    """Pointmaze episodes into ``cols``, yielding after each."""
     env = make_env(sp.env_id, terminate_at_goal=False, max_episode_steps=sp.steps)
     u = env.unwrapped
     maze = np.asarray(u.maze_map)
     free = free_cells(maze)
     goals = [c for c in free if not is_hallway(maze, c)]
     oracle = Oracle(env)
-    rng = np.random.default_rng([seed, SPLITS[split]])
-    cols = {k: [] for k in ("observations", "actions", "terminals", "qpos", "qvel")}
     for ep in range(n):
         init, goal = _task(sp.kind, maze, free, goals, rng)
         s = int(rng.integers(2 ** 31))
@@ -77,18 +105,35 @@ def generate(dataset, episodes=None, seed=0, split="train", bar=None):
                 d = oracle.subgoal(xy, u.cur_goal_xy) - xy
                 a = d / max(np.linalg.norm(d), 1e-6) + rng.normal(0.0, NOISE, 2)
                 a = np.clip(a, -1.0, 1.0)
-                cols["observations"].append(np.asarray(ob, np.float32))
-                cols["actions"].append(a.astype(np.float32))
-                cols["terminals"].append(float(k == sp.steps - 1))
-                cols["qpos"].append(u.data.qpos.astype(np.float32).copy())
-                cols["qvel"].append(u.data.qvel.astype(np.float32).copy())
+                _record(cols, u, ob, a, k == sp.steps - 1)
                 ob, _, _, _, info = env.step(a)
                 if sp.kind == "navigate" and info.get("success"):
                     u.set_goal(goal_ij=goals[int(rng.integers(len(goals)))])
-        if bar is not None:
-            bar.update(1)
+        yield ep
     env.close()
-    return {k: np.asarray(v, np.float32) for k, v in cols.items()}
+
+
+def _play(sp, n, rng, cols):
+    """Manipulation play episodes into ``cols``, yielding after each."""
+    from ogbench.manipspace.oracles.plan.cube_plan import CubePlanOracle
+    env = make_env(sp.env_id, terminate_at_goal=False, mode="data_collection",
+                   max_episode_steps=sp.steps)
+    u = env.unwrapped
+    for ep in range(n):
+        s = int(rng.integers(2 ** 31))
+        with SeededGlobalRandom(s):
+            ob, info = env.reset(seed=s)
+            oracle = CubePlanOracle(env, noise=PLAY_NOISE, noise_smoothing=PLAY_SMOOTHING)
+            oracle.reset(ob, info)
+            for k in range(sp.steps):
+                if oracle.done:  # chain the next random task
+                    ob, info = u.set_new_target()
+                    oracle.reset(ob, info)
+                a = np.clip(oracle.select_action(ob, info), -1.0, 1.0)
+                _record(cols, u, ob, a, k == sp.steps - 1)
+                ob, _, _, _, info = env.step(a)
+        yield ep
+    env.close()
 
 
 def _task(kind, maze, free, goals, rng):
@@ -146,9 +191,11 @@ def _generate_cmd(args):
 
 
 def _import_cmd(args):
-    from .ogbench_eval import build_library, dataset_name, demonstrations, params_for
+    from .ogbench_eval import (build_library, dataset_name, demonstrations, params_for,
+                               task_or_exit)
     path = Path(args.path)
     name = dataset_name(path)
+    task_or_exit(name)
     lib_path = Path(args.library or Path("crowdskill-data/ogbench") / f"{name}.sqlite")
     lib_path.parent.mkdir(parents=True, exist_ok=True)
     factor = params_for(name, args.params)["crowdskill"]["cell_size_factor"]

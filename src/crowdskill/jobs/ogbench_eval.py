@@ -88,6 +88,15 @@ def load(npz):
         return {k: z[k] for k in ("observations", "actions", "terminals")}
 
 
+def task_or_exit(dataset):
+    """The dataset's :class:`OGBenchTask`, or the reason there is none as the command's
+    error message."""
+    try:
+        return OGBenchTask(dataset)
+    except (KeyError, ValueError) as e:
+        raise SystemExit(str(e).strip('"')) from None
+
+
 def demonstrations(dataset, npz):
     """A dataset file's episodes as demonstrations (:func:`.ogbench_data.demonstrations`)."""
     return ogbench_data.demonstrations(load(npz), dataset, OGBenchTask(dataset).dt())
@@ -194,7 +203,7 @@ def _plan(args):
 
 def run(args):
     plan = _plan(args)
-    task = OGBenchTask(args.dataset)
+    task = task_or_exit(args.dataset)
     prov = Provenance(seeds={"datasets": plan["dataset_seeds"],
                              "dataset_roles": {str(s): role_of(s, "undocumented")
                                                for s in plan["dataset_seeds"]},
