@@ -59,12 +59,18 @@ def _direct(q, C, keep):
     return float(d[j]), int(np.flatnonzero(keep)[j])
 
 
+def _centred(centres, Q):
+    """Centres and queries (float64) less the centres' mean: smaller norms, smaller
+    rounding in the float32 search."""
+    C = np.asarray(centres, np.float64)
+    m = C.mean(0) if len(C) else 0.0
+    return C - m, np.asarray(Q, np.float64) - m
+
+
 def nearest_earlier(centres, Q, n_before, exclude=None):
     """Distance (N,) from each row of Q to its nearest cell among the first
     ``n_before[i]`` centres, leaving out the cell ``exclude[i]`` (inf: none)."""
-    m = np.asarray(centres, np.float64).mean(0) if len(centres) else 0.0
-    C = np.asarray(centres, np.float64) - m  # centred: smaller norms, smaller rounding
-    Q = np.asarray(Q, np.float64) - m
+    C, Q = _centred(centres, Q)
     n_before = np.asarray(n_before, np.int64)
     exclude = np.full(len(Q), -1) if exclude is None else np.asarray(exclude, np.int64)
     C32, Q32 = np.ascontiguousarray(C, np.float32), np.ascontiguousarray(Q, np.float32)
@@ -133,9 +139,7 @@ def score_decisions(centres, Q, ids, created, t, sample=None, seed=0):
 
 def exact_nearest(centres, Q):
     """Exact nearest cell of each row of Q: (ids, distances)."""
-    m = np.asarray(centres, np.float64).mean(0)
-    C = np.asarray(centres, np.float64) - m
-    Q = np.asarray(Q, np.float64) - m
+    C, Q = _centred(centres, Q)
     c_norm2 = float((C * C).sum(1).max())
     index = _flat_index(C.shape[1])
     index.add(np.ascontiguousarray(C, np.float32))

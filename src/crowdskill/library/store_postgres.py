@@ -106,21 +106,20 @@ class PostgresStore(SQLStore):
         """Connect again if the server dropped the connection, outside a transaction
         only (inside one, the rest of it must fail, not run in a new session), and for a
         reader only."""
+        if not self._lost:
+            if self.db is not None and not self.db.broken:
+                return
+            if self._in_transaction:
+                return  # the statement raises; the transaction's exit ends it
+            try:
+                if self.db is not None:
+                    self.db.close()
+            finally:
+                self.db = None
+            self._lost = self.writer
         if self._lost:
             raise LibraryLocked(f"{self}: the writer lost its connection to the server and "
                                 "its lock with it; open the library again")
-        if self.db is not None and not self.db.broken:
-            return
-        if self._in_transaction:
-            return  # the statement raises; the transaction's exit ends it
-        try:
-            if self.db is not None:
-                self.db.close()
-        finally:
-            self.db = None
-        if self.writer:
-            self._lost = True
-            self._live()  # raises
         self._connect()
 
     def _execute(self, sql, args=()):

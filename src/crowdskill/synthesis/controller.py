@@ -40,7 +40,8 @@ def _single_thread_blas():
 @dataclass
 class Decision:
     """Why the controller acted as it did at the last call."""
-    cell: int = -1
+    cell: int = -1                 # the state's nearest cell (a plan may start from a
+    #                                cheaper one within t, SkillController._plan_cell)
     distance: float = 0.0          # to the cell's centre, in units of the cell size t
     off_library: bool = False      # farther than t from every cell
     route_cells: list = field(default_factory=list)
@@ -83,7 +84,8 @@ class SkillController:
         None: off.
     hold_pull : float
         At the goal, the fraction of the gap to an archived state that a target asks
-        for (:class:`~.targets.TargetSelector`).
+        for, and outside the goal region the fraction of the way to its centre
+        (:class:`~.targets.TargetSelector`).
     hyper : GPHyperparameters, optional
         Fitted on a sample of the library when not given.
     fallback_distance : float
@@ -231,7 +233,9 @@ class SkillController:
 
     def resynthesize(self, cell, t, z=None):
         """Plan anew from ``cell`` at time ``t`` (``z``: the normalised state, by default
-        the cell's centre): route, training data, GP fit, target data."""
+        the cell's centre): route, training data, GP fit, target data. With ``z`` the
+        plan starts from the cheapest cell that could hold it (:meth:`_plan_cell`);
+        without, from ``cell`` itself."""
         clock = time.perf_counter
         t0 = clock()
         self._replan_now = False

@@ -45,7 +45,8 @@ class TargetSelector:
         Nearest archived states whose motions compete when holding.
     hold_pull : float in [0, 1]
         When holding, the fraction of the gap to an archived state that its motion's
-        target closes (1: the archived state's own future).
+        target closes (1: the archived state's own future); outside the goal region,
+        the fraction of the way to the region's centre (see the module docstring).
     """
 
     def __init__(self, space, goal, rel, min_step=0.0, hold_candidates=8, hold_pull=HOLD_PULL):

@@ -111,10 +111,11 @@ def route_segments(lib, route, cell, horizon):
 
 
 def hold_segments(lib, cell, goal, targets, state=None):
-    """At the goal: the segments from ``cell`` and its dual-graph neighbours that end in
-    the goal (the mentors' motions that keep it); all of those segments if none does, or
-    if ``state`` (raw) lies in a goal cell but outside the goal region: the motions that
-    keep the goal rest, and those that enter it move."""
+    """At the goal: the segments from goal cell ``cell`` and its dual-graph neighbours that
+    end in the goal (the mentors' motions that keep it); all of those segments if none
+    does, or if ``state`` (raw) lies outside the goal region: the motions that keep the
+    goal rest, and those that enter it move. ``cell`` is the goal cell the controller
+    plans from (within t of the state; not necessarily its nearest cell)."""
     from ..goals import Region
     near = [cell] + lib.index.neighbours(cell).tolist()
     out = []
