@@ -7,6 +7,7 @@ import pytest
 
 from crowdskill.cli import main
 from crowdskill.demonstrations import DemonstrationError
+from crowdskill.goals import Region
 from crowdskill.envs.ogbench import OGBenchTask, grid_distances, is_hallway
 from crowdskill.jobs import ogbench_data
 
@@ -53,7 +54,7 @@ def test_generation_reproduces_byte_for_byte(tmp_path):
 def test_play_dataset_loads_with_ogbench_and_the_oracle_moves_the_cube(tmp_path):
     """cube-single-play by the play recipe: 1,001-step episodes that OGBench's loader
     reads, and in them the plan oracle picks the cube up and puts it elsewhere, task
-    after task."""
+    after task; `import ogbench` reads them into a library."""
     import ogbench
     name = "cube-single-play-v0"
     ogbench_data.write(tmp_path, name, episodes=1, seed=3)
@@ -67,10 +68,15 @@ def test_play_dataset_loads_with_ogbench_and_the_oracle_moves_the_cube(tmp_path)
     assert cube[:, 2].max() > 0.1  # lifted off the table (it rests at z = 0.02)
     moves = np.linalg.norm(np.diff(cube[cube[:, 2] < 0.03][:, :2], axis=0), axis=1)
     assert (moves > 0.05).sum() >= 2  # set down somewhere new, at least twice
-    with pytest.raises(SystemExit, match="only pointmaze"):  # not yet read into a library
-        main(["import", "ogbench", str(tmp_path / f"{name}.npz"),
-              "--library", str(tmp_path / "lib.sqlite")])
-    assert not (tmp_path / "lib.sqlite").exists()
+    # into a library in the task's 11 state dimensions
+    assert main(["import", "ogbench", str(tmp_path / f"{name}.npz"),
+                 "--library", str(tmp_path / "lib.sqlite")]) == 0
+    from crowdskill.envs.ogbench_cube import STATE_DIMS
+    from crowdskill.library import KnowledgeLibrary
+    lib = KnowledgeLibrary.open(tmp_path / "lib.sqlite")
+    assert lib.stats()["demonstrations"] == 1 and lib.space.dim == 11
+    np.testing.assert_allclose(lib.demonstration(1).states,
+                               raw["observations"][:, STATE_DIMS], atol=1e-6)
 
 
 def test_maze_helpers():
@@ -162,3 +168,46 @@ def test_our_oracle_is_the_environments(name):
             continue
         np.testing.assert_array_equal(ours.subgoal(xy, goal),
                                       np.asarray(u.get_oracle_subgoal(xy, goal)[0], float))
+
+
+def test_cube_task_goal_is_the_cube_position_whatever_the_arm_does():
+    """The cube task's goal region bounds the cube's position only, and agrees with the
+    environment's own success."""
+    from crowdskill.envs.ogbench_cube import CubeTask
+    task = CubeTask("cube-single-play-v0")
+    env = task.make_env()
+    here = {"init_xyzs": [[0.40, 0.10, 0.02]], "goal_xyzs": [[0.40, 0.10, 0.02]]}
+    s = task.reset(env, here, seed=1)
+    assert s.shape == (11,) and task.goal.contains(s[None])[0]
+    moved = s.copy()
+    moved[:6] = task.space.low[:6]  # the arm elsewhere, the gripper shut: still the goal
+    assert task.goal.contains(moved[None])[0]
+    s, _, _, _, info = task.step(env, np.zeros(5))
+    assert info["success"] and task.goal.contains(s[None])[0]
+    far = {"init_xyzs": [[0.40, 0.10, 0.02]], "goal_xyzs": [[0.40, -0.10, 0.02]]}
+    s = task.reset(env, far, seed=1)
+    s, _, _, _, info = task.step(env, np.zeros(5))
+    assert not info["success"] and not task.goal.contains(s[None])[0]
+    np.testing.assert_allclose(task.reset(env, 1, seed=4), task.reset(env, 1, seed=4))
+    env.close()
+
+
+def test_gcbc_conditions_on_the_goal_dimensions_only():
+    """GCBC's goal features are the dimensions the goal is given in (the cube's
+    position), so an arm pose nobody asked for does not enter its input."""
+    from crowdskill.baselines import GoalConditionedBC
+    from crowdskill.demonstrations import Demonstration
+    from crowdskill.space import StateSpace
+    space = StateSpace(["arm", "cube"], [0.0, 0.0], [1.0, 1.0])
+    controls = StateSpace(["u"], [-1.0], [1.0])
+    rng = np.random.default_rng(0)
+    demos = [Demonstration(np.arange(20) * 0.1, rng.random((20, 2)), rng.uniform(-1, 1, (20, 1)))
+             for _ in range(5)]
+    kw = dict(hidden=(8,), max_iter=5, samples=200)
+    full = GoalConditionedBC(space, controls, **kw).fit(demos)
+    cube = GoalConditionedBC(space, controls, goal_dims=["cube"], **kw).fit(demos)
+    assert full.model_.n_features_in_ == 4 and cube.model_.n_features_in_ == 3
+    goal = Region(space, {"cube": (0.4, 0.6)})
+    cube.set_goal(goal)
+    np.testing.assert_allclose(cube._g, [[0.5]])
+    assert cube([0.2, 0.3]).shape == (1,)

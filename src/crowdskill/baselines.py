@@ -217,13 +217,17 @@ class GoalConditionedBC:
     """Goal-conditioned behaviour cloning (GCBC, the OGBench paper's first baseline): an
     MLP from (state features, goal features) to the control, trained with hindsight
     goals: each sampled point's goal is a later state of its own episode, uniformly
-    drawn. ``samples``: training points drawn (with replacement) from all episodes."""
+    drawn. ``samples``: training points drawn (with replacement) from all episodes.
+    ``goal_dims``: the state dimensions (names) a goal is given in, the others left out
+    of the goal's features (None: all; the cube's goal is its position, whatever the
+    arm does)."""
 
     def __init__(self, space, controls, hidden=(256, 256), alpha=1e-4, max_iter=30,
-                 samples=200_000, ignore=(), seed=0):
+                 samples=200_000, ignore=(), goal_dims=None, seed=0):
         self.space, self.controls = space, controls
         self.hidden, self.alpha, self.max_iter = tuple(hidden), float(alpha), int(max_iter)
         self.samples, self.ignore, self.seed = int(samples), tuple(ignore), seed
+        self.goal_dims = None if goal_dims is None else tuple(goal_dims)
 
     def fit(self, demos):
         from sklearn.neural_network import MLPRegressor
@@ -237,15 +241,20 @@ class GoalConditionedBC:
         S = np.array([demos[w].states[k] for w, k in zip(which, i)])
         G = np.array([demos[w].states[k] for w, k in zip(which, f)])
         U = np.array([demos[w].controls[k] for w, k in zip(which, i)])
-        X = np.hstack([self.features_(S), self.features_(G)])
+        X = np.hstack([self.features_(S), self._goal_features(G)])
         self.scaler_ = StandardScaler().fit(X)
         self.model_ = MLPRegressor(hidden_layer_sizes=self.hidden, alpha=self.alpha,
                                    early_stopping=True, max_iter=self.max_iter,
                                    random_state=self.seed).fit(self.scaler_.transform(X), U)
         return self
 
+    def _goal_features(self, G):
+        if self.goal_dims is None:
+            return self.features_(G)
+        return np.atleast_2d(G)[:, [self.space.names.index(n) for n in self.goal_dims]]
+
     def set_goal(self, goal):
-        self._g = self.features_(goal_state(self.space, goal))
+        self._g = self._goal_features(goal_state(self.space, goal))
 
     def reset(self, start=None):
         pass

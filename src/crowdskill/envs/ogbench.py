@@ -56,6 +56,8 @@ PUBLISHED = {
     "pointmaze-giant-navigate-v0": {"GCBC": .01, "GCIVL": .0, "GCIQL": .0, "QRL": .68,
                                     "CRL": .27, "HIQL": .46,
                                     "GCIQL + graph search (TTGS)": .92},
+    "cube-single-play-v0": {"GCBC": .06, "GCIVL": .53, "GCIQL": .68, "QRL": .05, "CRL": .19,
+                            "HIQL": .15},
 }
 
 
@@ -149,6 +151,15 @@ class SeededGlobalRandom:
 
 
 # -- the task ----------------------------------------------------------------------------
+def task_for(dataset):
+    """The evaluation task of ``dataset``: :class:`OGBenchTask` for a pointmaze,
+    :class:`~.ogbench_cube.CubeTask` for cube play."""
+    if spec(dataset).kind == "play":
+        from .ogbench_cube import CubeTask
+        return CubeTask(dataset)
+    return OGBenchTask(dataset)
+
+
 class OGBenchTask:
     """A pointmaze dataset's environment as an evaluation task (the harness's task
     protocol, :mod:`crowdskill.evaluation.episodes`). A start is a task id (1-5, the
@@ -156,13 +167,13 @@ class OGBenchTask:
     for tuning); ``episode_goal(env)`` is the goal the last reset gave, as a
     :class:`Region`."""
 
+    state_dims = slice(0, 2)  # of the observation: the point's (x, y)
+
     def __init__(self, dataset):
         self.dataset = dataset
         self.spec = spec(dataset)
         if self.spec.kind == "play":
-            raise ValueError(f"{dataset}: a manipulation dataset; `crowdskill data ogbench` "
-                             "generates it, but only pointmaze datasets are evaluated or "
-                             "imported so far")
+            raise ValueError(f"{dataset}: a manipulation dataset (task_for gives its task)")
         env = make_env(self.spec.env_id)
         u = env.unwrapped
         self.maze_map = np.asarray(u.maze_map)

@@ -19,7 +19,7 @@ import numpy as np
 from .. import progress
 from ..baselines import GoalConditionedBC, GraphSearch
 from ..cells import segment_scale
-from ..envs.ogbench import PUBLISHED, OGBenchTask, spec
+from ..envs.ogbench import PUBLISHED, spec, task_for
 from ..evaluation import Provenance, run_episode, summarise, write_result
 from ..evaluation.seeds import role_of, role_rng
 from ..library import KnowledgeLibrary
@@ -89,17 +89,18 @@ def load(npz):
 
 
 def task_or_exit(dataset):
-    """The dataset's :class:`OGBenchTask`, or the reason there is none as the command's
-    error message."""
+    """The dataset's task (:func:`~crowdskill.envs.ogbench.task_for`), or the reason
+    there is none as the command's error message."""
     try:
-        return OGBenchTask(dataset)
+        return task_for(dataset)
     except (KeyError, ValueError) as e:
         raise SystemExit(str(e).strip('"')) from None
 
 
 def demonstrations(dataset, npz):
     """A dataset file's episodes as demonstrations (:func:`.ogbench_data.demonstrations`)."""
-    return ogbench_data.demonstrations(load(npz), dataset, OGBenchTask(dataset).dt())
+    task = task_for(dataset)
+    return ogbench_data.demonstrations(load(npz), dataset, task.dt(), task.state_dims)
 
 
 def build_library(dataset, demos, path=None, cell_size=None, factor=1.0, bar=None):
@@ -107,7 +108,7 @@ def build_library(dataset, demos, path=None, cell_size=None, factor=1.0, bar=Non
     ``factor`` times the data's segment scale unless given; returns ``(library, info)``
     with the transitions, cell size and build time (validation, cells, segments, the raw
     log)."""
-    task = OGBenchTask(dataset)
+    task = task_for(dataset)
     if cell_size is None:
         sample = [d.states for d in demos[:: max(1, len(demos) // 500)]]
         cell_size = factor * segment_scale(task.space, sample, SEGMENT_POINTS)
@@ -124,14 +125,16 @@ def without_cell_size(p):
     return {k: v for k, v in p.items() if k != "cell_size_factor"}
 
 
-def make_policy(name, lib, demos, p, seed=0):
-    """One method with its parameters ``p`` on a library (GCBC: on the demonstrations)."""
+def make_policy(name, lib, demos, p, seed=0, goal_dims=None):
+    """One method with its parameters ``p`` on a library (GCBC: on the demonstrations,
+    its goals given in ``goal_dims``, the task's)."""
     if name == "crowdskill":
         return GoalConditioned(lib, seed=seed, **without_cell_size(p))
     if name == "graph_search":
         return GraphSearch(lib, **without_cell_size(p))
     if name == "gcbc":
-        return GoalConditionedBC(lib.space, lib.controls, seed=seed, **p).fit(demos)
+        return GoalConditionedBC(lib.space, lib.controls, seed=seed, goal_dims=goal_dims,
+                                 **p).fit(demos)
     raise ValueError(f"unknown method {name!r}")
 
 
@@ -142,18 +145,25 @@ def evaluate_dataset(task, npz, seed, plan, bar_desc="", plot=None):
     lib, info = build_library(task.dataset, demos,
                               factor=params["crowdskill"]["cell_size_factor"])
     pols = {"crowdskill": make_policy("crowdskill", lib, demos, params["crowdskill"], seed)}
-    libs = [lib]
+    libs, not_applicable = [lib], {}
     if plan["baselines"]:
         g = params["graph_search"]
-        glib = lib
-        if g["cell_size_factor"] != params["crowdskill"]["cell_size_factor"]:
-            glib = build_library(task.dataset, demos, factor=g["cell_size_factor"])[0]
-            libs.append(glib)
-        pols["graph_search"] = make_policy("graph_search", glib, demos, g, seed)
-        pols["gcbc"] = make_policy("gcbc", lib, demos, params["gcbc"], seed)
+        if lib.controls.dim != lib.space.dim:
+            not_applicable["graph_search"] = ("it steers the state directly and needs as "
+                                              "many controls as state dimensions")
+        else:
+            glib = lib
+            if g["cell_size_factor"] != params["crowdskill"]["cell_size_factor"]:
+                glib = build_library(task.dataset, demos, factor=g["cell_size_factor"])[0]
+                libs.append(glib)
+            pols["graph_search"] = make_policy("graph_search", glib, demos, g, seed)
+        pols["gcbc"] = make_policy("gcbc", lib, demos, params["gcbc"], seed,
+                                   goal_dims=getattr(task, "goal_dims", None))
     env = task.make_env()
     rec = {"dataset_seed": seed, "dataset_path": str(npz), **info, "cells": lib.n_cells,
            "segments": lib.stats()["segments"], "methods": {}}
+    if not_applicable:
+        rec["not_applicable"] = not_applicable
     n = plan["episodes_per_task"]
     with progress.bar(total=len(pols) * len(plan["tasks"]) * n, desc=bar_desc or task.dataset,
                       unit="ep") as bar:
@@ -262,14 +272,21 @@ def _plot(task, lib, shown, path):
     plt = pyplot()
     Path(path).parent.mkdir(parents=True, exist_ok=True)
     fig, ax = plt.subplots(figsize=(7, 6))
-    m = task.maze_map
+    maze = getattr(task, "maze_map", None)
+    # the maze's (x, y); on the table, the cube's
+    i, j = (0, 1) if maze is not None else (task.space.names.index("cube_x"),
+                                            task.space.names.index("cube_y"))
     lo, hi = task.space.low, task.space.high
-    ax.imshow(m, cmap="Greys", origin="lower", extent=(lo[0], hi[0], lo[1], hi[1]), alpha=0.5)
+    if maze is not None:
+        ax.imshow(maze, cmap="Greys", origin="lower", extent=(lo[0], hi[0], lo[1], hi[1]),
+                  alpha=0.5)
     C = lib.cell_states
-    ax.scatter(C[:, 0], C[:, 1], s=1, c="tab:blue", alpha=0.4, label=f"{len(C)} cells")
+    ax.scatter(C[:, i], C[:, j], s=1, c="tab:blue", alpha=0.4, label=f"{len(C)} cells")
     for tid, xs in shown.items():
         xs = np.asarray(xs)
-        ax.plot(xs[:, 0], xs[:, 1], lw=1.5, label=f"task {tid}")
+        ax.plot(xs[:, i], xs[:, j], lw=1.5, label=f"task {tid}")
+    ax.set_xlabel(task.space.names[i])
+    ax.set_ylabel(task.space.names[j])
     ax.set_title(f"{task.dataset}: one solved episode per task")
     ax.legend(fontsize=7)
     fig.savefig(path, dpi=110)

@@ -5,6 +5,8 @@ for each method (never the five evaluation tasks, never a test-seed dataset).
 Tuning tasks (a rule written down before any method ran): the start cell uniform over the
 maze's free cells, the goal cell uniform over the free cells at least half the maze's
 largest breadth-first distance from it; starts and goals jittered by the environment.
+On the cube's table: the cube's start and goal uniform over the table's sampling bounds,
+at least 0.15 m apart (the official tasks' shortest move), on the table (z = 0.02 m).
 """
 from __future__ import annotations
 
@@ -13,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..envs.ogbench import OGBenchTask, free_cells, grid_distances
+from ..envs.ogbench import free_cells, grid_distances, task_for
 from ..evaluation import Provenance, TuningSplit, grid_search, write_result
 from . import ogbench_data
 from .ogbench_eval import DEFAULTS, build_library, demonstrations, make_policy
@@ -34,8 +36,10 @@ def register(sub):
     p.set_defaults(func=run)
 
 
-def candidates():
-    """The same number for every method; the defaults first (ties go to them)."""
+def candidates(task=None):
+    """The same number for every method; the defaults first (ties go to them). Graph
+    search steers the state directly: not where there are fewer controls than state
+    dimensions (the cube)."""
     ours = DEFAULTS["crowdskill"]
     g = DEFAULTS["graph_search"]
     b = DEFAULTS["gcbc"]
@@ -47,11 +51,20 @@ def candidates():
                          for k in (5.0, 2.5) for f in CELL_FACTORS],
         "gcbc": [{**b, "alpha": a, "samples": n} for n in (100_000, 50_000)
                  for a in (1e-4, 1e-5, 1e-3)],
-    }
+    } if task is None or task.controls.dim == task.space.dim else {
+        k: v for k, v in candidates().items() if k != "graph_search"}
 
 
-def tuning_sampler(maze_map):
-    """``sampler(rng) -> {"init_ij", "goal_ij"}`` by the module's rule."""
+TABLE = ((0.3, -0.3), (0.55, 0.3))  # the environment's object sampling bounds, m
+MIN_MOVE = 0.15
+
+
+def tuning_sampler(task):
+    """``sampler(rng) -> start`` by the module's rule: ``{"init_ij", "goal_ij"}`` in a
+    maze, ``{"init_xyzs", "goal_xyzs"}`` on the cube's table."""
+    if getattr(task, "maze_map", None) is None:
+        return _table_sampler()
+    maze_map = task.maze_map
     free = free_cells(maze_map)
     dist = {c: grid_distances(maze_map, c) for c in free}
     reach = max(int(d.max()) for d in dist.values())
@@ -63,9 +76,20 @@ def tuning_sampler(maze_map):
     return sample
 
 
+def _table_sampler():
+    lo, hi = np.array(TABLE)
+
+    def sample(rng):
+        while True:
+            a, b = rng.uniform(lo, hi), rng.uniform(lo, hi)
+            if np.linalg.norm(a - b) >= MIN_MOVE:
+                return {"init_xyzs": [[*a, 0.02]], "goal_xyzs": [[*b, 0.02]]}
+    return sample
+
+
 def tune(dataset, seed, n_tasks, data_dir, log=print):
     split = TuningSplit(crowd_seeds=(seed,), start_seed=seed, n_starts=n_tasks)
-    task = OGBenchTask(dataset)
+    task = task_for(dataset)
     npz = Path(data_dir) / f"seed{seed}-{task.spec.episodes}" / f"{dataset}.npz"
     if not npz.exists():
         ogbench_data.write(npz.parent, dataset, None, seed)
@@ -80,12 +104,13 @@ def tune(dataset, seed, n_tasks, data_dir, log=print):
     def builder(name):
         def build(p, ci):
             lib = library(p.get("cell_size_factor", 1.0))
-            return make_policy(name, lib, demos, p, seed=seed)
+            return make_policy(name, lib, demos, p, seed=seed,
+                               goal_dims=getattr(task, "goal_dims", None))
         return build
 
     chosen, record = {}, {}
-    sampler = tuning_sampler(task.maze_map)
-    for name, cands in candidates().items():
+    sampler = tuning_sampler(task)
+    for name, cands in candidates(task).items():
         best, scores, used = grid_search(task, cands, builder(name), split, sampler, log=log,
                                          name=f"{dataset} {name}")
         chosen[name] = best
