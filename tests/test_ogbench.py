@@ -184,10 +184,12 @@ def test_cube_task_goal_is_the_cube_position_whatever_the_arm_does():
     assert task.goal.contains(moved[None])[0]
     s, _, _, _, info = task.step(env, np.zeros(5))
     assert info["success"] and task.goal.contains(s[None])[0]
-    far = {"init_xyzs": [[0.40, 0.10, 0.02]], "goal_xyzs": [[0.40, -0.10, 0.02]]}
-    s = task.reset(env, far, seed=1)
-    s, _, _, _, info = task.step(env, np.zeros(5))
-    assert not info["success"] and not task.goal.contains(s[None])[0]
+    # either side of the 0.04 m tolerance (the start is jittered by up to 0.014 m)
+    for dy, inside in ((0.02, True), (0.06, False), (0.20, False)):
+        goal = {"init_xyzs": [[0.40, 0.10, 0.02]], "goal_xyzs": [[0.40, 0.10 - dy, 0.02]]}
+        s = task.reset(env, goal, seed=1)
+        s, _, _, _, info = task.step(env, np.zeros(5))
+        assert bool(info["success"]) == inside == bool(task.goal.contains(s[None])[0]), dy
     np.testing.assert_allclose(task.reset(env, 1, seed=4), task.reset(env, 1, seed=4))
     env.close()
 

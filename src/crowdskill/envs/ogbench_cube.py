@@ -7,8 +7,10 @@ as cos and sin. The task's state keeps the 11 dimensions the oracle's plan depen
 (effector pose, gripper opening, cube position and yaw): joint velocities differ between
 passes through the same pose and would split cells for no reason. The control is the
 arm's 5-D relative command in [-1, 1]. Success is the environment's own
-``info["success"]``: the cube within 0.04 m (0.4 observation units) of the goal, which is
-``info["goal"]`` from the reset (a full 28-D observation).
+``info["success"]``: the cube within 0.04 m (0.4 observation units) of the task's target.
+The goal a policy may use is ``info["goal"]`` from the reset, a full 28-D observation of
+the scene at the goal, taken after two settling steps; its cube position is the target
+to within the settling's motion (the test checks the region against the success flag).
 """
 from __future__ import annotations
 
@@ -59,7 +61,9 @@ class CubeTask:
     def reset(self, env, start, seed=None):
         opts = ({"task_id": int(start)} if np.isscalar(start) else
                 {"task_info": {k: np.asarray(v, np.float64) for k, v in start.items()}})
-        env.unwrapped.action_space.seed(seed)  # the goal's settling steps sample it
+        # The goal observation is taken after two random settling steps that sample a
+        # fresh, unseeded action space (OGBench builds one per access): its arm part
+        # varies between runs; the cube's position, all the goal region uses, barely.
         with SeededGlobalRandom(seed):
             ob, info = env.reset(seed=seed, options=opts)
         self.goal = self.goal_region(np.asarray(info["goal"], np.float64)[list(CUBE_POS)])

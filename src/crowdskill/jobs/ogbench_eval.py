@@ -147,11 +147,11 @@ def evaluate_dataset(task, npz, seed, plan, bar_desc="", plot=None):
     pols = {"crowdskill": make_policy("crowdskill", lib, demos, params["crowdskill"], seed)}
     libs, not_applicable = [lib], {}
     if plan["baselines"]:
-        g = params["graph_search"]
         if lib.controls.dim != lib.space.dim:
             not_applicable["graph_search"] = ("it steers the state directly and needs as "
                                               "many controls as state dimensions")
         else:
+            g = params["graph_search"]
             glib = lib
             if g["cell_size_factor"] != params["crowdskill"]["cell_size_factor"]:
                 glib = build_library(task.dataset, demos, factor=g["cell_size_factor"])[0]

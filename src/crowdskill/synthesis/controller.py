@@ -243,6 +243,7 @@ class SkillController:
         self.t_plan = t
         segs = []
         self.route, self._route_cells = None, set()
+        located = cell
         if cell not in self.targets and z is not None:
             cell = self._plan_cell(z, cell)
         start = cell
@@ -257,7 +258,9 @@ class SkillController:
         t1 = clock()
         if self.route is not None:
             self._mode = "route"
-            self._route_cells = set(self.route.cells) | {cell}
+            # the located cell too: a plan from a cheaper neighbour stays the plan while
+            # the state is still nearest its own cell (else it re-plans every call)
+            self._route_cells = set(self.route.cells) | {cell, located}
             segs = route_segments(self.lib, self.route, cell, self.horizon)
         elif start is not None:
             segs = hold_segments(self.lib, start, self.goal, self.targets,
