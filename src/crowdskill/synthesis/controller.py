@@ -214,7 +214,7 @@ class SkillController:
         controller pushed out of the goal cell by its own hold step was sent back and
         forth. The same two-cell livelock happens away from the goal where two
         neighbouring cells' routes point opposite ways (docs/design.md, "Goals smaller
-        than a cell" and "Two cells that send each other back")."""
+        than a cell" and "Two cells that send the point back and forth")."""
         near = np.unique(np.concatenate([[cell], self.lib.index.neighbours(cell),
                                          self._target_cells]).astype(np.int64))
         d2 = ((self.lib.index.centres[near] - z) ** 2).sum(1)
