@@ -170,11 +170,18 @@ class GraphSearch:
     in a goal cell, toward the goal's centre). For a velocity-commanded system, whose
     controls are its state's rates (as many controls as state dimensions)."""
 
+    NOT_APPLICABLE = ("graph search steers the state directly: it needs as many controls "
+                      "as state dimensions")
+
     def __init__(self, library, gain=5.0):
-        if library.controls.dim != library.space.dim:
-            raise ValueError("graph search steers the state directly: it needs as many "
-                             "controls as state dimensions")
+        if not self.applies(library.space, library.controls):
+            raise ValueError(self.NOT_APPLICABLE)
         self.lib, self.gain = library, float(gain)
+
+    @staticmethod
+    def applies(space, controls):
+        """Whether graph search can run on a task with this state space and controls."""
+        return controls.dim == space.dim
 
     def set_goal(self, goal):
         self.goal = goal

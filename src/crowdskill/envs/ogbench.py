@@ -168,6 +168,7 @@ class OGBenchTask:
     :class:`Region`."""
 
     state_dims = slice(0, 2)  # of the observation: the point's (x, y)
+    goal_dims = None          # a goal gives every state dimension
 
     def __init__(self, dataset):
         self.dataset = dataset

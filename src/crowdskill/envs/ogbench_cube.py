@@ -42,6 +42,7 @@ class CubeTask:
 
     state_dims = STATE_DIMS
     goal_dims = ("cube_x", "cube_y", "cube_z")
+    maze_map = None
 
     def __init__(self, dataset):
         self.dataset = dataset

@@ -147,9 +147,8 @@ def evaluate_dataset(task, npz, seed, plan, bar_desc="", plot=None):
     pols = {"crowdskill": make_policy("crowdskill", lib, demos, params["crowdskill"], seed)}
     libs, not_applicable = [lib], {}
     if plan["baselines"]:
-        if lib.controls.dim != lib.space.dim:
-            not_applicable["graph_search"] = ("it steers the state directly and needs as "
-                                              "many controls as state dimensions")
+        if not GraphSearch.applies(lib.space, lib.controls):
+            not_applicable["graph_search"] = GraphSearch.NOT_APPLICABLE
         else:
             g = params["graph_search"]
             glib = lib
@@ -158,7 +157,7 @@ def evaluate_dataset(task, npz, seed, plan, bar_desc="", plot=None):
                 libs.append(glib)
             pols["graph_search"] = make_policy("graph_search", glib, demos, g, seed)
         pols["gcbc"] = make_policy("gcbc", lib, demos, params["gcbc"], seed,
-                                   goal_dims=getattr(task, "goal_dims", None))
+                                   goal_dims=task.goal_dims)
     env = task.make_env()
     rec = {"dataset_seed": seed, "dataset_path": str(npz), **info, "cells": lib.n_cells,
            "segments": lib.stats()["segments"], "methods": {}}
@@ -272,7 +271,7 @@ def _plot(task, lib, shown, path):
     plt = pyplot()
     Path(path).parent.mkdir(parents=True, exist_ok=True)
     fig, ax = plt.subplots(figsize=(7, 6))
-    maze = getattr(task, "maze_map", None)
+    maze = task.maze_map
     # the maze's (x, y); on the table, the cube's
     i, j = (0, 1) if maze is not None else (task.space.names.index("cube_x"),
                                             task.space.names.index("cube_y"))

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..baselines import GraphSearch
 from ..envs.ogbench import free_cells, grid_distances, task_for
 from ..evaluation import Provenance, TuningSplit, grid_search, write_result
 from . import ogbench_data
@@ -43,7 +44,7 @@ def candidates(task=None):
     ours = DEFAULTS["crowdskill"]
     g = DEFAULTS["graph_search"]
     b = DEFAULTS["gcbc"]
-    return {
+    out = {
         "crowdskill": [{**ours, "cell_size_factor": f} for f in CELL_FACTORS] + [
             {**ours, "min_step": 0.0}, {**ours, "stall_seconds": None},
             {**ours, "lookahead": 5}],
@@ -51,8 +52,10 @@ def candidates(task=None):
                          for k in (5.0, 2.5) for f in CELL_FACTORS],
         "gcbc": [{**b, "alpha": a, "samples": n} for n in (100_000, 50_000)
                  for a in (1e-4, 1e-5, 1e-3)],
-    } if task is None or task.controls.dim == task.space.dim else {
-        k: v for k, v in candidates().items() if k != "graph_search"}
+    }
+    if task is not None and not GraphSearch.applies(task.space, task.controls):
+        del out["graph_search"]
+    return out
 
 
 TABLE = ((0.3, -0.3), (0.55, 0.3))  # the environment's object sampling bounds, m
@@ -62,7 +65,7 @@ MIN_MOVE = 0.15
 def tuning_sampler(task):
     """``sampler(rng) -> start`` by the module's rule: ``{"init_ij", "goal_ij"}`` in a
     maze, ``{"init_xyzs", "goal_xyzs"}`` on the cube's table."""
-    if getattr(task, "maze_map", None) is None:
+    if task.maze_map is None:
         return _table_sampler()
     maze_map = task.maze_map
     free = free_cells(maze_map)
@@ -105,7 +108,7 @@ def tune(dataset, seed, n_tasks, data_dir, log=print):
         def build(p, ci):
             lib = library(p.get("cell_size_factor", 1.0))
             return make_policy(name, lib, demos, p, seed=seed,
-                               goal_dims=getattr(task, "goal_dims", None))
+                               goal_dims=task.goal_dims)
         return build
 
     chosen, record = {}, {}
