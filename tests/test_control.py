@@ -505,3 +505,52 @@ def test_a_state_plans_from_the_cheapest_cell_that_could_hold_it():
     assert ctrl.route.cells[0] == (min(rivals, key=lambda c: ctg[c]) if rivals else b)
     reached, _ = _plane_run(lib, goal, state, steps=300)
     assert reached
+
+
+def _passing_library():
+    """Cells 0-7 along y = 0.5, 0.11 apart (t = 0.045), archived motion eastward only; a
+    second mentor's cells 8-14 along y = 0.46, halfway between them, archived motion
+    westward only, turning back into cell 0 at the end. Halfway along the eastward
+    motion from cell 3 to cell 4 the state is nearest cell 11, whose route runs west."""
+    from crowdskill.demonstrations import Demonstration
+    from crowdskill.space import StateSpace
+
+    def line(a, b, n):  # n steps of x += 0.01 u
+        a, b = np.asarray(a, float), np.asarray(b, float)
+        X = a + (b - a) * np.arange(n + 1)[:, None] / n
+        return X, np.repeat(((b - a) / n / 0.01)[None], n + 1, 0)
+
+    lib = KnowledgeLibrary(StateSpace(["x", "y"], [0.0, 0.0], [1.0, 1.0]),
+                           StateSpace(["ux", "uy"], [-1.0, -1.0], [1.0, 1.0]),
+                           cell_size=0.045, segment_points=11)
+    for X, U in (line([0.1, 0.5], [0.9, 0.5], 80), line([0.815, 0.46], [0.155, 0.46], 66),
+                 line([0.155, 0.46], [0.1, 0.5], 10)):
+        lib.add(Demonstration(0.1 * np.arange(len(X)), X, U))
+    return lib
+
+
+def test_a_plan_keeps_its_route_while_the_state_follows_the_routes_motion():
+    """Consecutive route cells lie up to ~2t apart, and halfway along the archived motion
+    between them the state may be nearest a third cell whose own motions lead back
+    (found on OGBench's giant maze, tuning data). Planned from that cell, the point
+    turns back. A state on the route's archived motion keeps planning from the route
+    (the old rule, cells within t only, planned west from cell 11 and never arrived); a
+    fresh episode at the same state has no route to follow and plans from cell 11."""
+    lib = _passing_library()
+    C = lib.cell_states
+    np.testing.assert_allclose(C[[3, 4, 11]], [[0.43, 0.5], [0.54, 0.5], [0.485, 0.46]],
+                               atol=1e-9)
+    goal = _plane_goal(lib, [0.9, 0.5], 0.02)
+    ctrl = SkillController(lib, goal, min_step=0.005)
+    x = np.array([0.485, 0.5])
+    assert lib.locate(x)[0] == 11 and np.linalg.norm(C[[3, 4]] - x, axis=1).min() > 0.045
+    ctrl.reset(C[3])
+    ctrl(C[3], 0.0)
+    assert ctrl.route.cells[:2] == [3, 4]
+    ctrl(x, 0.1)
+    assert ctrl.route.cells[:2] == [3, 4]
+    ctrl.reset(x)
+    ctrl(x, 0.0)
+    assert ctrl.route.cells[0] == 11
+    reached, _ = _plane_run(lib, goal, C[3], steps=150)
+    assert reached

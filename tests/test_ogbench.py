@@ -103,7 +103,8 @@ def test_import_reads_every_episode_through_the_library(dataset, tmp_path):
 
 def test_add_many_rejects_a_malformed_demonstration_and_changes_nothing(dataset):
     from crowdskill.jobs.ogbench_eval import build_library, demonstrations
-    lib, _ = build_library(NAME, demonstrations(NAME, dataset))
+    task = OGBenchTask(NAME)
+    lib, _ = build_library(task, demonstrations(task, dataset))
     demos = ogbench_data.demonstrations(
         {k: v[:2010] for k, v in np.load(dataset).items()}, NAME, 0.1)
     bad = demos[3]
@@ -135,8 +136,8 @@ def test_the_baselines_act_on_the_same_data(dataset):
     from crowdskill.evaluation import run_episode
     from crowdskill.jobs.ogbench_eval import build_library, demonstrations, make_policy
     task = OGBenchTask(NAME)
-    demos = demonstrations(NAME, dataset)
-    lib, _ = build_library(NAME, demos, factor=2.0)
+    demos = demonstrations(task, dataset)
+    lib, _ = build_library(task, demos, factor=2.0)
     env = task.make_env()
     graph = make_policy("graph_search", lib, demos, {"cell_size_factor": 2.0, "gain": 2.5})
     gcbc = make_policy("gcbc", lib, demos, {"hidden": [32], "alpha": 1e-4, "max_iter": 3,
@@ -213,3 +214,5 @@ def test_gcbc_conditions_on_the_goal_dimensions_only():
     cube.set_goal(goal)
     np.testing.assert_allclose(cube._g, [[0.5]])
     assert cube([0.2, 0.3]).shape == (1,)
+    with pytest.raises(ValueError, match=r"\['cub'\] are not state dimensions"):
+        GoalConditionedBC(space, controls, goal_dims=["cub"], **kw).fit(demos)

@@ -239,6 +239,10 @@ class GoalConditionedBC:
     def fit(self, demos):
         from sklearn.neural_network import MLPRegressor
         from sklearn.preprocessing import StandardScaler
+        unknown = sorted(set(self.goal_dims or ()) - set(self.space.names))
+        if unknown:
+            raise ValueError(f"goal_dims {unknown} are not state dimensions of this space "
+                             f"({', '.join(self.space.names)})")
         self.features_ = Features(self.space, self.ignore)
         rng = np.random.default_rng(self.seed)
         n = np.array([len(d) for d in demos])

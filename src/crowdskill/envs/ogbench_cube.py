@@ -52,7 +52,7 @@ class CubeTask:
         self.controls = StateSpace(["dx", "dy", "dz", "dyaw", "dgrip"], [-1.0] * 5, [1.0] * 5)
         env = make_env(self.spec.env_id)
         self.max_steps = int(env.spec.max_episode_steps)
-        self._dt = float(env.unwrapped._control_timestep)
+        self._dt = float(env.unwrapped.control_timestep())
         env.close()
         self.goal = None
 

@@ -195,11 +195,11 @@ def _import_cmd(args):
                                task_or_exit)
     path = Path(args.path)
     name = dataset_name(path)
-    task_or_exit(name)
+    task = task_or_exit(name)
     lib_path = Path(args.library or Path("crowdskill-data/ogbench") / f"{name}.sqlite")
     lib_path.parent.mkdir(parents=True, exist_ok=True)
     factor = params_for(name, args.params)["crowdskill"]["cell_size_factor"]
-    lib, info = build_library(name, demonstrations(name, path), path=lib_path,
+    lib, info = build_library(task, demonstrations(task, path), path=lib_path,
                               cell_size=args.cell_size, factor=factor)
     print(f"{path}: {info['transitions']} transitions -> {lib_path}: {lib.n_cells} cells, "
           f"{lib.stats()['segments']} segments in {info['build_s']:.1f} s")

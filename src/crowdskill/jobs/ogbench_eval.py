@@ -97,18 +97,17 @@ def task_or_exit(dataset):
         raise SystemExit(str(e).strip('"')) from None
 
 
-def demonstrations(dataset, npz):
-    """A dataset file's episodes as demonstrations (:func:`.ogbench_data.demonstrations`)."""
-    task = task_for(dataset)
-    return ogbench_data.demonstrations(load(npz), dataset, task.dt(), task.state_dims)
+def demonstrations(task, npz):
+    """A dataset file's episodes as demonstrations of ``task`` (:func:`task_for`;
+    :func:`.ogbench_data.demonstrations`)."""
+    return ogbench_data.demonstrations(load(npz), task.dataset, task.dt(), task.state_dims)
 
 
-def build_library(dataset, demos, path=None, cell_size=None, factor=1.0, bar=None):
-    """The library of a dataset's episodes ``demos`` (:func:`demonstrations`), cell size
+def build_library(task, demos, path=None, cell_size=None, factor=1.0, bar=None):
+    """The library of a task's episodes ``demos`` (:func:`demonstrations`), cell size
     ``factor`` times the data's segment scale unless given; returns ``(library, info)``
     with the transitions, cell size and build time (validation, cells, segments, the raw
     log)."""
-    task = task_for(dataset)
     if cell_size is None:
         sample = [d.states for d in demos[:: max(1, len(demos) // 500)]]
         cell_size = factor * segment_scale(task.space, sample, SEGMENT_POINTS)
@@ -141,8 +140,8 @@ def make_policy(name, lib, demos, p, seed=0, goal_dims=None):
 def evaluate_dataset(task, npz, seed, plan, bar_desc="", plot=None):
     """Every method on the official tasks of one dataset file."""
     params = plan["params"]
-    demos = demonstrations(task.dataset, npz)
-    lib, info = build_library(task.dataset, demos,
+    demos = demonstrations(task, npz)
+    lib, info = build_library(task, demos,
                               factor=params["crowdskill"]["cell_size_factor"])
     pols = {"crowdskill": make_policy("crowdskill", lib, demos, params["crowdskill"], seed)}
     libs, not_applicable = [lib], {}
@@ -153,7 +152,7 @@ def evaluate_dataset(task, npz, seed, plan, bar_desc="", plot=None):
             g = params["graph_search"]
             glib = lib
             if g["cell_size_factor"] != params["crowdskill"]["cell_size_factor"]:
-                glib = build_library(task.dataset, demos, factor=g["cell_size_factor"])[0]
+                glib = build_library(task, demos, factor=g["cell_size_factor"])[0]
                 libs.append(glib)
             pols["graph_search"] = make_policy("graph_search", glib, demos, g, seed)
         pols["gcbc"] = make_policy("gcbc", lib, demos, params["gcbc"], seed,

@@ -95,13 +95,17 @@ def tune(dataset, seed, n_tasks, data_dir, log=print):
     task = task_for(dataset)
     npz = Path(data_dir) / f"seed{seed}-{task.spec.episodes}" / f"{dataset}.npz"
     if not npz.exists():
+        log(f"{npz}: not found; generating its {task.spec.episodes} episodes from the "
+            f"published recipe first (`crowdskill data ogbench {dataset} --seed {seed} "
+            f"--out {npz.parent}` "
+            "makes it ahead; a manipulation dataset takes hours)")
         ogbench_data.write(npz.parent, dataset, None, seed)
-    demos = demonstrations(dataset, npz)
+    demos = demonstrations(task, npz)
     libs = {}
 
     def library(factor):
         if factor not in libs:
-            libs[factor] = build_library(dataset, demos, factor=factor)[0]
+            libs[factor] = build_library(task, demos, factor=factor)[0]
         return libs[factor]
 
     def builder(name):

@@ -41,7 +41,8 @@ def _single_thread_blas():
 class Decision:
     """Why the controller acted as it did at the last call."""
     cell: int = -1                 # the state's nearest cell (a plan may start from a
-    #                                cheaper one within t, SkillController._plan_cell)
+    #                                cheaper one within t, or from the route whose
+    #                                motion it follows: SkillController._plan_cell)
     distance: float = 0.0          # to the cell's centre, in units of the cell size t
     off_library: bool = False      # farther than t from every cell
     route_cells: list = field(default_factory=list)
@@ -201,12 +202,13 @@ class SkillController:
         re-synthesizes its members in turn."""
         self._defer = True
 
-    def _plan_cell(self, z, cell):
+    def _plan_cell(self, z, cell, following=()):
         """The cell to plan from at normalised state ``z``, whose nearest cell is ``cell``:
         of the cells that could hold ``z`` (centre within the cell size t: ``cell``, its
-        dual-graph neighbours and the goal cells), the one with the least cost to the
-        goal (``cell`` itself among equals, else the nearest); ``cell`` where none of
-        them has a route.
+        dual-graph neighbours and the goal cells) and the cells ``following`` (those of
+        the route being followed whose archived motion on passes within t of ``z``,
+        :meth:`_following`), the one with the least cost to the goal (``cell`` itself
+        among equals, else the nearest); ``cell`` where none of them has a route.
 
         Why not always the nearest cell: a state is at the goal when a goal cell could
         hold it, and the cells between a goal cell and a goal region larger than a cell
@@ -214,15 +216,34 @@ class SkillController:
         controller pushed out of the goal cell by its own hold step was sent back and
         forth. The same two-cell livelock happens away from the goal where two
         neighbouring cells' routes point opposite ways (docs/design.md, "Goals smaller
-        than a cell" and "Two cells that send the point back and forth")."""
+        than a cell" and "Two cells that send the point back and forth").
+
+        Why the route's own motion counts: consecutive cells of a route lie up to about
+        2t apart, and halfway along the archived motion between them the state may be
+        nearest a third cell whose own motions all lead back. Planned from that cell, the
+        point turns round, comes within t of the first cell again, is sent forward
+        again, and so on for the whole episode (docs/design.md, "A motion that passes a
+        cell which points back")."""
         near = np.unique(np.concatenate([[cell], self.lib.index.neighbours(cell),
-                                         self._target_cells]).astype(np.int64))
+                                         self._target_cells, following]).astype(np.int64))
         d2 = ((self.lib.index.centres[near] - z) ** 2).sum(1)
-        keep = d2 <= self.lib.cell_size ** 2
+        keep = (d2 <= self.lib.cell_size ** 2) | np.isin(near, following)
         ctg = self.cost_to_go()[near[keep]]
         if not np.isfinite(ctg).any():
             return cell
         return int(near[keep][np.lexsort((d2[keep], near[keep] != cell, ctg))[0]])
+
+    def _following(self, z):
+        """The cells of the current route (its first ``horizon`` edges) whose archived
+        segment on to the route's next cell passes within t of ``z``."""
+        if self.route is None:
+            return []
+        t2, out = self.lib.cell_size ** 2, []
+        for c, sid in zip(self.route.cells, self.route.segments[:self.horizon]):
+            S = self.lib.space.encode(self.lib.segment(sid).states)
+            if ((S - z) ** 2).sum(1).min() <= t2:
+                out.append(c)
+        return out
 
     def _route_from(self, cell):
         w = None if self.stall is None else self.stall.weights(self.lib.graph())
@@ -242,10 +263,11 @@ class SkillController:
         self.replans += 1
         self.t_plan = t
         segs = []
+        following = self._following(z) if z is not None else []
         self.route, self._route_cells = None, set()
         located = cell
         if cell not in self.targets and z is not None:
-            cell = self._plan_cell(z, cell)
+            cell = self._plan_cell(z, cell, following)
         start = cell
         if cell not in self.targets:
             try:
