@@ -95,10 +95,10 @@ def tune(dataset, seed, n_tasks, data_dir, log=print):
     task = task_for(dataset)
     npz = Path(data_dir) / f"seed{seed}-{task.spec.episodes}" / f"{dataset}.npz"
     if not npz.exists():
-        log(f"{npz}: not found; generating its {task.spec.episodes} episodes from the "
-            f"published recipe first (`crowdskill data ogbench {dataset} --seed {seed} "
-            f"--out {npz.parent}` "
-            "makes it ahead; a manipulation dataset takes hours)")
+        log(f"{npz}: not found; generating its {task.spec.episodes} episodes (and 10 % "
+            "more for validation) from the published recipe first (`crowdskill data "
+            f"ogbench {dataset} --seed {seed} --out {npz.parent}` makes them ahead; a "
+            "manipulation dataset takes hours)")
         ogbench_data.write(npz.parent, dataset, None, seed)
     demos = demonstrations(task, npz)
     libs = {}

@@ -207,8 +207,9 @@ class SkillController:
         of the cells that could hold ``z`` (centre within the cell size t: ``cell``, its
         dual-graph neighbours and the goal cells) and the cells ``following`` (those of
         the route being followed whose archived motion on passes within t of ``z``,
-        :meth:`_following`), the one with the least cost to the goal (``cell`` itself
-        among equals, else the nearest); ``cell`` where none of them has a route.
+        :meth:`_following`; goal cells only within t), the one with the least cost to
+        the goal (``cell`` itself among equals, else the nearest); ``cell`` where none
+        of them has a route.
 
         Why not always the nearest cell: a state is at the goal when a goal cell could
         hold it, and the cells between a goal cell and a goal region larger than a cell
@@ -227,7 +228,10 @@ class SkillController:
         near = np.unique(np.concatenate([[cell], self.lib.index.neighbours(cell),
                                          self._target_cells, following]).astype(np.int64))
         d2 = ((self.lib.index.centres[near] - z) ** 2).sum(1)
-        keep = (d2 <= self.lib.cell_size ** 2) | np.isin(near, following)
+        # a goal cell still has to hold the state (a route through key states may pass
+        # one): planned from one the controller holds, from outside the goal
+        ahead = np.isin(near, following) & ~np.isin(near, self._target_cells)
+        keep = (d2 <= self.lib.cell_size ** 2) | ahead
         ctg = self.cost_to_go()[near[keep]]
         if not np.isfinite(ctg).any():
             return cell
@@ -235,7 +239,8 @@ class SkillController:
 
     def _following(self, z):
         """The cells of the current route (its first ``horizon`` edges) whose archived
-        segment on to the route's next cell passes within t of ``z``."""
+        segment on to the route's next cell (the route's own, the cheapest of the arc)
+        has a point within t of ``z``."""
         if self.route is None:
             return []
         t2, out = self.lib.cell_size ** 2, []
@@ -255,8 +260,8 @@ class SkillController:
     def resynthesize(self, cell, t, z=None):
         """Plan anew from ``cell`` at time ``t`` (``z``: the normalised state, by default
         the cell's centre): route, training data, GP fit, target data. With ``z`` the
-        plan starts from the cheapest cell that could hold it (:meth:`_plan_cell`);
-        without, from ``cell`` itself."""
+        plan starts from the cheapest cell that could hold it or whose route motion it
+        follows (:meth:`_plan_cell`); without, from ``cell`` itself."""
         clock = time.perf_counter
         t0 = clock()
         self._replan_now = False
