@@ -51,6 +51,35 @@ def test_generation_reproduces_byte_for_byte(tmp_path):
     assert not np.array_equal(a["observations"], c["observations"])
 
 
+def test_a_stopped_generation_goes_on_to_the_same_files(tmp_path, monkeypatch):
+    """The cube's official size is hours: a run stopped midway (here an error after
+    1,500 rows, inside a part) leaves its finished parts, and the same command started
+    again makes the rest and writes the files a run that never stopped writes, byte for
+    byte; the parts are then removed. A part of another run is refused."""
+    monkeypatch.setattr(ogbench_data, "CHUNK_STEPS", 402)  # two stitch episodes a part
+    ogbench_data.write(tmp_path / "whole", NAME, episodes=12, seed=4)
+    record, rows = ogbench_data._record, []
+
+    def failing(*a):
+        rows.append(1)
+        if len(rows) > 1500:
+            raise KeyboardInterrupt
+        record(*a)
+
+    monkeypatch.setattr(ogbench_data, "_record", failing)
+    with pytest.raises(KeyboardInterrupt):
+        ogbench_data.write(tmp_path / "stopped", NAME, episodes=12, seed=4)
+    parts = tmp_path / "stopped" / f".{NAME}.parts"
+    assert len(list(parts.glob("train-*.npz"))) == 3  # 7 episodes made, 6 kept
+    monkeypatch.setattr(ogbench_data, "_record", record)
+    with pytest.raises(ValueError, match="another run"):
+        ogbench_data.write(tmp_path / "stopped", NAME, episodes=12, seed=5)
+    ogbench_data.write(tmp_path / "stopped", NAME, episodes=12, seed=4)
+    for f in (f"{NAME}.npz", f"{NAME}-val.npz"):
+        assert (tmp_path / "stopped" / f).read_bytes() == (tmp_path / "whole" / f).read_bytes()
+    assert not parts.exists()
+
+
 def test_play_dataset_loads_with_ogbench_and_the_oracle_moves_the_cube(tmp_path):
     """cube-single-play by the play recipe: 1,001-step episodes that OGBench's loader
     reads, and in them the plan oracle picks the cube up and puts it elsewhere, task

@@ -20,10 +20,15 @@ the global ``np.random``, seeded per episode like the resets.
 
 Files: ``NAME.npz`` (training) and ``NAME-val.npz`` (10 % more
 episodes from another stream), keys ``observations``, ``actions``, ``terminals`` (1 on
-each episode's last row), ``qpos``, ``qvel``.
+each episode's last row), ``qpos``, ``qvel``. While they are made, every
+``CHUNK_STEPS`` rows or so go to ``.NAME.parts/`` beside them with the random stream's
+state, so a run that was stopped (the cube's official size is hours) goes on from its
+last part when started again, giving the same files as a run that never stopped.
 """
 from __future__ import annotations
 
+import json
+import shutil
 import time
 from pathlib import Path
 
@@ -38,6 +43,7 @@ NOISE = 0.5
 PLAY_NOISE, PLAY_SMOOTHING = 0.1, 0.5
 COLUMNS = ("observations", "actions", "terminals", "qpos", "qvel")
 SPLITS = {"train": 0, "val": 1}
+CHUNK_STEPS = 20_000   # rows per part of a run that can be resumed (minutes of the cube)
 
 
 def register(sub_data, sub_import):
@@ -62,19 +68,72 @@ def register(sub_data, sub_import):
     i.set_defaults(func=_import_cmd)
 
 
-def generate(dataset, episodes=None, seed=0, split="train", bar=None):
-    """One split of ``dataset`` as a dict of arrays (see the module docstring)."""
+def generate(dataset, episodes=None, seed=0, split="train", bar=None, parts=None):
+    """One split of ``dataset`` as a dict of arrays (see the module docstring).
+    ``parts``: a folder where the episodes are kept as they are made, a part every
+    ``CHUNK_STEPS`` rows with the random stream's state after it; the parts already there
+    (of this dataset, seed, split and size) are read instead of made again."""
     sp = spec(dataset)
     n = episodes if episodes is not None else sp.episodes
     if split == "val":
         n = max(1, n // 10)
     rng = np.random.default_rng([seed, SPLITS[split]])
+    key = {"dataset": dataset, "seed": seed, "split": split, "episodes": n}
+    done, chunks = 0, []
+    if parts is not None:
+        parts = Path(parts)
+        parts.mkdir(parents=True, exist_ok=True)
+        done, chunks = _read_parts(parts, key, rng)
+        if bar is not None:
+            bar.update(done)
+    per_part = max(1, CHUNK_STEPS // sp.steps)
     make = _play if sp.kind == "play" else _maze
     cols = {k: [] for k in COLUMNS}
-    for ep in make(sp, n, rng, cols):
+    for ep in make(sp, n - done, rng, cols):
         if bar is not None:
             bar.update(1)
+        if parts is not None and ((ep + 1) % per_part == 0 or ep + 1 == n - done):
+            chunk = _arrays(cols)
+            _write_part(parts, key, len(chunks), chunk, done + ep + 1, rng)
+            chunks.append(chunk)
+            for v in cols.values():  # in place: the episode generator holds this dict
+                v.clear()
+    if parts is None:
+        return _arrays(cols)
+    return {k: np.concatenate([c[k] for c in chunks]) for k in COLUMNS}
+
+
+def _arrays(cols):
     return {k: np.asarray(v, np.float32) for k, v in cols.items()}
+
+
+def _part_path(parts, key, i):
+    return parts / f"{key['split']}-{i:05d}.npz"
+
+
+def _write_part(parts, key, i, chunk, episodes_done, rng):
+    """Part ``i``, written whole or not at all (a stopped run leaves no half part)."""
+    meta = json.dumps({**key, "episodes_done": episodes_done,
+                       "rng": rng.bit_generator.state}, default=int)
+    tmp = parts / f".{key['split']}-{i:05d}.tmp.npz"
+    np.savez(tmp, meta=np.array(meta), **chunk)
+    tmp.replace(_part_path(parts, key, i))
+
+
+def _read_parts(parts, key, rng):
+    """The parts already made, in order, and how many episodes they hold; ``rng`` is set
+    to the state after the last. A part of another run is an error, not a silent mix."""
+    chunks, done, i = [], 0, 0
+    while _part_path(parts, key, i).exists():
+        with np.load(_part_path(parts, key, i)) as z:
+            meta = json.loads(str(z["meta"]))
+            if {k: meta[k] for k in key} != key:
+                raise ValueError(f"{parts}: part {i} is of another run "
+                                 f"({ {k: meta[k] for k in key} }, not {key}); remove it")
+            chunks.append({k: z[k] for k in COLUMNS})
+        done, i = meta["episodes_done"], i + 1
+        rng.bit_generator.state = meta["rng"]
+    return done, chunks
 
 
 def _record(cols, u, ob, a, last):
@@ -153,13 +212,15 @@ def write(out, dataset, episodes=None, seed=0):
     out.mkdir(parents=True, exist_ok=True)
     sp = spec(dataset)
     n = episodes if episodes is not None else sp.episodes
+    parts = out / f".{dataset}.parts"
     paths = []
     for split, name in (("train", f"{dataset}.npz"), ("val", f"{dataset}-val.npz")):
         m = n if split == "train" else max(1, n // 10)
         with progress.bar(total=m, desc=f"{dataset} {split}", unit="ep") as bar:
-            data = generate(dataset, n, seed, split, bar)
+            data = generate(dataset, n, seed, split, bar, parts=parts)
         np.savez(out / name, **data)
         paths.append(out / name)
+    shutil.rmtree(parts)
     return paths
 
 
