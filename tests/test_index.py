@@ -217,7 +217,7 @@ def test_every_index_honours_the_cell_index_protocol(cls):
 def test_dual_graph_load_rejects_ids_out_of_range_and_headers_without_cells(tmp_path):
     import json
     a = DualGraphIndex(3, 0.1)
-    a.propose_batch(np.random.default_rng(0).random((200, 3)))
+    a.propose_batch(np.random.default_rng(0).random((2000, 3)))
     a.save(tmp_path / "ok.npz")
     with np.load(tmp_path / "ok.npz") as z:
         arrs = {k: z[k] for k in z.files}
@@ -228,8 +228,16 @@ def test_dual_graph_load_rejects_ids_out_of_range_and_headers_without_cells(tmp_
     del header["cells"]
     np.savez(tmp_path / "header.npz", **dict(arrs, header=np.frombuffer(
         json.dumps(header).encode(), np.uint8)))
-    for name in ("ids.npz", "header.npz"):
-        with pytest.raises(ValueError):
+    assert len(arrs["up"]) and arrs["up"][0, 0] >= 2  # the index has an upper level
+    for k, where, v in (("up", (0, 1), -5), ("up", (0, 2), 10 ** 6), ("idg", (0, 3), 10 ** 6)):
+        bad = dict(arrs, **{k: arrs[k].copy()})
+        bad[k][where] = v
+        np.savez(tmp_path / f"{k}{v}.npz", **bad)
+    for name, says in (("ids.npz", "cell ids out of range"), ("header.npz", "incomplete"),
+                       ("up-5.npz", "upper-level arrays hold cell ids out of range"),
+                       (f"up{10 ** 6}.npz", "upper-level arrays hold cell ids out of range"),
+                       (f"idg{10 ** 6}.npz", "cell ids out of range")):
+        with pytest.raises(ValueError, match=says):
             DualGraphIndex.load(tmp_path / name)
     assert len(DualGraphIndex.load(tmp_path / "ok.npz")) == len(a)
 

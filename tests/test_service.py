@@ -256,6 +256,12 @@ def test_a_bad_library_definition_leaves_no_file(server):
     r = c.post("/v1/libraries", json=body, headers=H(tok["admin"]))
     assert r.status_code == 422 and "cell_size" in r.text, r.text
     assert not list((Path(s.data) / "libraries").glob("fresh*"))
+    for bad in ("segment_points", "max_segments_per_edge"):  # JSON's 1e400 reads as inf
+        raw = json.dumps({**body, "cell_size": 0.05, bad: 1}).replace(f'"{bad}": 1', f'"{bad}": 1e400')
+        r = c.post("/v1/libraries", content=raw,
+                   headers=H(tok["admin"], **{"Content-Type": "application/json"}))
+        assert r.status_code == 422 and bad in r.text, r.text
+        assert not list((Path(s.data) / "libraries").glob("fresh*"))
     r = c.post("/v1/libraries", json={**body, "cell_size": 0.05}, headers=H(tok["admin"]))
     assert r.status_code == 201, r.text  # the name is free: nothing half-made holds it
     r = c.post("/v1/libraries", json={**body, "name": 7, "cell_size": 0.05},
@@ -281,6 +287,40 @@ def test_a_parquet_upload_is_sized_from_its_footer_before_decoding(server, tmp_p
                content=(tmp_path / "big.parquet").read_bytes(),
                headers=H(tok["ann"], **{"Content-Type": "application/vnd.apache.parquet"}))
     assert r.status_code == 413 and "24000 points" in r.text, r.text
+
+
+def test_a_parquet_upload_is_sized_by_its_values_before_decoding(server, tmp_path):
+    """135 kB that would decode to gigabytes: 20,000 rows (within the point limit) whose
+    state lists hold 1,000 values each and whose every row repeats one 100 kB string.
+    The footer's value counts refuse it (413) before anything is decoded; and a file
+    of the right widths whose rows repeat a long string still reads, one copy per
+    episode."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+    from crowdskill.demonstrations.formats import parquet_values, read_parquet
+    s, tok = server
+    c = httpx.Client(base_url=s.url, timeout=30)
+    n = 20_000
+
+    def table(width, meta):  # built as the file stores it: one copy of the string
+        rows = pa.ListArray.from_arrays(np.arange(n + 1) * width, np.full(n * width, 0.5))
+        return pa.table({"observation.state": rows,
+                         "action": pa.ListArray.from_arrays(np.arange(n + 1), np.zeros(n)),
+                         "timestamp": 0.01 * np.arange(n), "episode_index": np.zeros(n, int),
+                         "frame_index": np.arange(n),
+                         "meta": pa.DictionaryArray.from_arrays(np.zeros(n, np.int32), [meta])})
+
+    big = '{"note": "%s"}' % ("x" * 100_000)
+    pq.write_table(table(1000, big), tmp_path / "bomb.parquet")
+    raw = (tmp_path / "bomb.parquet").read_bytes()
+    assert len(raw) < 1_000_000
+    assert parquet_values(tmp_path / "bomb.parquet")["observation.state"] == 1000 * n
+    r = c.post("/v1/demonstrations", params={"library": "block"}, content=raw,
+               headers=H(tok["ann"], **{"Content-Type": "application/vnd.apache.parquet"}))
+    assert r.status_code == 413 and "observation.state: 20000000 values" in r.text, r.text
+    pq.write_table(table(2, big), tmp_path / "fine.parquet")
+    (d,) = read_parquet(tmp_path / "fine.parquet")
+    assert d.states.shape == (n, 2) and d.meta["note"] == "x" * 100_000
 
 
 def _asgi_post(app, path, headers, chunk, chunks):
@@ -311,6 +351,7 @@ def test_a_chunked_body_is_refused_as_it_streams(tmp_path):
     """No Content-Length to check: the body is counted as it arrives, and refused once
     past the limit, not buffered whole first."""
     from crowdskill.service.app import create_app
+    _block_library(tmp_path).close()
     tok = add_mentor(tmp_path, "ann")
     app = create_app(tmp_path, max_body=2 ** 20)
     status, pulled = _asgi_post(app, "/v1/demonstrations?library=block",
@@ -335,15 +376,20 @@ def test_a_full_writer_queue_answers_503_with_retry_after():
     assert first.result(10) and [f.result(10) for f in queued] == [1, 1]
 
 
+def _block_library(data):
+    """An empty block library under ``data`` (the service's layout), open for writing."""
+    from crowdskill.library import KnowledgeLibrary
+    env = BlockEnv()
+    (data / "libraries").mkdir()
+    return KnowledgeLibrary(env.state_space(), env.control_space(), cell_size=0.05,
+                            segment_points=5, path=data / "libraries" / "block.sqlite")
+
+
 @pytest.fixture()
 def teleop_app(tmp_path):
     from fastapi.testclient import TestClient
-    from crowdskill.library import KnowledgeLibrary
     from crowdskill.service.app import create_app
-    env = BlockEnv()
-    (tmp_path / "libraries").mkdir()
-    KnowledgeLibrary(env.state_space(), env.control_space(), cell_size=0.05, segment_points=5,
-                     path=tmp_path / "libraries" / "block.sqlite").close()
+    _block_library(tmp_path).close()
     tok = add_mentor(tmp_path, "ann")
     with TestClient(create_app(tmp_path)) as client:
         yield client, tok
@@ -377,6 +423,86 @@ def test_a_malformed_teleoperation_message_is_answered_and_closed(teleop_app, me
         with pytest.raises(WebSocketDisconnect) as e:
             ws.receive_json()
         assert e.value.code == 4400
+
+
+def test_teleoperation_sessions_are_capped_rate_limited_and_simulated_off_the_loop(
+        tmp_path, monkeypatch):
+    """With one session allowed, a second is refused (4429) while the first runs; a
+    token over its rate is refused (4429); the simulation is made in a worker thread,
+    never on the event loop (a MuJoCo load there would stall every request)."""
+    import asyncio
+    from fastapi.testclient import TestClient
+    from starlette.websockets import WebSocketDisconnect
+    from crowdskill.service import teleop
+    from crowdskill.service.app import create_app
+    _block_library(tmp_path).close()
+    tok, other = add_mentor(tmp_path, "ann"), add_mentor(tmp_path, "bob")
+    made, session_for = [], teleop.session_for
+
+    def on_a_thread(*a):
+        try:
+            asyncio.get_running_loop()
+            made.append("on the loop")
+        except RuntimeError:
+            made.append("thread")
+        return session_for(*a)
+
+    monkeypatch.setattr(teleop, "session_for", on_a_thread)
+
+    def refused(ws, says):
+        assert says in ws.receive_json()["error"]
+        with pytest.raises(WebSocketDisconnect) as e:
+            ws.receive_json()
+        return e.value.code
+
+    with TestClient(create_app(tmp_path, max_teleop=1, rate_per_minute=2)) as client:
+        with client.websocket_connect("/v1/teleop/block") as first:
+            first.send_json({"token": tok})
+            assert "t" in first.receive_json()
+            with client.websocket_connect("/v1/teleop/block") as second:
+                second.send_json({"token": other})
+                assert refused(second, "sessions run already") == 4429
+        with client.websocket_connect("/v1/teleop/block") as ws:  # ann's second this minute
+            ws.send_json({"token": tok})
+            assert "t" in ws.receive_json()
+        with client.websocket_connect("/v1/teleop/block") as ws:  # and third: over the rate
+            ws.send_json({"token": tok})
+            assert refused(ws, "requests per minute") == 4429
+    assert made and set(made) == {"thread"}
+
+
+def test_a_library_another_process_writes_is_a_conflict_not_a_server_error(tmp_path):
+    from fastapi.testclient import TestClient
+    from crowdskill.service.app import create_app
+    held = _block_library(tmp_path)
+    tok = add_mentor(tmp_path, "ann")
+    try:
+        with TestClient(create_app(tmp_path)) as client:
+            r = client.get("/v1/libraries/block", headers=H(tok))
+            assert r.status_code == 409 and "block" in r.text, r.text
+    finally:
+        held.close()
+
+
+def test_the_server_refuses_a_websocket_message_larger_than_a_command(server):
+    """`crowdskill serve` caps a WebSocket message at WS_MAX_BYTES (uvicorn's default,
+    16 MiB, would let each session hold that much): a larger one closes the socket with
+    1009 (message too big) before the app reads it."""
+    import asyncio
+    import websockets
+    from crowdskill.service.cli import WS_MAX_BYTES
+    s, tok = server
+
+    async def send(n):
+        async with websockets.connect(s.url.replace("http", "ws") + "/v1/teleop/block") as ws:
+            await ws.send(json.dumps({"token": tok["ann"], "pad": "x" * n}))
+            try:
+                return json.loads(await ws.recv())
+            except websockets.ConnectionClosed as e:
+                return e.rcvd.code
+
+    assert "t" in asyncio.run(send(100))  # a first frame of the simulation
+    assert asyncio.run(send(WS_MAX_BYTES)) == 1009
 
 
 def test_reads_do_not_wait_behind_the_queue_of_writes():

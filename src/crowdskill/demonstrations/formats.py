@@ -36,9 +36,28 @@ def write_parquet(demos, path):
     pq.write_table(pa.table(cols), path)
 
 
+def parquet_values(source):
+    """Values per top-level column of a Parquet file, summed over its row groups, from
+    the footer alone (nothing is decoded): a list column holds rows x its length."""
+    import pyarrow.parquet as pq
+    pf = pq.ParquetFile(source)
+    md, names = pf.metadata, pf.schema_arrow.names
+    out = dict.fromkeys(names, 0)
+    for g in range(md.num_row_groups):
+        rg = md.row_group(g)
+        for j in range(rg.num_columns):
+            path = rg.column(j).path_in_schema
+            top = max((n for n in names if path == n or path.startswith(n + ".")), key=len)
+            out[top] += rg.column(j).num_values
+    return out
+
+
 def read_parquet(path):
     import pyarrow.parquet as pq
-    tab = pq.read_table(path)
+    # per-episode text stays dictionary-encoded and only each episode's first row is
+    # read: a small file may repeat one long string on every row
+    text = [k for k in (*_META, "meta") if k in pq.ParquetFile(path).schema_arrow.names]
+    tab = pq.read_table(path, read_dictionary=text)
     names = set(tab.column_names)
     for need in ("observation.state", "action", "timestamp", "episode_index"):
         if need not in names:
@@ -49,13 +68,12 @@ def read_parquet(path):
     state = tab.column("observation.state").to_pylist()
     action = tab.column("action").to_pylist()
     ts = np.asarray(tab.column("timestamp").to_numpy(), np.float64)
-    extra = {k: tab.column(k).to_pylist() for k in (*_META, "meta") if k in names}
     out = []
     for e in np.unique(ep):
         idx = order[ep[order] == e]
         i0 = int(idx[0])
-        kw = {k: extra[k][i0] for k in _META if k in extra}
-        meta = json.loads(extra["meta"][i0]) if "meta" in extra else {}
+        kw = {k: tab.column(k)[i0].as_py() for k in _META if k in names}
+        meta = json.loads(tab.column("meta")[i0].as_py()) if "meta" in names else {}
         meta.setdefault("episode_index", int(e))
         out.append(Demonstration(ts[idx], [state[i] for i in idx], [action[i] for i in idx],
                                  meta=meta, **kw))

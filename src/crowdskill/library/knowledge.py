@@ -37,6 +37,18 @@ class AddResult:
     duplicate: bool = False
 
 
+
+def _whole(name, value, least):
+    """``value`` as an int of at least ``least``, or a ValueError that names ``name``
+    (a library's definition may come from a request: 1e400 is a JSON number)."""
+    try:
+        n = int(value)
+    except (TypeError, ValueError, OverflowError):
+        n = None
+    if n is None or n != value or n < least:
+        raise ValueError(f"{name} must be a whole number >= {least}, not {value!r}")
+    return n
+
 class KnowledgeLibrary(LibraryView):
     """A bounded knowledge library, persisted in one SQLite file.
 
@@ -75,17 +87,14 @@ class KnowledgeLibrary(LibraryView):
             raise TypeError("space and controls must be StateSpace objects")
         if controls.periodic.any():
             raise ValueError("controls cannot be periodic")
-        if int(max_segments_per_edge) < 1:
-            raise ValueError("max_segments_per_edge must be >= 1")
         if not (np.isfinite(float(cell_size)) and float(cell_size) > 0):
             raise ValueError(f"cell_size must be a positive number, not {cell_size!r}")
-        if int(segment_points) < 2:
-            raise ValueError(f"segment_points must be >= 2, not {segment_points!r}")
         self.space, self.controls = space, controls
         self.cell_size = float(cell_size)
-        self.segment_points = int(segment_points)
-        self.max_segments_per_edge = int(max_segments_per_edge)
-        self.max_segments_per_cell = int(max_segments_per_cell or 2 * max_segments_per_edge)
+        self.segment_points = _whole("segment_points", segment_points, 2)
+        self.max_segments_per_edge = _whole("max_segments_per_edge", max_segments_per_edge, 1)
+        self.max_segments_per_cell = _whole("max_segments_per_cell", max_segments_per_cell
+                                            or 2 * self.max_segments_per_edge, 1)
         if self.max_segments_per_cell < self.max_segments_per_edge:
             raise ValueError("max_segments_per_cell must be >= max_segments_per_edge")
         self.index_params = dict(index_params or {})

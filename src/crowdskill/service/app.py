@@ -13,7 +13,7 @@ from fastapi.responses import HTMLResponse, JSONResponse
 from starlette.websockets import WebSocketDisconnect
 
 from ..demonstrations import Demonstration, DemonstrationError
-from ..demonstrations.formats import read_parquet
+from ..demonstrations.formats import parquet_values, read_parquet
 from ..goals import Region
 from ..routing import NoRoute
 from ..space import StateSpace
@@ -100,7 +100,7 @@ def create_app(data_dir, rate_per_minute=RATE_PER_MINUTE, max_body=MAX_BODY,
         await asyncio.to_thread(libs.create, name, params)
         return {"name": name}
 
-    async def parquet_demo(request: Request, who):
+    async def parquet_demo(request: Request, who, h):
         """A long demonstration as one LeRobot-style Parquet episode (the format of
         ``crowdskill.demonstrations.write_parquet``)."""
         import io
@@ -113,6 +113,12 @@ def create_app(data_dir, rate_per_minute=RATE_PER_MINUTE, max_body=MAX_BODY,
             raise HTTPException(400, f"body is not Parquet: {e}") from None
         if rows > max_points:
             raise HTTPException(413, f"t: {rows} points exceed the limit of {max_points}")
+        # so are the values: a row's list may be long and compress to nothing
+        widths = {"observation.state": h.space.dim, "action": h.controls.dim}
+        for col, n in parquet_values(io.BytesIO(raw)).items():
+            if n > rows * widths.get(col, 1):
+                raise HTTPException(413, f"{col}: {n} values in {rows} rows; the library "
+                                         f"takes {widths.get(col, 1)} a row")
         try:
             demos = read_parquet(io.BytesIO(raw))
         except DemonstrationError:
@@ -127,7 +133,7 @@ def create_app(data_dir, rate_per_minute=RATE_PER_MINUTE, max_body=MAX_BODY,
         demo.mentor = who[0]
         return demo
 
-    async def json_demo(request: Request, who):
+    async def json_demo(request: Request, who, h):
         body = await json_body(request)
         if not isinstance(body, dict):
             raise HTTPException(422, "demonstration: must be a JSON object")
@@ -140,8 +146,9 @@ def create_app(data_dir, rate_per_minute=RATE_PER_MINUTE, max_body=MAX_BODY,
     async def upload(request: Request, library: str, who=Depends(mentor),
                      idempotency_key: str | None = Header(default=None)):
         ctype = request.headers.get("content-type", "").split(";")[0].strip().lower()
+        h = await asyncio.to_thread(libs.get, library)
         try:
-            demo = await (parquet_demo if ctype in PARQUET_TYPES else json_demo)(request, who)
+            demo = await (parquet_demo if ctype in PARQUET_TYPES else json_demo)(request, who, h)
         except DemonstrationError as e:
             raise rejected(e) from None
         except TypeError as e:
@@ -150,7 +157,6 @@ def create_app(data_dir, rate_per_minute=RATE_PER_MINUTE, max_body=MAX_BODY,
             raise HTTPException(413, f"t: {len(demo)} points exceed the limit of {max_points}")
         if idempotency_key is not None and not 0 < len(idempotency_key) <= MAX_KEY:
             raise HTTPException(422, f"Idempotency-Key: 1 to {MAX_KEY} characters")
-        h = await asyncio.to_thread(libs.get, library)
         # the pair, encoded so that no two (mentor, key) pairs give the same string
         key = None if idempotency_key is None else json.dumps([who[0], idempotency_key])
         try:
@@ -246,10 +252,11 @@ def create_app(data_dir, rate_per_minute=RATE_PER_MINUTE, max_body=MAX_BODY,
             first = await receive()
         except (Malformed, asyncio.TimeoutError, WebSocketDisconnect):
             return await refuse("send {\"token\": ...} first", 4401)
-        who = tokens.lookup(str(first.get("token", "")))
+        # both may be a round trip to the PostgreSQL server: off the event loop
+        who = await asyncio.to_thread(tokens.lookup, str(first.get("token", "")))
         if who is None:
             return await refuse("unknown API token", 4401)
-        if not limiter.allow(str(first["token"])):
+        if not await asyncio.to_thread(limiter.allow, str(first["token"])):
             return await refuse(f"more than {rate_per_minute} requests per minute", 4429)
         if sessions["active"] >= max_teleop:
             return await refuse(f"{max_teleop} teleoperation sessions run already; try later",

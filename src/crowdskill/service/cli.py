@@ -5,6 +5,8 @@ from pathlib import Path
 
 from .. import tasks
 
+WS_MAX_BYTES = 65_536   # the largest WebSocket message `serve` takes
+
 
 def register(sub):
     s = sub.add_parser("serve", help="run the HTTP API (uvicorn)")
@@ -66,8 +68,10 @@ def _serve(args):
     from .app import create_app
     for name in args.library:
         builtin_library(args.data, name, args.store)
+    # a teleoperation message is a command of a few numbers: uvicorn's 16 MiB default
+    # would let one message hold a session's worth of memory
     uvicorn.run(create_app(args.data, rate_per_minute=args.rate_per_minute, store=args.store),
-                host=args.host, port=args.port, log_level="warning")
+                host=args.host, port=args.port, log_level="warning", ws_max_size=WS_MAX_BYTES)
 
 
 def _build(args):

@@ -1,6 +1,6 @@
 """The libraries a service process serves, by name, and what a request may do with one.
 
-Two kinds, one interface (``space``, ``upload``, ``status``, ``mine``, ``delete``,
+Two kinds, one interface (``space``, ``controls``, ``upload``, ``status``, ``mine``, ``delete``,
 ``read``):
 
 - :class:`LocalLibrary` (the embedded default, SQLite files under the data folder): this
@@ -21,7 +21,7 @@ from fastapi import HTTPException
 
 from ..library import KnowledgeLibrary
 from ..library.builder import LogWriter
-from ..library.store import store_exists
+from ..library.store import LibraryLocked, store_exists
 from .writer import Writer
 
 
@@ -39,7 +39,7 @@ class LocalLibrary:
 
     def __init__(self, lib):
         self.writer = Writer(lib)
-        self.space = lib.space
+        self.space, self.controls = lib.space, lib.controls
 
     async def upload(self, demo, key):
         r = await asyncio.wrap_future(self.writer.submit(
@@ -66,7 +66,7 @@ class LoggedLibrary:
 
     def __init__(self, location):
         self.log = LogWriter(location)
-        self.space = self.log.space
+        self.space, self.controls = self.log.space, self.log.controls
 
     async def upload(self, demo, key):
         demo_id, duplicate = await asyncio.to_thread(self.log.append, demo, key)
@@ -123,7 +123,10 @@ class Libraries:
                 p = self.path(name)
                 if not store_exists(p):
                     raise HTTPException(404, f"no library {name!r}")
-                self.open[name] = self._handle(p)
+                try:
+                    self.open[name] = self._handle(p)
+                except LibraryLocked as e:  # another process writes it: not our error
+                    raise HTTPException(409, f"library {name!r}: {e}") from None
             return self.open[name]
 
     def create(self, name, params):
