@@ -74,7 +74,15 @@ def test_a_stopped_generation_goes_on_to_the_same_files(tmp_path, monkeypatch):
     monkeypatch.setattr(ogbench_data, "_record", record)
     with pytest.raises(ValueError, match="another run"):
         ogbench_data.write(tmp_path / "stopped", NAME, episodes=12, seed=5)
+    rows.clear()
+
+    def counted(*a):
+        rows.append(1)
+        record(*a)
+
+    monkeypatch.setattr(ogbench_data, "_record", counted)
     ogbench_data.write(tmp_path / "stopped", NAME, episodes=12, seed=4)
+    assert len(rows) == (12 - 6 + 1) * 201  # the 6 training episodes left, then val's 1
     for f in (f"{NAME}.npz", f"{NAME}-val.npz"):
         assert (tmp_path / "stopped" / f).read_bytes() == (tmp_path / "whole" / f).read_bytes()
     assert not parts.exists()

@@ -256,8 +256,9 @@ def test_a_bad_library_definition_leaves_no_file(server):
     r = c.post("/v1/libraries", json=body, headers=H(tok["admin"]))
     assert r.status_code == 422 and "cell_size" in r.text, r.text
     assert not list((Path(s.data) / "libraries").glob("fresh*"))
-    for bad in ("segment_points", "max_segments_per_edge"):  # JSON's 1e400 reads as inf
-        raw = json.dumps({**body, "cell_size": 0.05, bad: 1}).replace(f'"{bad}": 1', f'"{bad}": 1e400')
+    for bad, v in (("segment_points", "1e400"), ("max_segments_per_edge", "1e400"),
+                   ("segment_points", str(10 ** 30))):  # JSON's 1e400 reads as inf
+        raw = json.dumps({**body, "cell_size": 0.05, bad: 1}).replace(f'"{bad}": 1', f'"{bad}": {v}')
         r = c.post("/v1/libraries", content=raw,
                    headers=H(tok["admin"], **{"Content-Type": "application/json"}))
         assert r.status_code == 422 and bad in r.text, r.text
@@ -290,37 +291,51 @@ def test_a_parquet_upload_is_sized_from_its_footer_before_decoding(server, tmp_p
 
 
 def test_a_parquet_upload_is_sized_by_its_values_before_decoding(server, tmp_path):
-    """135 kB that would decode to gigabytes: 20,000 rows (within the point limit) whose
-    state lists hold 1,000 values each and whose every row repeats one 100 kB string.
-    The footer's value counts refuse it (413) before anything is decoded; and a file
-    of the right widths whose rows repeat a long string still reads, one copy per
-    episode."""
+    """Small files that would decode to gigabytes are refused (413) from the footer's
+    counts before anything is decoded: 20,000 rows (within the point limit) whose state
+    lists hold 1,000 values each, and a text column whose dictionary holds 5,000
+    distinct 10 kB strings. Columns the service does not read are neither counted nor
+    decoded (an unused string column repeating 100 kB, and a wide list column whose name
+    has dots, as LeRobot's ``observation.environment_state``); text read per episode
+    is one copy, not one a row."""
     import pyarrow as pa
     import pyarrow.parquet as pq
-    from crowdskill.demonstrations.formats import parquet_values, read_parquet
+    from crowdskill.demonstrations.formats import parquet_footer, read_parquet
     s, tok = server
     c = httpx.Client(base_url=s.url, timeout=30)
     n = 20_000
 
-    def table(width, meta):  # built as the file stores it: one copy of the string
-        rows = pa.ListArray.from_arrays(np.arange(n + 1) * width, np.full(n * width, 0.5))
-        return pa.table({"observation.state": rows,
-                         "action": pa.ListArray.from_arrays(np.arange(n + 1), np.zeros(n)),
-                         "timestamp": 0.01 * np.arange(n), "episode_index": np.zeros(n, int),
-                         "frame_index": np.arange(n),
-                         "meta": pa.DictionaryArray.from_arrays(np.zeros(n, np.int32), [meta])})
+    def lists(width, value=0.5):
+        return pa.ListArray.from_arrays(np.arange(n + 1) * width, np.full(n * width, value))
 
-    big = '{"note": "%s"}' % ("x" * 100_000)
-    pq.write_table(table(1000, big), tmp_path / "bomb.parquet")
-    raw = (tmp_path / "bomb.parquet").read_bytes()
-    assert len(raw) < 1_000_000
-    assert parquet_values(tmp_path / "bomb.parquet")["observation.state"] == 1000 * n
-    r = c.post("/v1/demonstrations", params={"library": "block"}, content=raw,
-               headers=H(tok["ann"], **{"Content-Type": "application/vnd.apache.parquet"}))
+    def repeated(*texts):  # as the file stores it: each string once
+        return pa.DictionaryArray.from_arrays(np.zeros(n, np.int32), list(texts))
+
+    def post(name, **columns):
+        cols = {"observation.state": lists(2), "action": lists(1, 0.0),
+                "timestamp": 0.01 * np.arange(n), "episode_index": np.zeros(n, int),
+                "frame_index": np.arange(n), **columns}
+        pq.write_table(pa.table(cols), tmp_path / name, store_schema=False, compression="zstd")
+        raw = (tmp_path / name).read_bytes()
+        assert len(raw) < 1_000_000  # a small upload, well within the body limit
+        return c.post("/v1/demonstrations", params={"library": "block"}, content=raw,
+                      headers=H(tok["ann"], **{"Content-Type": "application/vnd.apache.parquet"}))
+
+    r = post("wide.parquet", **{"observation.state": lists(1000)})
     assert r.status_code == 413 and "observation.state: 20000000 values" in r.text, r.text
-    pq.write_table(table(2, big), tmp_path / "fine.parquet")
-    (d,) = read_parquet(tmp_path / "fine.parquet")
-    assert d.states.shape == (n, 2) and d.meta["note"] == "x" * 100_000
+    words = ['{"n": "%05d%s"}' % (i, "x" * 10_000) for i in range(5000)]
+    r = post("dictionary.parquet", meta=repeated(*words))
+    assert r.status_code == 413 and "meta:" in r.text and "bytes" in r.text, r.text
+    big = '{"note": "%s"}' % ("x" * 100_000)
+    r = post("unused.parquet", junk=repeated(big), meta=repeated(big),  # states out of range
+             **{"observation.environment_state": lists(50), "observation.state": lists(2, 5.0)})
+    assert r.status_code == 422 and "states" in r.text, r.text  # decoded, then validated
+    assert parquet_footer(tmp_path / "unused.parquet")[0]["observation.environment_state"][0] \
+        == 50 * n
+    before = pa.total_allocated_bytes()
+    (d,) = read_parquet(tmp_path / "unused.parquet")
+    assert len(d) == n and d.meta["note"] == "x" * 100_000
+    assert pa.total_allocated_bytes() - before < 50e6  # not 20,000 copies of 100 kB
 
 
 def _asgi_post(app, path, headers, chunk, chunks):

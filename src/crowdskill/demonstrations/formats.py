@@ -36,32 +36,65 @@ def write_parquet(demos, path):
     pq.write_table(pa.table(cols), path)
 
 
-def parquet_values(source):
-    """Values per top-level column of a Parquet file, summed over its row groups, from
-    the footer alone (nothing is decoded): a list column holds rows x its length."""
+_NEEDED = ("observation.state", "action", "timestamp", "episode_index")
+PARQUET_NUMBERS = (*_NEEDED, "frame_index")   # the columns read_parquet reads
+PARQUET_TEXT = (*_META, "meta")
+
+
+def _leaves(t):
+    """How many Parquet leaf columns an Arrow type is stored as (depth first)."""
+    import pyarrow as pa
+    if pa.types.is_struct(t):
+        return sum(_leaves(t.field(i).type) for i in range(t.num_fields))
+    if pa.types.is_map(t):
+        return _leaves(t.key_type) + _leaves(t.item_type)
+    if pa.types.is_list(t) or pa.types.is_large_list(t) or pa.types.is_fixed_size_list(t):
+        return _leaves(t.value_type)
+    return 1
+
+
+def parquet_footer(source):
+    """Per top-level column of a Parquet file, from its footer alone (nothing decoded):
+    ``{name: (values, uncompressed_bytes)}`` summed over the row groups (a list column
+    holds rows x its length values; the bytes include a dictionary), and the row count.
+    Leaf columns map to top-level fields by position, so names with dots are safe."""
     import pyarrow.parquet as pq
     pf = pq.ParquetFile(source)
-    md, names = pf.metadata, pf.schema_arrow.names
-    out = dict.fromkeys(names, 0)
+    md, schema = pf.metadata, pf.schema_arrow
+    owner = [f.name for f in schema for _ in range(_leaves(f.type))]
+    out = {f.name: [0, 0] for f in schema}
     for g in range(md.num_row_groups):
         rg = md.row_group(g)
         for j in range(rg.num_columns):
-            path = rg.column(j).path_in_schema
-            top = max((n for n in names if path == n or path.startswith(n + ".")), key=len)
-            out[top] += rg.column(j).num_values
-    return out
+            c = out[owner[j]]
+            c[0] += rg.column(j).num_values
+            c[1] += rg.column(j).total_uncompressed_size
+    return {k: tuple(v) for k, v in out.items()}, md.num_rows
 
 
 def read_parquet(path):
+    """The episodes of a LeRobot-style Parquet file (:func:`write_parquet`'s columns) as
+    demonstrations. Only those columns are read; the per-episode text stays
+    dictionary-encoded and only each episode's first row of it is decoded (a small file
+    may repeat one long string on every row)."""
+    import pyarrow as pa
     import pyarrow.parquet as pq
-    # per-episode text stays dictionary-encoded and only each episode's first row is
-    # read: a small file may repeat one long string on every row
-    text = [k for k in (*_META, "meta") if k in pq.ParquetFile(path).schema_arrow.names]
-    tab = pq.read_table(path, read_dictionary=text)
-    names = set(tab.column_names)
-    for need in ("observation.state", "action", "timestamp", "episode_index"):
+    schema = pq.ParquetFile(path).schema_arrow
+    names = set(schema.names)
+    for need in _NEEDED:
         if need not in names:
             raise DemonstrationError(need, f"column missing from {path}")
+    for k in ("observation.state", "action"):
+        t = schema.field(k).type
+        if not (pa.types.is_list(t) or pa.types.is_large_list(t)
+                or pa.types.is_fixed_size_list(t)) or not _numeric(t.value_type):
+            raise DemonstrationError(k, f"a list of numbers per row, not {t}")
+    for k in ("timestamp", "episode_index", "frame_index"):
+        if k in names and not _numeric(schema.field(k).type):
+            raise DemonstrationError(k, f"a number per row, not {schema.field(k).type}")
+    text = [k for k in PARQUET_TEXT if k in names]
+    tab = pq.read_table(path, columns=[k for k in (*PARQUET_NUMBERS, *text)
+                                       if k in names], read_dictionary=text)
     ep = np.asarray(tab.column("episode_index").to_numpy())
     order = np.lexsort((np.asarray(tab.column("frame_index")) if "frame_index" in names
                         else np.arange(len(ep)), ep))
@@ -78,6 +111,11 @@ def read_parquet(path):
         out.append(Demonstration(ts[idx], [state[i] for i in idx], [action[i] for i in idx],
                                  meta=meta, **kw))
     return out
+
+
+def _numeric(t):
+    import pyarrow as pa
+    return pa.types.is_integer(t) or pa.types.is_floating(t)
 
 
 def write_hdf5(demos, path):

@@ -129,7 +129,8 @@ def _read_parts(parts, key, rng):
             meta = json.loads(str(z["meta"]))
             if {k: meta[k] for k in key} != key:
                 raise ValueError(f"{parts}: part {i} is of another run "
-                                 f"({ {k: meta[k] for k in key} }, not {key}); remove it")
+                                 f"({ {k: meta[k] for k in key} }, not {key}); remove the "
+                                 "folder to start afresh")
             chunks.append({k: z[k] for k in COLUMNS})
         done, i = meta["episodes_done"], i + 1
         rng.bit_generator.state = meta["rng"]
@@ -218,7 +219,8 @@ def write(out, dataset, episodes=None, seed=0):
         m = n if split == "train" else max(1, n // 10)
         with progress.bar(total=m, desc=f"{dataset} {split}", unit="ep") as bar:
             data = generate(dataset, n, seed, split, bar, parts=parts)
-        np.savez(out / name, **data)
+        np.savez(out / f".{name}", **data)  # whole or not at all: a stop here loses no file
+        (out / f".{name}").replace(out / name)
         paths.append(out / name)
     shutil.rmtree(parts)
     return paths

@@ -38,15 +38,17 @@ class AddResult:
 
 
 
-def _whole(name, value, least):
-    """``value`` as an int of at least ``least``, or a ValueError that names ``name``
-    (a library's definition may come from a request: 1e400 is a JSON number)."""
+def _whole(name, value, least, most=2 ** 31 - 1):
+    """``value`` as an int from ``least`` to ``most`` (the kernels' 32-bit counts), or a
+    ValueError that names ``name`` (a library's definition may come from a request:
+    1e400 is a JSON number)."""
     try:
         n = int(value)
     except (TypeError, ValueError, OverflowError):
         n = None
-    if n is None or n != value or n < least:
-        raise ValueError(f"{name} must be a whole number >= {least}, not {value!r}")
+    if n is None or n != value or not least <= n <= most:
+        raise ValueError(f"{name} must be a whole number from {least} to {most}, "
+                         f"not {value!r}")
     return n
 
 class KnowledgeLibrary(LibraryView):

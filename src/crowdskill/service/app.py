@@ -13,7 +13,8 @@ from fastapi.responses import HTMLResponse, JSONResponse
 from starlette.websockets import WebSocketDisconnect
 
 from ..demonstrations import Demonstration, DemonstrationError
-from ..demonstrations.formats import parquet_values, read_parquet
+from ..demonstrations.formats import (PARQUET_NUMBERS, PARQUET_TEXT, parquet_footer,
+                                      read_parquet)
 from ..goals import Region
 from ..routing import NoRoute
 from ..space import StateSpace
@@ -104,21 +105,21 @@ def create_app(data_dir, rate_per_minute=RATE_PER_MINUTE, max_body=MAX_BODY,
         """A long demonstration as one LeRobot-style Parquet episode (the format of
         ``crowdskill.demonstrations.write_parquet``)."""
         import io
-
-        import pyarrow.parquet as pq
         raw = await raw_body(request)
-        try:  # the row count is in the footer: a small file may decode to a huge table
-            rows = pq.ParquetFile(io.BytesIO(raw)).metadata.num_rows
+        try:  # sized from the footer: a small file may decode to a huge table
+            columns, rows = parquet_footer(io.BytesIO(raw))
         except Exception as e:  # pyarrow's errors for bytes that are not Parquet
             raise HTTPException(400, f"body is not Parquet: {e}") from None
         if rows > max_points:
             raise HTTPException(413, f"t: {rows} points exceed the limit of {max_points}")
-        # so are the values: a row's list may be long and compress to nothing
-        widths = {"observation.state": h.space.dim, "action": h.controls.dim}
-        for col, n in parquet_values(io.BytesIO(raw)).items():
-            if n > rows * widths.get(col, 1):
-                raise HTTPException(413, f"{col}: {n} values in {rows} rows; the library "
-                                         f"takes {widths.get(col, 1)} a row")
+        width = {"observation.state": h.space.dim, "action": h.controls.dim}
+        for col, (values, size) in columns.items():  # only the columns read_parquet reads
+            if col in PARQUET_TEXT and size > max_body:
+                raise HTTPException(413, f"{col}: {size} bytes decoded exceed the limit of "
+                                         f"{max_body}")
+            if col in PARQUET_NUMBERS and values > rows * width.get(col, 1):
+                raise HTTPException(413, f"{col}: {values} values in {rows} rows; the "
+                                         f"library takes {width.get(col, 1)} a row")
         try:
             demos = read_parquet(io.BytesIO(raw))
         except DemonstrationError:

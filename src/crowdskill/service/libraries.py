@@ -125,8 +125,10 @@ class Libraries:
                     raise HTTPException(404, f"no library {name!r}")
                 try:
                     self.open[name] = self._handle(p)
-                except LibraryLocked as e:  # another process writes it: not our error
-                    raise HTTPException(409, f"library {name!r}: {e}") from None
+                except LibraryLocked:  # another process writes it (its details stay here)
+                    raise HTTPException(409, f"library {name!r} is open for writing in "
+                                             "another process; try again when it is "
+                                             "closed") from None
             return self.open[name]
 
     def create(self, name, params):
