@@ -13,7 +13,8 @@ from fastapi.responses import HTMLResponse, JSONResponse
 from starlette.websockets import WebSocketDisconnect
 
 from ..demonstrations import Demonstration, DemonstrationError
-from ..demonstrations.formats import read_parquet
+from ..demonstrations.formats import (PARQUET_NUMBERS, PARQUET_TEXT, parquet_footer,
+                                      read_parquet)
 from ..goals import Region
 from ..routing import NoRoute
 from ..space import StateSpace
@@ -100,19 +101,25 @@ def create_app(data_dir, rate_per_minute=RATE_PER_MINUTE, max_body=MAX_BODY,
         await asyncio.to_thread(libs.create, name, params)
         return {"name": name}
 
-    async def parquet_demo(request: Request, who):
+    async def parquet_demo(request: Request, who, h):
         """A long demonstration as one LeRobot-style Parquet episode (the format of
         ``crowdskill.demonstrations.write_parquet``)."""
         import io
-
-        import pyarrow.parquet as pq
         raw = await raw_body(request)
-        try:  # the row count is in the footer: a small file may decode to a huge table
-            rows = pq.ParquetFile(io.BytesIO(raw)).metadata.num_rows
+        try:  # sized from the footer: a small file may decode to a huge table
+            columns, rows = parquet_footer(io.BytesIO(raw))
         except Exception as e:  # pyarrow's errors for bytes that are not Parquet
             raise HTTPException(400, f"body is not Parquet: {e}") from None
         if rows > max_points:
             raise HTTPException(413, f"t: {rows} points exceed the limit of {max_points}")
+        width = {"observation.state": h.space.dim, "action": h.controls.dim}
+        for col, (values, size) in columns.items():  # only the columns read_parquet reads
+            if col in PARQUET_TEXT and size > max_body:
+                raise HTTPException(413, f"{col}: {size} bytes decoded exceed the limit of "
+                                         f"{max_body}")
+            if col in PARQUET_NUMBERS and values > rows * width.get(col, 1):
+                raise HTTPException(413, f"{col}: {values} values in {rows} rows; the "
+                                         f"library takes {width.get(col, 1)} a row")
         try:
             demos = read_parquet(io.BytesIO(raw))
         except DemonstrationError:
@@ -127,7 +134,7 @@ def create_app(data_dir, rate_per_minute=RATE_PER_MINUTE, max_body=MAX_BODY,
         demo.mentor = who[0]
         return demo
 
-    async def json_demo(request: Request, who):
+    async def json_demo(request: Request, who, h):
         body = await json_body(request)
         if not isinstance(body, dict):
             raise HTTPException(422, "demonstration: must be a JSON object")
@@ -140,8 +147,9 @@ def create_app(data_dir, rate_per_minute=RATE_PER_MINUTE, max_body=MAX_BODY,
     async def upload(request: Request, library: str, who=Depends(mentor),
                      idempotency_key: str | None = Header(default=None)):
         ctype = request.headers.get("content-type", "").split(";")[0].strip().lower()
+        h = await asyncio.to_thread(libs.get, library)
         try:
-            demo = await (parquet_demo if ctype in PARQUET_TYPES else json_demo)(request, who)
+            demo = await (parquet_demo if ctype in PARQUET_TYPES else json_demo)(request, who, h)
         except DemonstrationError as e:
             raise rejected(e) from None
         except TypeError as e:
@@ -150,7 +158,6 @@ def create_app(data_dir, rate_per_minute=RATE_PER_MINUTE, max_body=MAX_BODY,
             raise HTTPException(413, f"t: {len(demo)} points exceed the limit of {max_points}")
         if idempotency_key is not None and not 0 < len(idempotency_key) <= MAX_KEY:
             raise HTTPException(422, f"Idempotency-Key: 1 to {MAX_KEY} characters")
-        h = await asyncio.to_thread(libs.get, library)
         # the pair, encoded so that no two (mentor, key) pairs give the same string
         key = None if idempotency_key is None else json.dumps([who[0], idempotency_key])
         try:
@@ -246,10 +253,11 @@ def create_app(data_dir, rate_per_minute=RATE_PER_MINUTE, max_body=MAX_BODY,
             first = await receive()
         except (Malformed, asyncio.TimeoutError, WebSocketDisconnect):
             return await refuse("send {\"token\": ...} first", 4401)
-        who = tokens.lookup(str(first.get("token", "")))
+        # both may be a round trip to the PostgreSQL server: off the event loop
+        who = await asyncio.to_thread(tokens.lookup, str(first.get("token", "")))
         if who is None:
             return await refuse("unknown API token", 4401)
-        if not limiter.allow(str(first["token"])):
+        if not await asyncio.to_thread(limiter.allow, str(first["token"])):
             return await refuse(f"more than {rate_per_minute} requests per minute", 4429)
         if sessions["active"] >= max_teleop:
             return await refuse(f"{max_teleop} teleoperation sessions run already; try later",
