@@ -48,7 +48,7 @@ def _leaves(t):
         return sum(_leaves(t.field(i).type) for i in range(t.num_fields))
     if pa.types.is_map(t):
         return _leaves(t.key_type) + _leaves(t.item_type)
-    if pa.types.is_list(t) or pa.types.is_large_list(t) or pa.types.is_fixed_size_list(t):
+    if _is_list(t):
         return _leaves(t.value_type)
     return 1
 
@@ -77,7 +77,6 @@ def read_parquet(path):
     demonstrations. Only those columns are read; the per-episode text stays
     dictionary-encoded and only each episode's first row of it is decoded (a small file
     may repeat one long string on every row)."""
-    import pyarrow as pa
     import pyarrow.parquet as pq
     schema = pq.ParquetFile(path).schema_arrow
     names = set(schema.names)
@@ -86,8 +85,7 @@ def read_parquet(path):
             raise DemonstrationError(need, f"column missing from {path}")
     for k in ("observation.state", "action"):
         t = schema.field(k).type
-        if not (pa.types.is_list(t) or pa.types.is_large_list(t)
-                or pa.types.is_fixed_size_list(t)) or not _numeric(t.value_type):
+        if not _is_list(t) or not _numeric(t.value_type):
             raise DemonstrationError(k, f"a list of numbers per row, not {t}")
     for k in ("timestamp", "episode_index", "frame_index"):
         if k in names and not _numeric(schema.field(k).type):
@@ -116,6 +114,11 @@ def read_parquet(path):
 def _numeric(t):
     import pyarrow as pa
     return pa.types.is_integer(t) or pa.types.is_floating(t)
+
+
+def _is_list(t):
+    import pyarrow as pa
+    return pa.types.is_list(t) or pa.types.is_large_list(t) or pa.types.is_fixed_size_list(t)
 
 
 def write_hdf5(demos, path):

@@ -97,8 +97,8 @@ def tune(dataset, seed, n_tasks, data_dir, log=print):
     if not npz.exists():
         log(f"{npz}: not found; generating its {task.spec.episodes} episodes (and 10 % "
             "more for validation) from the published recipe first (`crowdskill data "
-            f"ogbench {dataset} --seed {seed} --out {npz.parent}` makes them ahead; a "
-            "manipulation dataset takes hours)")
+            f"ogbench {dataset} --seed {seed} --out {npz.parent}` makes them ahead; the "
+            "cube's takes about 40 minutes of one core)")
         ogbench_data.write(npz.parent, dataset, None, seed)
     demos = demonstrations(task, npz)
     libs = {}

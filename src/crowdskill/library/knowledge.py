@@ -37,7 +37,6 @@ class AddResult:
     duplicate: bool = False
 
 
-
 def _whole(name, value, least, most=2 ** 31 - 1):
     """``value`` as an int from ``least`` to ``most`` (the kernels' 32-bit counts), or a
     ValueError that names ``name`` (a library's definition may come from a request:
@@ -50,6 +49,7 @@ def _whole(name, value, least, most=2 ** 31 - 1):
         raise ValueError(f"{name} must be a whole number from {least} to {most}, "
                          f"not {value!r}")
     return n
+
 
 class KnowledgeLibrary(LibraryView):
     """A bounded knowledge library, persisted in one SQLite file.

@@ -134,7 +134,7 @@ def create_app(data_dir, rate_per_minute=RATE_PER_MINUTE, max_body=MAX_BODY,
         demo.mentor = who[0]
         return demo
 
-    async def json_demo(request: Request, who, h):
+    async def json_demo(request: Request, who):
         body = await json_body(request)
         if not isinstance(body, dict):
             raise HTTPException(422, "demonstration: must be a JSON object")
@@ -149,7 +149,8 @@ def create_app(data_dir, rate_per_minute=RATE_PER_MINUTE, max_body=MAX_BODY,
         ctype = request.headers.get("content-type", "").split(";")[0].strip().lower()
         h = await asyncio.to_thread(libs.get, library)
         try:
-            demo = await (parquet_demo if ctype in PARQUET_TYPES else json_demo)(request, who, h)
+            demo = await (parquet_demo(request, who, h) if ctype in PARQUET_TYPES
+                          else json_demo(request, who))
         except DemonstrationError as e:
             raise rejected(e) from None
         except TypeError as e:
