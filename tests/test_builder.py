@@ -315,3 +315,38 @@ def test_a_library_travels_as_its_snapshot():
     for d in demos:
         pre.add(d)
     assert differences(pickle.loads(pickle.dumps(pre)), pre) == []
+
+
+def test_a_librarys_copy_lists_each_cells_segments_in_the_originals_order():
+    """Evictions leave the original's per-cell edge sets with another history than the
+    copy's, so a set's own order would differ and a Ray worker's GP would see its rows
+    in another order (the bottle's controls then differed in the last bits, and later
+    in the outcome). The order is canonical instead, and a copy's controls are the
+    original's to the bit."""
+    import pickle
+
+    from crowdskill.envs.block import BlockEnv
+    from crowdskill.goals import Region
+    from crowdskill.synthesis import SkillController
+    lib = new_library(cell_size=0.05, segment_points=5, max_segments_per_edge=2,
+                      max_segments_per_cell=3)
+    for d in block_demos(40, seed=3, noise=0.4):
+        lib.add(d)
+    copy = pickle.loads(pickle.dumps(lib))
+    cells = range(lib.n_cells)
+    assert any(len(lib.segments_from(c)) > 1 for c in cells)
+    assert [copy.segments_from(c) for c in cells] == [lib.segments_from(c) for c in cells]
+    goal = Region(lib.space, {"x": (0.77, 0.83), "v": (-0.05, 0.05)})
+    env = BlockEnv()
+
+    def controls(library):
+        ctl, out = SkillController(library, goal, replan_period=0.0), []
+        env.reset(seed=0, options={"state": [0.2, 0.1], "goal": [0.8, 0.0]})
+        ctl.reset(env.state)
+        for k in range(60):
+            u = ctl(env.state, k * env.dt)
+            env.step(u)
+            out.append(np.asarray(u, float).tobytes())
+        return out
+
+    assert controls(copy) == controls(lib)

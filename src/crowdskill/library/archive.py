@@ -117,7 +117,12 @@ class SegmentArchive:
         return list(self._edges.get((src, dst), ()))
 
     def from_cell(self, cell):
-        return [sid for key in self._from_cell.get(cell, ()) for sid in self._edges.get(key, ())]
+        """The ids of the segments leaving ``cell``, by destination cell, then by id."""
+        # Sorted, not the set's own order: a set's order depends on its history, so a
+        # snapshot copy (a Ray worker's library) would feed the GP its rows in another
+        # order and its controls would differ in the last bits, then in the outcome.
+        return [sid for key in sorted(self._from_cell.get(cell, ()))
+                for sid in self._edges.get(key, ())]
 
     def edge_stats(self, src, dst):
         seen, succ = self._edge_stats.get((src, dst), (0, 0))
