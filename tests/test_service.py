@@ -391,6 +391,35 @@ def test_a_full_writer_queue_answers_503_with_retry_after():
     assert first.result(10) and [f.result(10) for f in queued] == [1, 1]
 
 
+def test_an_upload_to_a_library_whose_writer_queue_is_full_is_a_503_over_http(tmp_path):
+    """Through the app: with the library's writer busy and its queue full, an upload
+    is answered 503 with Retry-After (not held open, not a 500), and is not stored;
+    once the queue drains the same upload is stored."""
+    from fastapi.testclient import TestClient
+    from crowdskill.service.app import create_app
+    _block_library(tmp_path).close()
+    tok = add_mentor(tmp_path, "ann")
+    gate, taken = threading.Event(), threading.Event()
+    with TestClient(create_app(tmp_path)) as client:
+        stats = lambda: client.get("/v1/libraries/block", headers=H(tok)).json()
+        assert stats()["demonstrations"] == 0
+        w = client.app.state.libraries.get("block").writer
+        first = w.submit(lambda lib: (taken.set(), gate.wait(30))[1])
+        assert taken.wait(10)
+        queued = [w.submit(lambda lib: 1) for _ in range(w.q.maxsize)]
+        try:
+            r = client.post("/v1/demonstrations", params={"library": "block"},
+                            json=demo_json(1), headers=H(tok))
+        finally:
+            gate.set()
+        assert r.status_code == 503 and r.headers["Retry-After"] == "1", r.text
+        assert first.result(10) and [f.result(10) for f in queued] == [1] * len(queued)
+        assert stats()["demonstrations"] == 0
+        r = client.post("/v1/demonstrations", params={"library": "block"},
+                        json=demo_json(1), headers=H(tok))
+        assert r.status_code == 201 and stats()["demonstrations"] == 1, r.text
+
+
 def _block_library(data):
     """An empty block library under ``data`` (the service's layout), open for writing."""
     from crowdskill.library import KnowledgeLibrary
@@ -497,6 +526,49 @@ def test_a_library_another_process_writes_is_a_conflict_not_a_server_error(tmp_p
             assert r.status_code == 409 and "block" in r.text, r.text
     finally:
         held.close()
+
+
+def test_a_slow_library_open_holds_up_no_other_library(tmp_path, monkeypatch):
+    """Opening a library holds that library's lock only: while one open is stuck (a
+    large library, a busy server), another library opens and an open one answers; a
+    second request for the stuck one waits for the same open instead of making its own."""
+    from crowdskill.library import KnowledgeLibrary
+    from crowdskill.service.libraries import Libraries
+    _block_library(tmp_path).close()
+    env = BlockEnv()
+    for name in ("other", "third"):
+        KnowledgeLibrary(env.state_space(), env.control_space(), cell_size=0.05,
+                         segment_points=5,
+                         path=tmp_path / "libraries" / f"{name}.sqlite").close()
+    libs = Libraries(tmp_path)
+    libs.get("third")
+    gate, entered, opens = threading.Event(), threading.Event(), []
+    real = libs._handle
+
+    def handle(p, lib=None):
+        opens.append(Path(p).stem)
+        if Path(p).stem == "block":
+            entered.set()
+            assert gate.wait(30)
+        return real(p, lib)
+
+    monkeypatch.setattr(libs, "_handle", handle)
+    got = {}
+    stuck = [threading.Thread(target=lambda i=i: got.setdefault(i, libs.get("block")))
+             for i in range(2)]
+    stuck[0].start()
+    assert entered.wait(10)
+    stuck[1].start()
+    done = threading.Thread(target=lambda: got.update(other=libs.get("other"),
+                                                      third=libs.get("third")))
+    done.start()
+    done.join(5)
+    alive = done.is_alive()
+    gate.set()
+    for t in (*stuck, done):
+        t.join(30)
+    assert not alive, "another library waited for the stuck open"
+    assert got[0] is got[1] and opens.count("block") == 1 and "third" not in opens
 
 
 def test_the_server_refuses_a_websocket_message_larger_than_a_command(server):

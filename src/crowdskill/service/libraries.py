@@ -101,7 +101,8 @@ class Libraries:
         self.root, self.store = Path(root), store
         (self.root / "libraries").mkdir(parents=True, exist_ok=True)
         self.open = {}
-        self.lock = threading.Lock()
+        self.lock = threading.Lock()  # guards ``open`` and ``_opening``
+        self._opening = {}            # name -> the lock held while that library opens
 
     def path(self, name):
         from ..library.store_postgres import NAME
@@ -117,11 +118,23 @@ class Libraries:
             return LoggedLibrary(p)
         return LocalLibrary(lib if lib is not None else KnowledgeLibrary.open(p))
 
-    def get(self, name):
+    def _lock_for(self, name):
         with self.lock:
+            return self._opening.setdefault(name, threading.Lock())
+
+    def get(self, name):
+        """The open library ``name``, opened on first use. Opening holds that name's
+        lock only: a slow open (a large library, a busy server) does not hold up
+        requests for the libraries already open or for others opening."""
+        lib = self.open.get(name)
+        if lib is not None:
+            return lib
+        p = self.path(name)
+        if not store_exists(p):  # before a lock is made for it: names cost nothing
+            raise HTTPException(404, f"no library {name!r}")
+        with self._lock_for(name):
             if name not in self.open:
-                p = self.path(name)
-                if not store_exists(p):
+                if not store_exists(p):  # a create that failed meanwhile removed it
                     raise HTTPException(404, f"no library {name!r}")
                 try:
                     self.open[name] = self._handle(p)
@@ -133,7 +146,7 @@ class Libraries:
 
     def create(self, name, params):
         p = self.path(name)
-        with self.lock:
+        with self._lock_for(name):
             if store_exists(p):
                 raise HTTPException(409, f"library {name!r} exists")
             try:  # the constructor checks its parameters before it makes the file
