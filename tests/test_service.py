@@ -290,6 +290,45 @@ def test_a_parquet_upload_is_sized_from_its_footer_before_decoding(server, tmp_p
     assert r.status_code == 413 and "24000 points" in r.text, r.text
 
 
+def test_a_parquet_decode_that_outgrows_its_memory_budget_is_refused(tmp_path):
+    """The decode runs in a worker process whose memory is capped, whatever the footer
+    claims (a footer can be forged to pass the checks above): with a 16 MiB budget,
+    300,000 honest rows (within this app's point and body limits, so the footer checks
+    pass) are refused 413 and nothing is stored; the service and the next upload carry
+    on (a worker that died for memory is replaced), and the same file fits a larger
+    budget. Not tested: a forged footer itself."""
+    from fastapi.testclient import TestClient
+    from crowdskill.demonstrations import Demonstration
+    from crowdskill.demonstrations.formats import write_parquet
+    from crowdskill.service.app import create_app
+
+    def parquet(n, name):
+        rng = np.random.default_rng(n)
+        d = Demonstration(0.01 * np.arange(n), rng.uniform(0.1, 0.9, (n, 2)),
+                          rng.uniform(-1, 1, (n, 1)), mentor="ann")
+        write_parquet([d], tmp_path / name)
+        return (tmp_path / name).read_bytes()
+
+    big, small = parquet(300_000, "big.parquet"), parquet(200, "small.parquet")
+    for budget, want in ((16 * 2 ** 20, 413), (512 * 2 ** 20, 201)):
+        data = tmp_path / str(budget)
+        data.mkdir()
+        _block_library(data).close()
+        tok = add_mentor(data, "ann")
+        app = create_app(data, max_points=10 ** 6, max_body=64 * 2 ** 20, decode_budget=budget)
+        head = H(tok, **{"Content-Type": "application/vnd.apache.parquet"})
+        with TestClient(app) as client:
+            post = lambda raw: client.post("/v1/demonstrations", params={"library": "block"},
+                                           content=raw, headers=head)
+            stored = lambda: client.get("/v1/libraries/block", headers=H(tok)).json()[
+                "demonstrations"]
+            r = post(big)
+            assert r.status_code == want, r.text
+            if want == 413:
+                assert "budget" in r.text and stored() == 0
+            assert post(small).status_code == 201 and stored() == 1 + (want == 201)
+
+
 def test_a_parquet_upload_is_sized_by_its_values_before_decoding(server, tmp_path):
     """Small files that would decode to gigabytes are refused (413) from the footer's
     counts before anything is decoded: 20,000 rows (within the point limit) whose state

@@ -4,6 +4,7 @@ half-added demonstration, and an upload is answered 2xx only once committed."""
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 from pathlib import Path
 
@@ -13,12 +14,12 @@ from fastapi.responses import HTMLResponse, JSONResponse
 from starlette.websockets import WebSocketDisconnect
 
 from ..demonstrations import Demonstration, DemonstrationError
-from ..demonstrations.formats import (PARQUET_NUMBERS, PARQUET_TEXT, parquet_footer,
-                                      read_parquet)
+from ..demonstrations.formats import PARQUET_NUMBERS, PARQUET_TEXT, parquet_footer
 from ..goals import Region
 from ..routing import NoRoute
 from ..space import StateSpace
 from .auth import RateLimiter, SharedRateLimiter, Tokens
+from .decode import DECODE_BUDGET, NotParquet, ParquetDecoder, TooLarge
 from .libraries import Libraries
 
 MAX_BODY = 8 * 2 ** 20
@@ -35,16 +36,25 @@ def rejected(e: DemonstrationError):
 
 
 def create_app(data_dir, rate_per_minute=RATE_PER_MINUTE, max_body=MAX_BODY,
-               max_points=MAX_POINTS, max_teleop=MAX_TELEOP, store=None):
+               max_points=MAX_POINTS, max_teleop=MAX_TELEOP, store=None,
+               decode_budget=DECODE_BUDGET):
     """The app over the libraries and tokens under ``data_dir``, or, with ``store`` (a
-    PostgreSQL URL), on that server."""
+    PostgreSQL URL), on that server. ``decode_budget``: the memory (bytes) a Parquet
+    upload's decode may take, in its worker process (:mod:`.decode`)."""
     data = Path(data_dir)
     data.mkdir(parents=True, exist_ok=True)
     tokens = Tokens(store or data / "auth.sqlite")
     libs = Libraries(data, store)
     limiter = (SharedRateLimiter(store, rate_per_minute) if store
                else RateLimiter(rate_per_minute))
-    app = FastAPI(title="crowdskill", version="1",
+    decoder = ParquetDecoder(decode_budget)
+
+    @contextlib.asynccontextmanager
+    async def lifespan(app):
+        yield
+        decoder.close()
+
+    app = FastAPI(title="crowdskill", version="1", lifespan=lifespan,
                   description="Demonstration upload and skill synthesis for a crowd of mentors.")
     app.state.tokens, app.state.libraries = tokens, libs
 
@@ -120,11 +130,11 @@ def create_app(data_dir, rate_per_minute=RATE_PER_MINUTE, max_body=MAX_BODY,
             if col in PARQUET_NUMBERS and values > rows * width.get(col, 1):
                 raise HTTPException(413, f"{col}: {values} values in {rows} rows; the "
                                          f"library takes {width.get(col, 1)} a row")
-        try:
-            demos = read_parquet(io.BytesIO(raw))
-        except DemonstrationError:
-            raise
-        except Exception as e:  # pyarrow's errors for bytes that are not Parquet
+        try:  # the footer may lie: decoded in a worker with a memory budget
+            demos = await decoder.read(raw)
+        except TooLarge as e:
+            raise HTTPException(413, f"body: {e}") from None
+        except NotParquet as e:
             raise HTTPException(400, f"body is not Parquet: {e}") from None
         if len(demos) != 1:
             raise HTTPException(422, f"episode_index: one demonstration per upload, got {len(demos)}")
