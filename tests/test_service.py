@@ -329,6 +329,31 @@ def test_a_parquet_decode_that_outgrows_its_memory_budget_is_refused(tmp_path):
             assert post(small).status_code == 201 and stored() == 1 + (want == 201)
 
 
+def test_a_parquet_footer_that_lies_about_its_values_is_stopped_by_the_decode_budget(tmp_path):
+    """A footer forged to claim 2 state values a row (what a 2-D library takes) over
+    pages that hold 100 passes every footer check, and Arrow decodes all 2,000,000
+    values; the memory-capped decode refuses it (413) instead of decoding it in the
+    service (where it became a 422 only after some 100 MB of Python floats)."""
+    import io
+
+    import pyarrow.parquet as pq
+    from fastapi.testclient import TestClient
+    from crowdskill.demonstrations.formats import parquet_footer
+    from crowdskill.service.app import create_app
+    from forged_parquet import forged_parquet
+    raw = forged_parquet(rows=20_000, width=100, claim=2)
+    columns, rows = parquet_footer(io.BytesIO(raw))
+    assert rows == 20_000 and columns["observation.state"][0] == 40_000 and len(raw) < 2 ** 20
+    decoded = pq.read_table(io.BytesIO(raw)).column("observation.state").combine_chunks()
+    assert len(decoded.flatten()) == 2_000_000  # the lie: Arrow reads what the pages hold
+    _block_library(tmp_path).close()
+    tok = add_mentor(tmp_path, "ann")
+    with TestClient(create_app(tmp_path, decode_budget=16 * 2 ** 20)) as client:
+        r = client.post("/v1/demonstrations", params={"library": "block"}, content=raw,
+                        headers=H(tok, **{"Content-Type": "application/vnd.apache.parquet"}))
+        assert r.status_code == 413 and "budget" in r.text, r.text
+
+
 def test_a_parquet_upload_is_sized_by_its_values_before_decoding(server, tmp_path):
     """Small files that would decode to gigabytes are refused (413) from the footer's
     counts before anything is decoded: 20,000 rows (within the point limit) whose state
