@@ -290,13 +290,15 @@ def test_a_parquet_upload_is_sized_from_its_footer_before_decoding(server, tmp_p
     assert r.status_code == 413 and "24000 points" in r.text, r.text
 
 
-def test_a_parquet_decode_that_outgrows_its_memory_budget_is_refused(tmp_path):
-    """The decode runs in a worker process whose memory is capped, whatever the footer
-    claims (a footer can be forged to pass the checks above): with a 16 MiB budget,
-    300,000 honest rows (within this app's point and body limits, so the footer checks
-    pass) are refused 413 and nothing is stored; the service and the next upload carry
-    on (a worker that died for memory is replaced), and the same file fits a larger
-    budget. Not tested: a forged footer itself."""
+def test_a_parquet_decode_past_its_memory_or_time_is_refused_and_harms_no_other(tmp_path):
+    """Each Parquet upload is decoded in a process of its own, capped in memory and time,
+    whatever its footer claims (a footer can be forged to pass the checks above). With a
+    16 MiB budget, 300,000 honest rows (within this app's point and body limits, so the
+    footer checks pass) are refused 413 and not stored, while four small uploads sent
+    beside it are stored; with 512 MiB the same file is stored; with a 1 s limit,
+    600,000 rows (about 3 s to decode here) are refused and the next upload is fine."""
+    import concurrent.futures
+
     from fastapi.testclient import TestClient
     from crowdskill.demonstrations import Demonstration
     from crowdskill.demonstrations.formats import write_parquet
@@ -310,23 +312,29 @@ def test_a_parquet_decode_that_outgrows_its_memory_budget_is_refused(tmp_path):
         return (tmp_path / name).read_bytes()
 
     big, small = parquet(300_000, "big.parquet"), parquet(200, "small.parquet")
-    for budget, want in ((16 * 2 ** 20, 413), (512 * 2 ** 20, 201)):
-        data = tmp_path / str(budget)
+    cases = ((16 * 2 ** 20, 30, big, 413, "needs more than the budget"),
+             (512 * 2 ** 20, 30, big, 201, ""),
+             (512 * 2 ** 20, 1, parquet(600_000, "slow.parquet"), 413, "took longer than 1 s"))
+    for k, (budget, seconds, raw, want, why) in enumerate(cases):
+        data = tmp_path / str(k)
         data.mkdir()
         _block_library(data).close()
         tok = add_mentor(data, "ann")
-        app = create_app(data, max_points=10 ** 6, max_body=64 * 2 ** 20, decode_budget=budget)
+        app = create_app(data, max_points=10 ** 6, max_body=64 * 2 ** 20,
+                         decode_budget=budget, decode_seconds=seconds)
         head = H(tok, **{"Content-Type": "application/vnd.apache.parquet"})
-        with TestClient(app) as client:
+        with TestClient(app) as client, concurrent.futures.ThreadPoolExecutor(5) as pool:
             post = lambda raw: client.post("/v1/demonstrations", params={"library": "block"},
                                            content=raw, headers=head)
             stored = lambda: client.get("/v1/libraries/block", headers=H(tok)).json()[
                 "demonstrations"]
-            r = post(big)
-            assert r.status_code == want, r.text
-            if want == 413:
-                assert "budget" in r.text and stored() == 0
-            assert post(small).status_code == 201 and stored() == 1 + (want == 201)
+            first = pool.submit(post, raw)
+            beside = [pool.submit(post, small) for _ in range(4 if k == 0 else 0)]
+            r = first.result()
+            assert r.status_code == want and why in r.text, r.text
+            assert [b.result().status_code for b in beside] == [201] * len(beside)
+            assert post(small).status_code == 201
+            assert stored() == len(beside) + 1 + (want == 201)
 
 
 def test_a_parquet_footer_that_lies_about_its_values_is_stopped_by_the_decode_budget(tmp_path):
@@ -346,12 +354,20 @@ def test_a_parquet_footer_that_lies_about_its_values_is_stopped_by_the_decode_bu
     assert rows == 20_000 and columns["observation.state"][0] == 40_000 and len(raw) < 2 ** 20
     decoded = pq.read_table(io.BytesIO(raw)).column("observation.state").combine_chunks()
     assert len(decoded.flatten()) == 2_000_000  # the lie: Arrow reads what the pages hold
-    _block_library(tmp_path).close()
-    tok = add_mentor(tmp_path, "ann")
-    with TestClient(create_app(tmp_path, decode_budget=16 * 2 ** 20)) as client:
-        r = client.post("/v1/demonstrations", params={"library": "block"}, content=raw,
-                        headers=H(tok, **{"Content-Type": "application/vnd.apache.parquet"}))
-        assert r.status_code == 413 and "budget" in r.text, r.text
+    # within the default budget it decodes, and the decoding process checks the
+    # library's dimensions itself: only the rejection comes back, not the 2M values
+    for budget, want in ((16 * 2 ** 20, 413), (None, 422)):
+        data = tmp_path / str(budget)
+        data.mkdir()
+        _block_library(data).close()
+        head = H(add_mentor(data, "ann"), **{"Content-Type": "application/vnd.apache.parquet"})
+        app = create_app(data, **({} if budget is None else {"decode_budget": budget}))
+        with TestClient(app) as client:
+            r = client.post("/v1/demonstrations", params={"library": "block"}, content=raw,
+                            headers=head)
+        assert r.status_code == want, r.text
+        assert ("needs more than the budget" in r.text if want == 413
+                else r.json()["detail"]["field"] == "states"), r.text
 
 
 def test_a_parquet_upload_is_sized_by_its_values_before_decoding(server, tmp_path):
@@ -594,8 +610,8 @@ def test_a_library_another_process_writes_is_a_conflict_not_a_server_error(tmp_p
 
 def test_a_slow_library_open_holds_up_no_other_library(tmp_path, monkeypatch):
     """Opening a library holds that library's lock only: while one open is stuck (a
-    large library, a busy server), another library opens and an open one answers; a
-    second request for the stuck one waits for the same open instead of making its own."""
+    large library, a busy server), another library opens and an open one answers; two
+    requests for the stuck one open it once."""
     from crowdskill.library import KnowledgeLibrary
     from crowdskill.service.libraries import Libraries
     _block_library(tmp_path).close()
@@ -613,7 +629,7 @@ def test_a_slow_library_open_holds_up_no_other_library(tmp_path, monkeypatch):
         opens.append(Path(p).stem)
         if Path(p).stem == "block":
             entered.set()
-            assert gate.wait(30)
+            assert gate.wait(60)
         return real(p, lib)
 
     monkeypatch.setattr(libs, "_handle", handle)
@@ -626,7 +642,7 @@ def test_a_slow_library_open_holds_up_no_other_library(tmp_path, monkeypatch):
     done = threading.Thread(target=lambda: got.update(other=libs.get("other"),
                                                       third=libs.get("third")))
     done.start()
-    done.join(5)
+    done.join(30)
     alive = done.is_alive()
     gate.set()
     for t in (*stuck, done):

@@ -19,7 +19,7 @@ from ..goals import Region
 from ..routing import NoRoute
 from ..space import StateSpace
 from .auth import RateLimiter, SharedRateLimiter, Tokens
-from .decode import DECODE_BUDGET, NotParquet, ParquetDecoder, TooLarge
+from .decode import DECODE_BUDGET, DECODE_SECONDS, NotParquet, ParquetDecoder, TooLarge
 from .libraries import Libraries
 
 MAX_BODY = 8 * 2 ** 20
@@ -37,22 +37,25 @@ def rejected(e: DemonstrationError):
 
 def create_app(data_dir, rate_per_minute=RATE_PER_MINUTE, max_body=MAX_BODY,
                max_points=MAX_POINTS, max_teleop=MAX_TELEOP, store=None,
-               decode_budget=DECODE_BUDGET):
+               decode_budget=DECODE_BUDGET, decode_seconds=DECODE_SECONDS):
     """The app over the libraries and tokens under ``data_dir``, or, with ``store`` (a
-    PostgreSQL URL), on that server. ``decode_budget``: the memory (bytes) a Parquet
-    upload's decode may take, in its worker process (:mod:`.decode`)."""
+    PostgreSQL URL), on that server. ``decode_budget``, ``decode_seconds``: the memory
+    (bytes) and time a Parquet upload's decode may take, in its own process
+    (:mod:`.decode`)."""
     data = Path(data_dir)
     data.mkdir(parents=True, exist_ok=True)
     tokens = Tokens(store or data / "auth.sqlite")
     libs = Libraries(data, store)
     limiter = (SharedRateLimiter(store, rate_per_minute) if store
                else RateLimiter(rate_per_minute))
-    decoder = ParquetDecoder(decode_budget)
+    decoder = ParquetDecoder(decode_budget, decode_seconds)
 
     @contextlib.asynccontextmanager
     async def lifespan(app):
-        yield
-        decoder.close()
+        try:
+            yield
+        finally:
+            decoder.close()
 
     app = FastAPI(title="crowdskill", version="1", lifespan=lifespan,
                   description="Demonstration upload and skill synthesis for a crowd of mentors.")
@@ -131,7 +134,7 @@ def create_app(data_dir, rate_per_minute=RATE_PER_MINUTE, max_body=MAX_BODY,
                 raise HTTPException(413, f"{col}: {values} values in {rows} rows; the "
                                          f"library takes {width.get(col, 1)} a row")
         try:  # the footer may lie: decoded in a worker with a memory budget
-            demos = await decoder.read(raw)
+            demos = await decoder.read(raw, max_points, (h.space.dim, h.controls.dim))
         except TooLarge as e:
             raise HTTPException(413, f"body: {e}") from None
         except NotParquet as e:

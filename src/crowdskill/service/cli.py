@@ -4,6 +4,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from .. import tasks
+from .decode import DECODE_BUDGET
 
 WS_MAX_BYTES = 65_536   # the largest WebSocket message `serve` takes
 
@@ -14,6 +15,8 @@ def register(sub):
     s.add_argument("--host", default="127.0.0.1")
     s.add_argument("--port", type=int, default=8080)
     s.add_argument("--rate-per-minute", type=int, default=600, help="requests per token")
+    s.add_argument("--decode-budget-mib", type=float, default=DECODE_BUDGET / 2 ** 20,
+                   help="memory a Parquet upload's decode may take, in its own process")
     s.add_argument("--library", action="append", default=[],
                    choices=tasks.names(with_library_defaults=True),
                    help="create a built-in task's library if missing")
@@ -70,8 +73,10 @@ def _serve(args):
         builtin_library(args.data, name, args.store)
     # a teleoperation message is a command of a few numbers: uvicorn's 16 MiB default
     # would let one message hold a session's worth of memory
-    uvicorn.run(create_app(args.data, rate_per_minute=args.rate_per_minute, store=args.store),
-                host=args.host, port=args.port, log_level="warning", ws_max_size=WS_MAX_BYTES)
+    app = create_app(args.data, rate_per_minute=args.rate_per_minute, store=args.store,
+                     decode_budget=int(args.decode_budget_mib * 2 ** 20))
+    uvicorn.run(app, host=args.host, port=args.port, log_level="warning",
+                ws_max_size=WS_MAX_BYTES)
 
 
 def _build(args):

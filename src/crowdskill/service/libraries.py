@@ -101,7 +101,9 @@ class Libraries:
         self.root, self.store = Path(root), store
         (self.root / "libraries").mkdir(parents=True, exist_ok=True)
         self.open = {}
-        self.lock = threading.Lock()  # guards ``open`` and ``_opening``
+        # ``open`` is written only under its name's lock, once a handle is whole, and
+        # read without one (a dict read is atomic); ``lock`` guards ``_opening``
+        self.lock = threading.Lock()
         self._opening = {}            # name -> the lock held while that library opens
 
     def path(self, name):
