@@ -133,7 +133,7 @@ def create_app(data_dir, rate_per_minute=RATE_PER_MINUTE, max_body=MAX_BODY,
             if col in PARQUET_NUMBERS and values > rows * width.get(col, 1):
                 raise HTTPException(413, f"{col}: {values} values in {rows} rows; the "
                                          f"library takes {width.get(col, 1)} a row")
-        try:  # the footer may lie: decoded in a worker with a memory budget
+        try:  # the footer may lie: decoded in a process of its own, capped
             demos = await decoder.read(raw, max_points, (h.space.dim, h.controls.dim))
         except TooLarge as e:
             raise HTTPException(413, f"body: {e}") from None
