@@ -500,13 +500,14 @@ def test_an_upload_to_a_library_whose_writer_queue_is_full_is_a_503_over_http(tm
         assert r.status_code == 201 and stats()["demonstrations"] == 1, r.text
 
 
-def _block_library(data):
-    """An empty block library under ``data`` (the service's layout), open for writing."""
+def _block_library(data, name="block"):
+    """An empty block library ``name`` under ``data`` (the service's layout), open for
+    writing."""
     from crowdskill.library import KnowledgeLibrary
     env = BlockEnv()
-    (data / "libraries").mkdir()
+    (data / "libraries").mkdir(exist_ok=True)
     return KnowledgeLibrary(env.state_space(), env.control_space(), cell_size=0.05,
-                            segment_points=5, path=data / "libraries" / "block.sqlite")
+                            segment_points=5, path=data / "libraries" / f"{name}.sqlite")
 
 
 @pytest.fixture()
@@ -612,14 +613,9 @@ def test_a_slow_library_open_holds_up_no_other_library(tmp_path, monkeypatch):
     """Opening a library holds that library's lock only: while one open is stuck (a
     large library, a busy server), another library opens and an open one answers; two
     requests for the stuck one open it once."""
-    from crowdskill.library import KnowledgeLibrary
     from crowdskill.service.libraries import Libraries
-    _block_library(tmp_path).close()
-    env = BlockEnv()
-    for name in ("other", "third"):
-        KnowledgeLibrary(env.state_space(), env.control_space(), cell_size=0.05,
-                         segment_points=5,
-                         path=tmp_path / "libraries" / f"{name}.sqlite").close()
+    for name in ("block", "other", "third"):
+        _block_library(tmp_path, name).close()
     libs = Libraries(tmp_path)
     libs.get("third")
     gate, entered, opens = threading.Event(), threading.Event(), []

@@ -125,7 +125,8 @@ def create_app(data_dir, rate_per_minute=RATE_PER_MINUTE, max_body=MAX_BODY,
             raise HTTPException(400, f"body is not Parquet: {e}") from None
         if rows > max_points:
             raise HTTPException(413, f"t: {rows} points exceed the limit of {max_points}")
-        width = {"observation.state": h.space.dim, "action": h.controls.dim}
+        dims = (h.space.dim, h.controls.dim)
+        width = dict(zip(("observation.state", "action"), dims))
         for col, (values, size) in columns.items():  # only the columns read_parquet reads
             if col in PARQUET_TEXT and size > max_body:
                 raise HTTPException(413, f"{col}: {size} bytes decoded exceed the limit of "
@@ -134,7 +135,7 @@ def create_app(data_dir, rate_per_minute=RATE_PER_MINUTE, max_body=MAX_BODY,
                 raise HTTPException(413, f"{col}: {values} values in {rows} rows; the "
                                          f"library takes {width.get(col, 1)} a row")
         try:  # the footer may lie: decoded in a process of its own, capped
-            demos = await decoder.read(raw, max_points, (h.space.dim, h.controls.dim))
+            demos = await decoder.read(raw, max_points, dims)
         except TooLarge as e:
             raise HTTPException(413, f"body: {e}") from None
         except NotParquet as e:
