@@ -223,8 +223,7 @@ def _recorded(name):
 
 def test_crowdskill_bottle_parameters_are_the_tuning_output():
     """PARAMS are what `crowdskill tune bottle` chose, on the split it
-    records, with the same budget of validation episodes for every method; a recorded
-    evaluation ran on test crowds with the tuning's choice."""
+    records, with the same budget of validation episodes for every method."""
     import json
 
     from crowdskill.evaluation import TuningSplit
@@ -239,10 +238,14 @@ def test_crowdskill_bottle_parameters_are_the_tuning_output():
     budget = {m: v["episodes"] for m, v in r["methods"].items()}
     assert set(budget) == {"crowdskill", "bc", "knn", "sobol"}
     assert len(set(budget.values())) == 1, budget
-    ev = _recorded("bottle.json")
-    if ev is not None:
-        assert ev["params"] == r["chosen"]
-        assert all(s >= 10_000 for s in ev["plan"]["crowd_seeds"])
+
+
+def test_the_recorded_bottle_evaluation_ran_the_tuning_choice_on_test_crowds():
+    r, ev = _recorded("bottle-tuning.json"), _recorded("bottle.json")
+    if r is None or ev is None:
+        pytest.skip("no bottle tuning or evaluation recorded")
+    assert ev["params"] == r["chosen"]
+    assert all(s >= 10_000 for s in ev["plan"]["crowd_seeds"])
 
 
 def test_a_failing_crowd_leaves_the_others_written(tmp_path, monkeypatch):
