@@ -1,0 +1,108 @@
+#!/usr/bin/env bash
+# Every result file of benchmarks/results from one clean commit (issue 13 item 10).
+#
+#   benchmarks/regenerate.sh OUT [PHASE ...]      PHASE: tune evals timing (default: all)
+#
+# - Runs this checkout's code and refuses to start when src/, pyproject.toml or the
+#   Makefile differ from HEAD: every file it writes is stamped with HEAD's commit.
+# - Resumes: a file already in OUT made at HEAD from clean code is kept (the bottle's
+#   evaluation also keeps its finished crowds, `--resume`).
+# - tune, then evals: success counts only, two jobs at a time on separate cores (their
+#   timings are not measurements); timing: one job at a time, alone on the machine.
+# - OGBench reads its datasets from $OGBENCH_DATA (default crowdskill-data/ogbench):
+#   the tuning dataset (seed 100) and the evaluation datasets (seeds 10000-10002), each
+#   in DATA/seed{S}-{episodes}/, made beforehand with
+#   `crowdskill data ogbench DATASET --seed S --out DATA/seed{S}-{episodes}`.
+# - About 9 hours of 2 cores in all (bottle evaluation 4, OGBench 3, the rest 2); long
+#   jobs log to OUT/NAME.log. When every phase is done, copy OUT/*.json and OUT/*.png
+#   into benchmarks/results and write the README's "Where it stands" from them.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+OUT=${1:?usage: benchmarks/regenerate.sh OUT [tune|evals|timing ...]}
+shift || true
+PHASES=${*:-tune evals timing}
+mkdir -p "$OUT"
+OUT=$(cd "$OUT" && pwd)
+DATA=${OGBENCH_DATA:-crowdskill-data/ogbench}
+PY=${PYTHON:-.venv/bin/python}
+HEAD=$(git rev-parse HEAD)
+if ! git diff --quiet HEAD -- src pyproject.toml Makefile; then
+  echo "src/, pyproject.toml or Makefile differ from HEAD: commit first" >&2
+  exit 1
+fi
+DATASETS="pointmaze-medium-stitch-v0 pointmaze-large-stitch-v0 pointmaze-giant-stitch-v0 pointmaze-giant-navigate-v0"
+
+fresh() {  # fresh FILE: made at HEAD from clean code
+  [ -f "$1" ] && "$PY" - "$1" "$HEAD" <<'EOF'
+import json, sys
+p = json.load(open(sys.argv[1])).get("provenance", {})
+sys.exit(0 if p.get("commit") == sys.argv[2] and p.get("dirty") is False else 1)
+EOF
+}
+
+job() {  # job NAME ARGS...: crowdskill ARGS, unless OUT/NAME.json is fresh
+  local name=$1; shift
+  if fresh "$OUT/$name.json"; then echo "$name: kept"; return; fi
+  echo "$name: $(date -u +%H:%M) start"
+  CROWDSKILL_PROGRESS=0 "$PY" -u -m crowdskill.cli "$@" > "$OUT/$name.log" 2>&1
+  echo "$name: $(date -u +%H:%M) done"
+}
+
+tune() {
+  ( job bottle-tuning tune bottle --json "$OUT/bottle-tuning.json"
+    job gym-InvertedPendulum-v5-noisy eval gym --env InvertedPendulum-v5 --crowd noisy \
+      --tuning-seeds 100 101 102 --no-sweep --json "$OUT/gym-InvertedPendulum-v5-noisy.json" --plots "$OUT"
+    job gym-InvertedPendulum-v5-partial eval gym --env InvertedPendulum-v5 --crowd partial \
+      --tuning-seeds 100 101 102 --no-sweep --json "$OUT/gym-InvertedPendulum-v5-partial.json" --plots "$OUT"
+  ) & local a=$!
+  ( job ogbench-tuning tune ogbench --dataset $DATASETS --dataset-seed 100 --tasks 20 \
+      --data "$DATA" --json "$OUT/ogbench-tuning.json"
+    job gym-InvertedDoublePendulum-v5-noisy eval gym --task examples/double_pendulum.py:task \
+      --json "$OUT/gym-InvertedDoublePendulum-v5-noisy.json" --plots "$OUT"
+    job gym-MountainCarContinuous-v0-quitting eval gym --task examples/mountain_car.py:task \
+      --json "$OUT/gym-MountainCarContinuous-v0-quitting.json" --plots "$OUT"
+  ) & local b=$!
+  wait $a; wait $b
+}
+
+evals() {
+  for f in bottle-tuning ogbench-tuning; do
+    fresh "$OUT/$f.json" || { echo "$f.json is not from HEAD: run the tune phase" >&2; exit 1; }
+  done
+  ( # --resume keeps the crowds already written, so this job is not skipped by name
+    echo "bottle: $(date -u +%H:%M) start"
+    CROWDSKILL_PROGRESS=0 "$PY" -u -m crowdskill.cli eval bottle --crowds 5 --cell-size-sweep \
+      --params "$OUT/bottle-tuning.json" --json "$OUT/bottle.json" --out "$OUT/bottle" \
+      --resume >> "$OUT/bottle.log" 2>&1
+    echo "bottle: $(date -u +%H:%M) done" ) & local a=$!
+  ( for d in $DATASETS; do
+      job "ogbench-$d" eval ogbench --dataset "$d" --params "$OUT/ogbench-tuning.json" \
+        --data "$DATA" --out "$OUT/ogbench" --json "$OUT/ogbench-$d.json"
+      if [ -f "$OUT/ogbench/$d.png" ]; then cp "$OUT/ogbench/$d.png" "$OUT/ogbench-$d.png"; fi
+    done ) & local b=$!
+  wait $a; wait $b
+}
+
+timing() {
+  job control bench control --json "$OUT/control.json"
+  job library bench library --json "$OUT/library.json" --plots "$OUT"
+  job rollouts bench rollouts --json "$OUT/rollouts.json"
+  job scale bench scale --json "$OUT/scale.json"
+  job index-1e5 bench index --dim 2 12 24 --cells 100000 --data trajectory \
+    --methods dualgraph hnswlib usearch faiss --json "$OUT/index-1e5.json" --plots "$OUT"
+  job index-uniform-1e5 bench index --dim 12 --cells 100000 --data uniform \
+    --methods dualgraph hnswlib faiss --json "$OUT/index-uniform-1e5.json" --plots "$OUT"
+  job index-1e6-12d bench index --dim 12 --cells 1000000 --data trajectory \
+    --methods dualgraph hnswlib usearch faiss --json "$OUT/index-1e6-12d.json" --plots "$OUT"
+  job index-1e6-24d bench index --dim 24 --cells 1000000 --data trajectory --cell-size 0.15854 \
+    --check-sample 50000 --methods dualgraph hnswlib faiss usearch \
+    --json "$OUT/index-1e6-24d.json" --plots "$OUT"
+}
+
+for phase in $PHASES; do
+  case $phase in
+    tune|evals|timing) echo "== $phase"; $phase ;;
+    *) echo "unknown phase $phase (tune, evals, timing)" >&2; exit 2 ;;
+  esac
+done
+echo "done: every file in $OUT is from $HEAD"
