@@ -5,8 +5,9 @@
 #
 # - Runs this checkout's code and refuses to start when src/, pyproject.toml or the
 #   Makefile differ from HEAD: every file it writes is stamped with HEAD's commit.
-# - Resumes: a file already in OUT made at HEAD from clean code is kept (the bottle's
-#   evaluation also keeps its finished crowds, `--resume`).
+# - Resumes: a file already in OUT made from clean code at a commit whose src/,
+#   pyproject.toml and Makefile are HEAD's is kept (issue 13's rule for a result set;
+#   the bottle's evaluation also keeps its finished crowds, `--resume`).
 # - tune, then evals: success counts only, two jobs at a time on separate cores (their
 #   timings are not measurements); timing: one job at a time, alone on the machine.
 # - OGBench reads its datasets from $OGBENCH_DATA (default crowdskill-data/ogbench):
@@ -32,12 +33,14 @@ if ! git diff --quiet HEAD -- src pyproject.toml Makefile; then
 fi
 DATASETS="pointmaze-medium-stitch-v0 pointmaze-large-stitch-v0 pointmaze-giant-stitch-v0 pointmaze-giant-navigate-v0"
 
-fresh() {  # fresh FILE: made at HEAD from clean code
-  [ -f "$1" ] && "$PY" - "$1" "$HEAD" <<'EOF'
-import json, sys
+fresh() {  # fresh FILE: made from clean code whose src/, pyproject.toml, Makefile are HEAD's
+  local commit
+  [ -f "$1" ] || return 1
+  commit=$("$PY" -c 'import json, sys
 p = json.load(open(sys.argv[1])).get("provenance", {})
-sys.exit(0 if p.get("commit") == sys.argv[2] and p.get("dirty") is False else 1)
-EOF
+print(p.get("commit") if p.get("dirty") is False else "")' "$1") || return 1
+  [ -n "$commit" ] && git cat-file -e "$commit^{commit}" 2>/dev/null &&
+    git diff --quiet "$commit" HEAD -- src pyproject.toml Makefile
 }
 
 job() {  # job NAME ARGS...: crowdskill ARGS, unless OUT/NAME.json is fresh
@@ -67,7 +70,7 @@ tune() {
 
 evals() {
   for f in bottle-tuning ogbench-tuning; do
-    fresh "$OUT/$f.json" || { echo "$f.json is not from HEAD: run the tune phase" >&2; exit 1; }
+    fresh "$OUT/$f.json" || { echo "$f.json is not from HEAD's code: run the tune phase" >&2; exit 1; }
   done
   ( # --resume keeps the crowds already written, so this job is not skipped by name
     echo "bottle: $(date -u +%H:%M) start"
@@ -105,4 +108,4 @@ for phase in $PHASES; do
     *) echo "unknown phase $phase (tune, evals, timing)" >&2; exit 2 ;;
   esac
 done
-echo "done: every file in $OUT is from $HEAD"
+echo "done: every file in $OUT is from the code of $HEAD"
