@@ -77,6 +77,7 @@ evals() {
     CROWDSKILL_PROGRESS=0 "$PY" -u -m crowdskill.cli eval bottle --crowds 5 --cell-size-sweep \
       --params "$OUT/bottle-tuning.json" --json "$OUT/bottle.json" --out "$OUT/bottle" \
       --resume >> "$OUT/bottle.log" 2>&1
+    for f in crowds success sweep; do cp "$OUT/bottle/$f.png" "$OUT/bottle-$f.png"; done
     echo "bottle: $(date -u +%H:%M) done" ) & local a=$!
   ( for d in $DATASETS; do
       job "ogbench-$d" eval ogbench --dataset "$d" --params "$OUT/ogbench-tuning.json" \
