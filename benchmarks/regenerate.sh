@@ -27,20 +27,19 @@ OUT=$(cd "$OUT" && pwd)
 DATA=${OGBENCH_DATA:-crowdskill-data/ogbench}
 PY=${PYTHON:-.venv/bin/python}
 HEAD=$(git rev-parse HEAD)
-if ! git diff --quiet HEAD -- src pyproject.toml Makefile; then
-  echo "src/, pyproject.toml or Makefile differ from HEAD: commit first" >&2
+# the code paths and the "same code" rule are the result files' own (Provenance)
+if ! "$PY" -c 'import sys; from crowdskill.evaluation import Provenance
+sys.exit(1 if Provenance().dirty else 0)'; then
+  echo "the code (src/, pyproject.toml, Makefile) differs from HEAD, or crowdskill does not" \
+       "import: commit first" >&2
   exit 1
 fi
 DATASETS="pointmaze-medium-stitch-v0 pointmaze-large-stitch-v0 pointmaze-giant-stitch-v0 pointmaze-giant-navigate-v0"
 
-fresh() {  # fresh FILE: made from clean code whose src/, pyproject.toml, Makefile are HEAD's
-  local commit
-  [ -f "$1" ] || return 1
-  commit=$("$PY" -c 'import json, sys
+fresh() {  # fresh FILE: made from clean code that is HEAD's (Provenance.same_code_as)
+  [ -f "$1" ] && "$PY" -c 'import json, sys; from crowdskill.evaluation import Provenance
 p = json.load(open(sys.argv[1])).get("provenance", {})
-print(p.get("commit") if p.get("dirty") is False else "")' "$1") || return 1
-  [ -n "$commit" ] && git cat-file -e "$commit^{commit}" 2>/dev/null &&
-    git diff --quiet "$commit" HEAD -- src pyproject.toml Makefile
+sys.exit(0 if p.get("dirty") is False and Provenance().same_code_as(p.get("commit")) else 1)' "$1"
 }
 
 job() {  # job NAME ARGS...: crowdskill ARGS, unless OUT/NAME.json is fresh
