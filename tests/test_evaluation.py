@@ -84,6 +84,31 @@ def test_grid_search_takes_only_a_tuning_split_and_counts_its_budget():
     assert best == {"kp": 0.0} and "tie" in logged[-1]
 
 
+def test_a_tie_goes_to_the_coarser_library_and_only_a_tie():
+    from crowdskill.evaluation import coarser
+    task = BlockTask()
+    sampler = lambda rng: np.array([rng.uniform(0.1, 0.4), 0.0])
+    split = TuningSplit((100,), n_starts=3)
+    gains = {1.0: 0.0, 2.0: -1.0, 4.0: 8.0}  # factor -> a PD gain: 0 and -1 both fail
+    build = lambda p, ci: PD(gains[p["cell_size_factor"]])
+    logged = []
+    best, _, _ = grid_search(task, [{"cell_size_factor": 1.0}, {"cell_size_factor": 2.0}],
+                             build, split, sampler, log=logged.append, prefer=coarser)
+    assert best == {"cell_size_factor": 2.0} and "preferred" in logged[-1]
+    # more successes beat coarseness
+    best, _, _ = grid_search(task, [{"cell_size_factor": 4.0}, {"cell_size_factor": 2.0}],
+                             build, split, sampler, log=logged.append, prefer=coarser)
+    assert best == {"cell_size_factor": 4.0}
+    best, _, _ = grid_search(task, [{"cell_size_factor": 2.0}, {"cell_size_factor": 4.0}],
+                             build, split, sampler, log=logged.append, prefer=coarser)
+    assert best == {"cell_size_factor": 4.0}
+    # Sobol cells: fewer centres first, then the larger multiple of their spacing
+    assert coarser({"cells": 256, "spacing": 1.0}) > coarser({"cells": 1024, "spacing": 2.0})
+    assert coarser({"cells": 256, "spacing": 2.0}) > coarser({"cells": 256, "spacing": 1.0})
+    # parameters without cells are all equal: their ties go to the first listed
+    assert coarser({"k": 1}) == coarser({"k": 5})
+
+
 def test_episode_runner_resets_counts_modes_and_uses_the_task_success():
     task = BlockTask()
     pol = PD(8.0)

@@ -9,10 +9,12 @@ tuning crowd:
 
 - crowdskill: the cell size by the documented rule (a factor of the crowd's own data
   scale, :func:`crowdskill.cells.suggest_cell_sizes`; four factors with the default
-  knobs, in increasing order, so a tie goes to the smaller), then four single changes of the controller's knobs at the best factor (kept
-  only if strictly better than every factor);
+  knobs; a tie goes to the larger, :func:`crowdskill.evaluation.tuning.coarser`), then
+  four single changes of the controller's knobs at the best factor (kept only if
+  strictly better than every factor);
 - BC: width, weight decay and epochs; k-NN: k and feature scaling; Sobol cells: the
-  number of cells and the cell size as a multiple of the centres' own spacing.
+  number of cells and the cell size as a multiple of the centres' own spacing (a tie
+  goes to the fewest cells, then the larger multiple, as for crowdskill).
 
 The chosen parameters are written to the JSON; ``bottle_methods.PARAMS`` holds them
 (a test checks that the two agree).
@@ -27,7 +29,7 @@ import numpy as np
 from .. import progress
 from ..cells import CELL_SIZE_FACTORS, data_scale
 from ..envs.bottle import BottleTask
-from ..evaluation import Provenance, TuningSplit, grid_search, write_result
+from ..evaluation import Provenance, TuningSplit, coarser, grid_search, write_result
 from ..mentors.bottle import beneath_start, crowd_demonstrations
 from .bottle_methods import (FRAME, PARAMS, build_library, make_baselines,
                              make_controller)
@@ -108,7 +110,7 @@ def run(args):
          for c in crowds])), 5)
     if "crowdskill" in args.methods:
         best, s1, n1 = grid_search(task, candidates("crowdskill-cells"), ours, split,
-                                   beneath_start, name="crowdskill cell size")
+                                   beneath_start, name="crowdskill cell size", prefer=coarser)
         top = max(s["successes"] for s in s1)
         alt, s2, n2 = grid_search(task, candidates("crowdskill-knobs", best), ours, split,
                                   beneath_start, name="crowdskill knobs")
@@ -119,7 +121,7 @@ def run(args):
     for name in ("bc", "knn", "sobol"):
         if name in args.methods:
             best, sc, n = grid_search(task, candidates(name), baseline(name), split,
-                                      beneath_start, name=name)
+                                      beneath_start, name=name, prefer=coarser)
             chosen[name] = best
             record[name] = {"scores": sc, "episodes": n}
     crowd_info = [{"seed": s, "demo_failures": sum(d.outcome != "success" for d in c)}

@@ -17,12 +17,13 @@ import numpy as np
 from .. import progress
 from ..baselines import BehaviourCloning, KNNRegression, NearestReplay, OpenLoopRoute
 from ..cells import CELL_SIZE_FACTORS, data_scale
-from ..evaluation import grid_search
+from ..evaluation import coarser, grid_search
 from ..library import KnowledgeLibrary
 from ..synthesis import SkillController
 from .discretization import sobol_cells, sobol_spacing
 
-# the defaults: each method's first candidate (a tie goes to it, and is reported)
+# the defaults: each method's first candidate (a tie among candidates with the same
+# library goes to it, and is reported; among cell sizes, to the coarsest)
 DEFAULTS = {
     "crowdskill": {"cell_size_factor": 1.0, "segment_points": 5, "lookahead": 3, "horizon": 4,
                    "min_step": 0.0, "stall_seconds": None, "fallback_distance": 2.0,
@@ -191,7 +192,7 @@ def tune(desc, split, crowds, n_candidates=CANDIDATES_PER_METHOD, methods=TUNED,
         with bar_for(name, len(cands)) as bar:
             best, scores, used = grid_search(
                 task, cands, lambda p, ci: Counted(build(p, ci), bar), split,
-                desc.tuning_starts, log=log, name=name)
+                desc.tuning_starts, log=log, name=name, prefer=coarser)
         top = max(s["successes"] for s in scores)
         tied = [s["params"] for s in scores if s["successes"] == top]
         return best, scores, used, tied
@@ -240,8 +241,9 @@ def tune(desc, split, crowds, n_candidates=CANDIDATES_PER_METHOD, methods=TUNED,
             if len(tied) > 1:
                 record["ties"][name] = tied
     for k, v in record["ties"].items():
-        log(f"TIE in {k}'s selection: {len(v)} candidates scored the same; the first listed "
-            f"(the default where it is among them) was taken: {v[0]}")
+        log(f"TIE in {k}'s selection: {len(v)} candidates scored the same; the coarsest "
+            f"library, then the first listed (the default where it is among them), was "
+            f"taken: {params[k]}")
     return params, record
 
 

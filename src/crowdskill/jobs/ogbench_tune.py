@@ -17,7 +17,7 @@ import numpy as np
 
 from ..baselines import GraphSearch
 from ..envs.ogbench import free_cells, grid_distances, task_for
-from ..evaluation import Provenance, TuningSplit, grid_search, write_result
+from ..evaluation import Provenance, TuningSplit, coarser, grid_search, write_result
 from . import ogbench_data
 from .ogbench_eval import DEFAULTS, build_library, demonstrations, make_policy
 
@@ -38,7 +38,8 @@ def register(sub):
 
 
 def candidates(task=None):
-    """The same number for every method; the defaults first (ties go to them). Graph
+    """The same number for every method; the defaults first (a tie goes to the coarsest
+    library among the tied, then to the first listed: :func:`~crowdskill.evaluation.tuning.coarser`). Graph
     search steers the state directly: not where there are fewer controls than state
     dimensions (the cube)."""
     ours = DEFAULTS["crowdskill"]
@@ -119,7 +120,7 @@ def tune(dataset, seed, n_tasks, data_dir, log=print):
     sampler = tuning_sampler(task)
     for name, cands in candidates(task).items():
         best, scores, used = grid_search(task, cands, builder(name), split, sampler, log=log,
-                                         name=f"{dataset} {name}")
+                                         name=f"{dataset} {name}", prefer=coarser)
         chosen[name] = best
         record[name] = {"scores": scores, "episodes": used}
     for lib in libs.values():
