@@ -89,19 +89,21 @@ def test_a_tie_goes_to_the_coarser_library_and_only_a_tie():
     task = BlockTask()
     sampler = lambda rng: np.array([rng.uniform(0.1, 0.4), 0.0])
     split = TuningSplit((100,), n_starts=3)
-    gains = {1.0: 0.0, 2.0: -1.0, 4.0: 8.0}  # factor -> a PD gain: 0 and -1 both fail
+    gains = {1.0: 0.0, 2.0: -1.0, 0.5: 8.0}  # factor -> a PD gain: 0 and -1 both fail
     build = lambda p, ci: PD(gains[p["cell_size_factor"]])
     logged = []
     best, _, _ = grid_search(task, [{"cell_size_factor": 1.0}, {"cell_size_factor": 2.0}],
                              build, split, sampler, log=logged.append, prefer=coarser)
     assert best == {"cell_size_factor": 2.0} and "preferred" in logged[-1]
-    # more successes beat coarseness
-    best, _, _ = grid_search(task, [{"cell_size_factor": 4.0}, {"cell_size_factor": 2.0}],
+    # more successes beat coarseness: the finest, listed last, wins outright
+    best, _, _ = grid_search(task, [{"cell_size_factor": 2.0}, {"cell_size_factor": 0.5}],
                              build, split, sampler, log=logged.append, prefer=coarser)
-    assert best == {"cell_size_factor": 4.0}
-    best, _, _ = grid_search(task, [{"cell_size_factor": 2.0}, {"cell_size_factor": 4.0}],
+    assert best == {"cell_size_factor": 0.5}
+    # equal preference: the first listed
+    best, _, _ = grid_search(task, [{"cell_size_factor": 1.0, "k": 1},
+                                    {"cell_size_factor": 1.0, "k": 2}],
                              build, split, sampler, log=logged.append, prefer=coarser)
-    assert best == {"cell_size_factor": 4.0}
+    assert best == {"cell_size_factor": 1.0, "k": 1}
     # Sobol cells: fewer centres first, then the larger multiple of their spacing
     assert coarser({"cells": 256, "spacing": 1.0}) > coarser({"cells": 1024, "spacing": 2.0})
     assert coarser({"cells": 256, "spacing": 2.0}) > coarser({"cells": 256, "spacing": 1.0})

@@ -253,3 +253,18 @@ def test_gcbc_conditions_on_the_goal_dimensions_only():
     assert cube([0.2, 0.3]).shape == (1,)
     with pytest.raises(ValueError, match=r"\['cub'\] are not state dimensions"):
         GoalConditionedBC(space, controls, goal_dims=["cub"], **kw).fit(demos)
+
+
+def test_tuning_ties_keep_the_default_knobs_then_take_the_coarser_cells():
+    from crowdskill.jobs.ogbench_eval import DEFAULTS
+    from crowdskill.jobs.ogbench_tune import _prefer, candidates
+    cands = candidates()["crowdskill"]
+    key = _prefer(DEFAULTS["crowdskill"])
+    by_cells = [c for c in cands if key(c)[0]]
+    knobs = [c for c in cands if not key(c)[0]]
+    assert {c["cell_size_factor"] for c in by_cells} == {0.5, 1.0, 2.0} and knobs
+    # a knob change never wins a tie against the default knobs, even at a finer cell size
+    finest = min(by_cells, key=lambda c: c["cell_size_factor"])
+    assert all(key(finest) > key(k) for k in knobs)
+    # among the default knobs, the coarser cells
+    assert max(by_cells, key=key)["cell_size_factor"] == 2.0

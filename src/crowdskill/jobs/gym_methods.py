@@ -242,8 +242,8 @@ def tune(desc, split, crowds, n_candidates=CANDIDATES_PER_METHOD, methods=TUNED,
                 record["ties"][name] = tied
     for k, v in record["ties"].items():
         log(f"TIE in {k}'s selection: {len(v)} candidates scored the same; the coarsest "
-            f"library, then the first listed (the default where it is among them), was "
-            f"taken: {params[k]}")
+            f"library among them (cell-based methods), else the first listed, was taken: "
+            f"{params[k]}")
     return params, record
 
 

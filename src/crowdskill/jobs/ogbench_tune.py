@@ -25,6 +25,14 @@ DEFAULT_SEED = 100
 CELL_FACTORS = (1.0, 0.5, 2.0)
 
 
+def _prefer(defaults):
+    """How a tie is broken in one list of cell sizes and knob changes: the default knobs
+    before a change of them (a change must win outright, as in the two-stage tunings of
+    the bottle and the Gym tasks), then the coarser library (:func:`coarser`)."""
+    knobs = {k: v for k, v in defaults.items() if k != "cell_size_factor"}
+    return lambda p: (all(p.get(k) == v for k, v in knobs.items()), coarser(p))
+
+
 def register(sub):
     p = sub.add_parser("ogbench", help="choose every method's parameters for OGBench datasets "
                                        "on tasks of our own drawing")
@@ -120,7 +128,8 @@ def tune(dataset, seed, n_tasks, data_dir, log=print):
     sampler = tuning_sampler(task)
     for name, cands in candidates(task).items():
         best, scores, used = grid_search(task, cands, builder(name), split, sampler, log=log,
-                                         name=f"{dataset} {name}", prefer=coarser)
+                                         name=f"{dataset} {name}",
+                                         prefer=_prefer(DEFAULTS[name]))
         chosen[name] = best
         record[name] = {"scores": scores, "episodes": used}
     for lib in libs.values():
