@@ -17,12 +17,20 @@ import numpy as np
 
 from ..baselines import GraphSearch
 from ..envs.ogbench import free_cells, grid_distances, task_for
-from ..evaluation import Provenance, TuningSplit, grid_search, write_result
+from ..evaluation import Provenance, TuningSplit, coarser, grid_search, write_result
 from . import ogbench_data
 from .ogbench_eval import DEFAULTS, build_library, demonstrations, make_policy
 
 DEFAULT_SEED = 100
 CELL_FACTORS = (1.0, 0.5, 2.0)
+
+
+def _prefer(defaults):
+    """How a tie is broken in one list of cell sizes and knob changes: the default knobs
+    before a change of them (a change must win outright, as in the two-stage tunings of
+    the bottle and the Gym tasks), then the coarser library (:func:`coarser`)."""
+    knobs = {k: v for k, v in defaults.items() if k != "cell_size_factor"}
+    return lambda p: (all(p.get(k) == v for k, v in knobs.items()), coarser(p))
 
 
 def register(sub):
@@ -38,7 +46,8 @@ def register(sub):
 
 
 def candidates(task=None):
-    """The same number for every method; the defaults first (ties go to them). Graph
+    """The same number for every method; the defaults first (a tie goes to the coarsest
+    library among the tied, then to the first listed: :func:`~crowdskill.evaluation.tuning.coarser`). Graph
     search steers the state directly: not where there are fewer controls than state
     dimensions (the cube)."""
     ours = DEFAULTS["crowdskill"]
@@ -119,7 +128,8 @@ def tune(dataset, seed, n_tasks, data_dir, log=print):
     sampler = tuning_sampler(task)
     for name, cands in candidates(task).items():
         best, scores, used = grid_search(task, cands, builder(name), split, sampler, log=log,
-                                         name=f"{dataset} {name}")
+                                         name=f"{dataset} {name}",
+                                         prefer=_prefer(DEFAULTS[name]))
         chosen[name] = best
         record[name] = {"scores": scores, "episodes": used}
     for lib in libs.values():
