@@ -500,6 +500,28 @@ def test_an_upload_to_a_library_whose_writer_queue_is_full_is_a_503_over_http(tm
         assert r.status_code == 201 and stats()["demonstrations"] == 1, r.text
 
 
+def test_a_stopped_app_closes_its_libraries_so_the_next_one_opens_them(tmp_path):
+    """At shutdown every library the app opened is closed: its queued writes are
+    stored and its write lock released, so a second app on the same folder (in this
+    process, as a restarted server would be) opens it instead of answering 409."""
+    from fastapi.testclient import TestClient
+    from crowdskill.service.app import create_app
+    _block_library(tmp_path).close()
+    tok = add_mentor(tmp_path, "ann")
+    with TestClient(create_app(tmp_path)) as client:
+        r = client.post("/v1/demonstrations", params={"library": "block"},
+                        json=demo_json(1), headers=H(tok))
+        assert r.status_code == 201, r.text
+        libs = client.app.state.libraries
+    assert libs.open == {}
+    with TestClient(create_app(tmp_path)) as client:
+        r = client.get("/v1/libraries/block", headers=H(tok))
+        assert r.status_code == 200 and r.json()["demonstrations"] == 1, r.text
+        r = client.post("/v1/demonstrations", params={"library": "block"},
+                        json=demo_json(2), headers=H(tok))
+        assert r.status_code == 201, r.text
+
+
 def _block_library(data, name="block"):
     """An empty block library ``name`` under ``data`` (the service's layout), open for
     writing."""

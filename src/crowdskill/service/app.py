@@ -55,6 +55,7 @@ def create_app(data_dir, rate_per_minute=RATE_PER_MINUTE, max_body=MAX_BODY,
         try:
             yield
         finally:
+            libs.close()
             decoder.close()
 
     app = FastAPI(title="crowdskill", version="1", lifespan=lifespan,

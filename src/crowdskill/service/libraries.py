@@ -60,6 +60,9 @@ class LocalLibrary:
     def read(self, fn):
         return self.writer.read(fn)
 
+    def close(self):
+        self.writer.close()
+
 
 class LoggedLibrary:
     """A library whose log this process appends to; its builder runs elsewhere."""
@@ -91,6 +94,9 @@ class LoggedLibrary:
                                      "(is `crowdskill build` running?)",
                                 headers={"Retry-After": "1"})
         return fn(lib)
+
+    def close(self):
+        self.log.close()
 
 
 class Libraries:
@@ -145,6 +151,15 @@ class Libraries:
                                              "another process; try again when it is "
                                              "closed") from None
             return self.open[name]
+
+    def close(self):
+        """Close every open library (at the app's shutdown): queued writes finish, the
+        index snapshots are written and the write locks released."""
+        for name in list(self.open):
+            with self._lock_for(name):
+                lib = self.open.pop(name, None)
+                if lib is not None:
+                    lib.close()
 
     def create(self, name, params):
         p = self.path(name)

@@ -81,12 +81,16 @@ class Writer:
         self.lib = lib
         self.q = queue.Queue(maxsize=max_queue)
         self.lock = SharedLock()
+        self.closed = False
         self.t = threading.Thread(target=self._run, daemon=True)
         self.t.start()
 
     def _run(self):
         while True:
-            fn, fut = self.q.get()
+            item = self.q.get()
+            if item is None:  # close(): every write queued before it is done
+                return
+            fn, fut = item
             try:
                 with self.lock.exclusive():
                     result = fn(self.lib)
@@ -99,9 +103,22 @@ class Writer:
             return fn(self.lib)
 
     def submit(self, fn):
+        if self.closed:
+            raise RuntimeError("the library is closed")
         fut = Future()
         try:
             self.q.put_nowait((fn, fut))
         except queue.Full:
             raise Busy(self.q.maxsize) from None
         return fut
+
+    def close(self):
+        """Finish every write already queued, then close the library (its index snapshot
+        is written and its write lock released)."""
+        if self.closed:
+            return
+        self.closed = True
+        self.q.put(None)  # waits for room: the queue's writes are not dropped
+        self.t.join()
+        with self.lock.exclusive():
+            self.lib.close()
