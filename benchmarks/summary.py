@@ -1,0 +1,122 @@
+"""Where every result file came from, and its headline numbers, as Markdown.
+
+    python benchmarks/summary.py [DIR]        (default benchmarks/results)
+
+Prints one table of provenance (commit, dirty flag, wall time, whether the file's code is
+HEAD's) and one line of headline numbers per file, read from the files themselves, so
+that the README's "Where it stands" can be written from them and checked against them.
+Exits 1 when the files come from more than one commit or any from modified code: a
+result set is of one clean commit (issue 13, item 10).
+"""
+import json
+import sys
+from pathlib import Path
+
+from crowdskill.evaluation import Provenance
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _frac(n, of):
+    return f"{n}/{of}"
+
+
+def _gym(d):
+    return ", ".join(f"{m} {_frac(r['successes'], r['starts'])}"
+                     for m, r in d["methods"].items())
+
+
+def _bottle(d):
+    per = ", ".join(str(c["successes"]) for c in d["crowds"])
+    out = (f"crowdskill per crowd {per} of {d['starts']} (median {d['median_successes']:g},"
+           f" worst {d['min_successes']})")
+    practice = [c["self_practice"][-1] for c in d["crowds"] if c.get("self_practice")]
+    if practice:
+        out += "; after practice " + ", ".join(map(str, practice))
+    if d.get("sweep"):
+        out += "; sweep " + ", ".join(f"{s['crowd']}@{s['factor']:g}x {s['successes']}"
+                                      for s in d["sweep"])
+    best = {m: max(c["baselines"][m]["successes"] for c in d["crowds"])
+            for m in d["crowds"][0].get("baselines", {})}
+    if best:
+        out += "; baselines' best crowd " + ", ".join(f"{m} {n}" for m, n in best.items())
+    return out
+
+
+def _ogbench(d):
+    rows = [f"crowdskill {d['success_rate']:.3f} / {d['success_rate_min']:.3f}"]
+    rows += [f"{m} {b['success_rate']:.3f} / {b['success_rate_min']:.3f}"
+             for m, b in d.get("baselines", {}).items()]
+    return "mean / worst dataset: " + ", ".join(rows) + f"; {d['cells']} cells"
+
+
+def _tuning(d):
+    return "chosen: " + json.dumps(d["chosen"], sort_keys=True)[:400]
+
+
+def _index(d):
+    return "; ".join(f"{r['method']} {r['dim']}-D {r['cells']:,} cells {r['points_per_s']:,.0f}"
+                     f" pts/s, wrong {100 * r['wrong_rate']:.3f} %, locate"
+                     f" {r.get('locate_p50_us', float('nan')):.0f} us" for r in d["runs"])
+
+
+def _keys(*names):
+    return lambda d: ", ".join(f"{k} {d[k]:.4g}" if isinstance(d[k], float) else f"{k} {d[k]}"
+                               for k in names if k in d)
+
+
+HEADLINES = {  # file-name prefix -> headline
+    "bottle-tuning": _tuning, "ogbench-tuning": _tuning, "bottle": _bottle,
+    "gym-": _gym, "ogbench-": _ogbench, "index-": _index,
+    "control": _keys("cells", "resynth_p50_ms", "resynth_p99_ms"),
+    "library": _keys("route_p50_ms", "route_p99_ms", "cells", "edges", "bytes_1x",
+                     "bytes_10x"),
+    "rollouts": _keys("episodes", "identical", "speedup_2_over_1"),
+    "scale": _keys("uploads", "acknowledged", "stored", "lost", "uploads_per_s", "speedup"),
+}
+
+
+def headline(name, d):
+    for prefix, f in HEADLINES.items():
+        if name.startswith(prefix):
+            try:
+                return f(d)
+            except (KeyError, TypeError, ValueError) as e:
+                return f"(no headline: {type(e).__name__} {e})"
+    return ""
+
+
+def summarize(folder):
+    """(Markdown text, the set of commits, whether any file is dirty or lacks provenance)."""
+    files = sorted(Path(folder).glob("*.json"))
+    here = Provenance(argv=[])  # the one rule for "the same code" (src, pyproject, Makefile)
+    commits, bad = set(), False
+    lines = ["| file | commit | dirty | wall | code as HEAD's |", "|---|---|---|---|---|"]
+    heads = []
+    for f in files:
+        d = json.loads(f.read_text())
+        p = d.get("provenance") or {}
+        commit = p.get("commit")
+        bad |= commit is None or p.get("dirty") is not False
+        commits.add(commit)
+        same = here.same_code_as(commit)
+        wall = p.get("wall_s") or p.get("wall_time_s")
+        lines.append(f"| {f.name} | {(commit or 'none')[:7]} | {p.get('dirty')} | "
+                     f"{'' if wall is None else f'{wall:.0f} s'} | "
+                     f"{'yes' if same else 'no'} |")
+        heads.append(f"- **{f.stem}**: {headline(f.stem, d)}")
+    lines += ["", *heads, "",
+              f"{len(files)} files from {len(commits)} commit(s)"
+              + ("; some modified or without provenance" if bad else "")]
+    return "\n".join(lines), commits, bad
+
+
+def main(argv=None):
+    argv = sys.argv[1:] if argv is None else argv
+    text, commits, bad = summarize(argv[0] if argv else ROOT / "benchmarks" / "results")
+    print(text)
+    return 0 if len(commits) <= 1 and not bad else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

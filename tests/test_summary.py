@@ -1,0 +1,54 @@
+"""benchmarks/summary.py: a result set is of one clean commit, and says so when it is not."""
+import importlib.util
+import json
+import subprocess
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+spec = importlib.util.spec_from_file_location("summary", ROOT / "benchmarks" / "summary.py")
+summary = importlib.util.module_from_spec(spec)
+spec.loader.exec_module(summary)
+
+
+def _git(*args):
+    return subprocess.run(["git", "-C", str(ROOT), *args], capture_output=True, text=True,
+                          check=True).stdout.strip()
+
+
+def _write(folder, name, commit, dirty=False, **body):
+    (folder / name).write_text(json.dumps({"provenance": {"commit": commit, "dirty": dirty,
+                                                          "wall_s": 12.0}, **body}))
+
+
+GYM = {"methods": {"crowdskill": {"successes": 7, "starts": 50},
+                   "bc": {"successes": 9, "starts": 50}}}
+
+
+def test_one_clean_commit_passes_and_reads_the_headline(tmp_path):
+    head = _git("rev-parse", "HEAD")
+    _write(tmp_path, "gym-X-noisy.json", head, **GYM)
+    _write(tmp_path, "control.json", head, cells=10, resynth_p99_ms=3.5)
+    text, commits, bad = summary.summarize(tmp_path)
+    assert commits == {head} and not bad
+    assert "crowdskill 7/50, bc 9/50" in text and "resynth_p99_ms 3.5" in text
+    assert "2 files from 1 commit(s)" in text
+    assert summary.main([str(tmp_path)]) == 0
+
+
+def test_mixed_commits_a_dirty_file_or_no_provenance_fail(tmp_path):
+    head = _git("rev-parse", "HEAD")
+    old = "0" * 40  # a commit this clone does not hold: its code cannot be HEAD's
+    _write(tmp_path, "gym-A.json", head, **GYM)
+    _write(tmp_path, "gym-B.json", old, **GYM)
+    text, commits, _ = summary.summarize(tmp_path)
+    assert len(commits) == 2 and summary.main([str(tmp_path)]) == 1
+    row = next(line for line in text.splitlines() if line.startswith("| gym-B.json"))
+    assert row.endswith("| no |")  # its code is not HEAD's
+    (tmp_path / "gym-B.json").unlink()
+    _write(tmp_path, "gym-C.json", head, dirty=True, **GYM)
+    assert summary.main([str(tmp_path)]) == 1
+    (tmp_path / "gym-C.json").unlink()
+    (tmp_path / "plain.json").write_text("{}")
+    assert summary.main([str(tmp_path)]) == 1
+    (tmp_path / "plain.json").unlink()
+    assert summary.main([str(tmp_path)]) == 0
