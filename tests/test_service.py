@@ -522,6 +522,77 @@ def test_a_stopped_app_closes_its_libraries_so_the_next_one_opens_them(tmp_path)
         assert r.status_code == 201, r.text
 
 
+class _Closing:
+    """The library a writer closes last: records what was written, and when it closed."""
+
+    def __init__(self):
+        self.written, self.closed_after = [], None
+
+    def close(self):
+        self.closed_after = list(self.written)
+
+
+def test_a_closing_writer_finishes_its_queue_then_closes_and_refuses_more():
+    from crowdskill.service.writer import Closed, Writer
+    lib, gate, taken = _Closing(), threading.Event(), threading.Event()
+    w = Writer(lib)
+    first = w.submit(lambda lib: (taken.set(), gate.wait(10), lib.written.append(0))[1])
+    assert taken.wait(10)
+    queued = [w.submit(lambda lib, i=i: lib.written.append(i) or i) for i in range(1, 6)]
+    closer = threading.Thread(target=w.close)
+    closer.start()
+    time.sleep(0.05)
+    assert closer.is_alive() and lib.closed_after is None  # waits for the queued writes
+    with pytest.raises(Closed) as e:
+        w.submit(lambda lib: 1)
+    assert e.value.status_code == 503 and e.value.headers["Retry-After"] == "1"
+    gate.set()
+    closer.join(10)
+    assert first.result(0) and [f.result(0) for f in queued] == [1, 2, 3, 4, 5]
+    assert lib.closed_after == [0, 1, 2, 3, 4, 5]  # every queued write before the close
+    with pytest.raises(Closed):
+        w.read(lambda lib: 1)
+    w.close()  # twice is once
+
+
+def test_a_write_whose_request_was_cancelled_is_not_made_and_the_writer_goes_on():
+    from crowdskill.service.writer import Writer
+    lib, gate, taken = _Closing(), threading.Event(), threading.Event()
+    w = Writer(lib)
+    w.submit(lambda lib: (taken.set(), gate.wait(10))[1])
+    assert taken.wait(10)
+    cancelled = w.submit(lambda lib: lib.written.append("cancelled"))
+    assert cancelled.cancel()  # as asyncio.wrap_future does when its request is cancelled
+    later = w.submit(lambda lib: lib.written.append("later") or 1)
+    gate.set()
+    assert later.result(10) == 1 and lib.written == ["later"]
+    w.close()
+    assert lib.closed_after == ["later"]
+
+
+def test_a_stopping_service_opens_no_library_and_closes_the_rest_past_an_error(tmp_path):
+    from fastapi import HTTPException
+    from crowdskill.service.libraries import Libraries
+    for name in ("a", "b"):
+        _block_library(tmp_path, name).close()
+    libs = Libraries(tmp_path)
+    a, b = libs.get("a"), libs.get("b")
+    calls = []
+    a.close = lambda: (calls.append("a"), 1 / 0)  # a failing snapshot write, say
+    b_close = b.close
+    b.close = lambda: (calls.append("b"), b_close())
+    with pytest.raises(ZeroDivisionError):
+        libs.close()
+    assert sorted(calls) == ["a", "b"] and libs.open == {}
+    for open_it in (lambda: libs.get("b"), lambda: libs.create("c", {})):
+        with pytest.raises(HTTPException) as e:
+            open_it()
+        assert e.value.status_code == 503
+    again = Libraries(tmp_path)  # b's write lock was released despite a's error
+    assert again.get("b") is not None
+    again.close()
+
+
 def _block_library(data, name="block"):
     """An empty block library ``name`` under ``data`` (the service's layout), open for
     writing."""

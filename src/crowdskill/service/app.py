@@ -55,8 +55,10 @@ def create_app(data_dir, rate_per_minute=RATE_PER_MINUTE, max_body=MAX_BODY,
         try:
             yield
         finally:
-            libs.close()
-            decoder.close()
+            try:
+                libs.close()
+            finally:
+                decoder.close()
 
     app = FastAPI(title="crowdskill", version="1", lifespan=lifespan,
                   description="Demonstration upload and skill synthesis for a crowd of mentors.")

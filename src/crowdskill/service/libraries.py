@@ -22,7 +22,7 @@ from fastapi import HTTPException
 from ..library import KnowledgeLibrary
 from ..library.builder import LogWriter
 from ..library.store import LibraryLocked, store_exists
-from .writer import Writer
+from .writer import Closed, Writer
 
 
 def library_location(root, name, store=None):
@@ -68,8 +68,14 @@ class LoggedLibrary:
     """A library whose log this process appends to; its builder runs elsewhere."""
 
     def __init__(self, location):
-        self.log = LogWriter(location)
-        self.space, self.controls = self.log.space, self.log.controls
+        self._log = LogWriter(location)
+        self.space, self.controls = self._log.space, self._log.controls
+
+    @property
+    def log(self):
+        if self._log is None:  # a request that held this handle across the shutdown
+            raise Closed()
+        return self._log
 
     async def upload(self, demo, key):
         demo_id, duplicate = await asyncio.to_thread(self.log.append, demo, key)
@@ -96,7 +102,9 @@ class LoggedLibrary:
         return fn(lib)
 
     def close(self):
-        self.log.close()
+        log, self._log = self._log, None
+        if log is not None:
+            log.close()
 
 
 class Libraries:
@@ -111,6 +119,7 @@ class Libraries:
         # read without one (a dict read is atomic); ``lock`` guards ``_opening``
         self.lock = threading.Lock()
         self._opening = {}            # name -> the lock held while that library opens
+        self.closed = False           # close() began: nothing opens any more
 
     def path(self, name):
         from ..library.store_postgres import NAME
@@ -141,6 +150,7 @@ class Libraries:
         if not store_exists(p):  # before a lock is made for it: names cost nothing
             raise HTTPException(404, f"no library {name!r}")
         with self._lock_for(name):
+            self._refuse_if_closed()
             if name not in self.open:
                 if not store_exists(p):  # a create that failed meanwhile removed it
                     raise HTTPException(404, f"no library {name!r}")
@@ -152,18 +162,34 @@ class Libraries:
                                              "closed") from None
             return self.open[name]
 
+    def _refuse_if_closed(self):
+        if self.closed:
+            raise HTTPException(503, "the service is stopping", headers={"Retry-After": "1"})
+
     def close(self):
         """Close every open library (at the app's shutdown): queued writes finish, the
-        index snapshots are written and the write locks released."""
-        for name in list(self.open):
+        index snapshots are written and the write locks released. A library still
+        opening finishes first and is closed too; one that fails to close does not keep
+        the others open (the first error is raised once all are done)."""
+        self.closed = True
+        with self.lock:
+            names = list(self._opening)  # every name that ever opened or began to
+        errors = []
+        for name in names:
             with self._lock_for(name):
                 lib = self.open.pop(name, None)
                 if lib is not None:
-                    lib.close()
+                    try:
+                        lib.close()
+                    except Exception as e:  # noqa: BLE001 - raised below, after the rest
+                        errors.append(e)
+        if errors:
+            raise errors[0]
 
     def create(self, name, params):
         p = self.path(name)
         with self._lock_for(name):
+            self._refuse_if_closed()
             if store_exists(p):
                 raise HTTPException(409, f"library {name!r} exists")
             try:  # the constructor checks its parameters before it makes the file

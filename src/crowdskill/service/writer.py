@@ -18,6 +18,14 @@ class Busy(HTTPException):
                          headers={"Retry-After": "1"})
 
 
+class Closed(HTTPException):
+    """The library closed (the service is stopping): 503, try again shortly."""
+
+    def __init__(self):
+        super().__init__(503, "the library is closed: the service is stopping; try again",
+                         headers={"Retry-After": "1"})
+
+
 class SharedLock:
     """Many readers or one writer. Readers wait only for a write in progress, and a
     reader that waits goes before the next write: the one writer thread goes from write
@@ -82,6 +90,7 @@ class Writer:
         self.q = queue.Queue(maxsize=max_queue)
         self.lock = SharedLock()
         self.closed = False
+        self._closing = threading.Lock()  # a write queued after close()'s marker never runs
         self.t = threading.Thread(target=self._run, daemon=True)
         self.t.start()
 
@@ -91,6 +100,8 @@ class Writer:
             if item is None:  # close(): every write queued before it is done
                 return
             fn, fut = item
+            if not fut.set_running_or_notify_cancel():
+                continue  # its request was cancelled before the write began: not made
             try:
                 with self.lock.exclusive():
                     result = fn(self.lib)
@@ -100,25 +111,30 @@ class Writer:
 
     def read(self, fn):
         with self.lock.shared():
+            if self.closed:
+                raise Closed()
             return fn(self.lib)
 
     def submit(self, fn):
-        if self.closed:
-            raise RuntimeError("the library is closed")
         fut = Future()
-        try:
-            self.q.put_nowait((fn, fut))
-        except queue.Full:
-            raise Busy(self.q.maxsize) from None
+        with self._closing:
+            if self.closed:
+                raise Closed()
+            try:
+                self.q.put_nowait((fn, fut))
+            except queue.Full:
+                raise Busy(self.q.maxsize) from None
         return fut
 
     def close(self):
         """Finish every write already queued, then close the library (its index snapshot
         is written and its write lock released)."""
-        if self.closed:
-            return
-        self.closed = True
-        self.q.put(None)  # waits for room: the queue's writes are not dropped
-        self.t.join()
+        with self._closing:
+            if self.closed:
+                return
+            self.closed = True
+        if self.t.is_alive():
+            self.q.put(None)  # waits for room: the queue's writes are not dropped
+            self.t.join()
         with self.lock.exclusive():
             self.lib.close()
