@@ -231,7 +231,11 @@ def test_ingest_servers_log_and_the_builder_builds_through_http(tmp_path):
         d = demo_json(40)
         r = c.post(f"/v1/libraries/{lib}/route", headers=H(ann),
                    json={"start": d["states"][0], "goal": d["states"][-1]})
-        assert r.status_code in (200, 404), r.text  # a route, or the leg it cannot do
+        assert r.status_code == 200 and r.json()["cells"], r.text  # demo 40's own motion
+        ref, _ = replay(location(pg, lib))  # the snapshot's route is the rebuilt library's
+        want = ref.route(np.asarray(d["states"][0]), np.asarray(d["states"][-1])).to_dict()
+        assert np.isclose(r.json()["cost"], want["cost"])
+        assert np.allclose(r.json()["states"], want["states"])
         assert c.delete(f"/v1/libraries/{lib}/demonstrations/{ids[1]}",
                         headers=H(bob)).status_code == 404
         assert c.delete(f"/v1/libraries/{lib}/demonstrations/{ids[1]}",

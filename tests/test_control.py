@@ -57,32 +57,41 @@ def test_controller_reaches_a_goal_from_an_uncovered_start(block_library):
     reached = [_run(env, ctrl, s, [0.8, 0.0])[0] for s in ([0.5, 0.4], [0.2, 0.2], [0.3, -0.3])]
     assert sum(reached) >= 2
     assert ctrl.replans > 10  # re-synthesis really happens: every control period here
-    # every re-synthesis is timed phase by phase, and the phases add up to the whole
     assert len(ctrl.resynth_phases) == len(ctrl.resynth_seconds) == ctrl.replans
-    total = np.array([sum(p[1:]) for p in ctrl.resynth_phases])
-    assert np.allclose(total, ctrl.resynth_seconds, rtol=1e-9, atol=1e-12)
     assert {p[0] for p in ctrl.resynth_phases} >= {"route"}
 
 
 def test_resynthesis_phases_attribute_the_time_where_it_is_spent(block_library, monkeypatch):
-    import time
+    """On a clock that only the parts of a re-synthesis move, each by its own amount,
+    every phase reads exactly its part's time (no wall clock: nothing here is timed)."""
+    import crowdskill.synthesis.controller as controller
     from crowdskill.bench.control_cmd import phase_report
     env, lib = block_library
     goal = Region(lib.space, {"x": (0.77, 0.83), "v": (-0.05, 0.05)})
     ctrl = SkillController(lib, goal, replan_period=0.0)
-    fit = ctrl.gp.fit
+    now = [0.0]
 
-    def slow_fit(X, U):
-        time.sleep(0.02)
-        return fit(X, U)
+    def takes(seconds, fn):
+        def timed(*a, **k):
+            now[0] += seconds
+            return fn(*a, **k)
+        return timed
 
-    monkeypatch.setattr(ctrl.gp, "fit", slow_fit)
+    monkeypatch.setattr(controller.time, "perf_counter", lambda: now[0])
+    monkeypatch.setattr(lib, "route_from_cell", takes(1000.0, lib.route_from_cell))
+    monkeypatch.setattr(controller, "route_segments", takes(100.0, controller.route_segments))
+    monkeypatch.setattr(ctrl, "rows", takes(10.0, ctrl.rows))
+    monkeypatch.setattr(ctrl.gp, "fit", takes(1.0, ctrl.gp.fit))
+    monkeypatch.setattr(ctrl.select, "fit", takes(0.125, ctrl.select.fit))
     _run(env, ctrl, [0.5, 0.4], [0.8, 0.0], steps=10)
+    routed = [p for p in ctrl.resynth_phases if p[0] == "route"]
+    assert routed and ctrl.replans == len(ctrl.resynth_phases)
+    for p, whole in zip(ctrl.resynth_phases, ctrl.resynth_seconds):
+        if p[0] == "route":
+            assert p[1] in (1000.0, 2000.0) and p[2:] == (100.0, 10.0, 1.0, 0.125), p
+        assert whole == sum(p[1:])
     rep = phase_report(ctrl.resynth_phases)
-    fitted = [p for p in ctrl.resynth_phases if p[0] != "fallback"]
-    assert fitted and all(p[4] >= 0.02 for p in fitted)  # the GP fit, and only it, is slow
-    assert all(max(p[1], p[2], p[3], p[5]) < 0.02 for p in fitted)
-    assert rep["p99_made_of"]["median_ms"]["gp_fit"] >= 20
+    assert rep["p99_made_of"]["median_ms"]["gp_fit"] == 1000.0
     assert rep["resyntheses"] == ctrl.replans == sum(rep["modes"].values())
 
 
@@ -92,9 +101,20 @@ def test_resynthesis_period_is_respected(block_library):
     ctrl = SkillController(lib, goal, replan_period=0.5)
     env.reset(seed=1, options={"state": [0.5, 0.4]})
     ctrl.reset()
-    for k in range(20):  # 1 s at 20 Hz: replans at 0 and 0.5 s (+ when leaving the route)
-        env.step(ctrl(env.state, k * env.dt))
-    assert 2 <= ctrl.replans < 20
+    plans, last, prev = [], None, None
+    for k in range(20):  # 1 s at 20 Hz: a plan 0.5 s after the last, or on leaving the route
+        t = k * env.dt
+        env.step(ctrl(env.state, t))
+        d = ctrl.decision
+        if d.replanned:
+            periodic = last is None or t - last >= 0.5 - 1e-9
+            assert periodic or d.cell not in prev.route_cells, (t, last)
+            plans.append(t)
+            last = t
+        prev = d
+    gaps = np.diff(plans)
+    assert plans[0] == 0.0 and np.all(gaps <= 0.5 + 1e-9), plans  # never later than due
+    assert np.isclose(gaps, 0.5).any() and len(plans) == ctrl.replans < 20, plans
 
 
 def test_off_library_states_are_reported(block_library):
@@ -285,7 +305,8 @@ def test_reachability_follows_a_library_that_grows_under_the_controller():
     assert lib.n_cells > before
     assert len(reach.cost_to_go()) == lib.n_cells
     new = lib.n_cells - 1
-    assert reach.nearest(new) is None or 0 <= reach.nearest(new) < lib.n_cells
+    near = reach.nearest(new)  # a cell of the new demonstration, from which the goal
+    assert near is not None and np.isfinite(reach.cost_to_go()[near])  # can be reached
 
 
 def _plane_library(pause_at=None, n=12, seed=0):

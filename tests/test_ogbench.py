@@ -152,7 +152,14 @@ def test_add_many_rejects_a_malformed_demonstration_and_changes_nothing(dataset)
     assert lib.stats() == before
 
 
-def test_eval_quick_solves_the_official_tasks(dataset, tmp_path):
+def test_eval_quick_solves_the_official_tasks(dataset, tmp_path, monkeypatch):
+    import crowdskill.synthesis.controller as controller
+    import crowdskill.synthesis.goal_conditioned as goal_conditioned
+    fits = []
+    for module in (controller, goal_conditioned):
+        monkeypatch.setattr(module, "fit_hyperparameters",
+                            lambda *a, _fit=module.fit_hyperparameters, **k:
+                            fits.append(1) or _fit(*a, **k))
     js = tmp_path / "r.json"
     assert main(["eval", "ogbench", "--dataset", NAME, "--dataset-path", str(dataset),
                  "--tasks", "3", "5", "--episodes-per-task", "3", "--no-baselines",
@@ -164,8 +171,9 @@ def test_eval_quick_solves_the_official_tasks(dataset, tmp_path):
     ok = sum(t["successes"] for t in r["tasks"])
     assert r["transitions"] == 201_000 and r["success_rate"] == ok / 6
     assert ok >= 5  # of 6
-    # a new goal without refitting: a refit (GP hyperparameters) takes seconds
-    assert r["runs"][0]["goal_seconds_p50"] < 1.0
+    # a new goal without refitting: the GP's hyperparameters are fitted once, for the
+    # one library, however many goals its episodes set
+    assert len(fits) == 1 and r["runs"][0]["goal_seconds_p50"] is not None
     assert (tmp_path / f"{NAME}.png").exists()
 
 

@@ -59,7 +59,7 @@ def test_upload_stats_route_own_and_delete(server):
     assert r.status_code == 200 and r.json()["cells"], r.text
     r = c.post("/v1/libraries/block/route", headers=H(tok["ann"]),
                json={"start": d["states"][0], "goal": {"region": {"x": [5, 6]}}})
-    assert r.status_code in (404, 422)
+    assert r.status_code == 404 and "goal" in r.text, r.text  # no cell lies in that region
     bobs = c.get("/v1/libraries/block/demonstrations", headers=H(tok["bob"])).json()["demonstrations"]
     assert c.delete(f"/v1/libraries/block/demonstrations/{bobs[0]['id']}",
                     headers=H(tok["ann"])).status_code == 404
@@ -126,7 +126,7 @@ def test_rate_limit(tmp_path):
     with Server(tmp_path, rate_per_minute=5) as s:
         codes = [httpx.get(s.url + "/v1/libraries/block", headers=H(t)).status_code
                  for _ in range(8)]
-    assert codes[:5] == [200] * 5 and 429 in codes[5:]
+    assert codes == [200] * 5 + [429] * 3  # 5 a minute: one back every 12 s
 
 
 json_values = st.recursive(
@@ -169,8 +169,10 @@ def test_sigkill_in_the_middle_loses_nothing_acknowledged(tmp_path):
     threads = [threading.Thread(target=mentor, args=(i,)) for i in range(8)]
     for t in threads:
         t.start()
-    while len(acked) < 20:
+    deadline = time.time() + 120
+    while len(acked) < 20 and time.time() < deadline:
         threading.Event().wait(0.05)
+    assert len(acked) >= 20, f"only {len(acked)} uploads acknowledged in 120 s"
     srv.kill()
     stop.set()
     for t in threads:
@@ -412,10 +414,17 @@ def test_a_parquet_upload_is_sized_by_its_values_before_decoding(server, tmp_pat
     assert r.status_code == 422 and "states" in r.text, r.text  # decoded, then validated
     assert parquet_footer(tmp_path / "unused.parquet")[0]["observation.environment_state"][0] \
         == 50 * n
-    before = pa.total_allocated_bytes()
-    (d,) = read_parquet(tmp_path / "unused.parquet")
+    default = pa.default_memory_pool()
+    pool = pa.proxy_memory_pool(default)  # its own high-water mark: the peak of this read
+    pa.set_memory_pool(pool)
+    try:
+        (d,) = read_parquet(tmp_path / "unused.parquet")
+    finally:
+        pa.set_memory_pool(default)
     assert len(d) == n and d.meta["note"] == "x" * 100_000
-    assert pa.total_allocated_bytes() - before < 50e6  # not 20,000 copies of 100 kB
+    # the decoded columns are freed on return, so what counts is the peak, not what is
+    # left: each text column whole is 20,000 copies of 100 kB, 2 GB
+    assert pool.max_memory() < 50e6, pool.max_memory()
 
 
 def _asgi_post(app, path, headers, chunk, chunks):

@@ -1,6 +1,7 @@
 """The web teleoperation page in a real headless Chromium (Debian's), driven by
 Playwright: log in with a token, drive the block to the goal (or lower the bottle's tool)
 with key presses, and find the demonstration in the library."""
+import os
 import shutil
 
 import httpx
@@ -9,6 +10,9 @@ import pytest
 from crowdskill.service.testing import Server, add_mentor
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+if CHROMIUM is None and os.environ.get("CROWDSKILL_REQUIRE_CHROMIUM"):
+    # CI installs it: a failed install must not pass as a skipped browser test
+    raise RuntimeError("CROWDSKILL_REQUIRE_CHROMIUM is set but no chromium is on PATH")
 pytestmark = pytest.mark.skipif(CHROMIUM is None, reason="Debian's chromium is not installed")
 
 
