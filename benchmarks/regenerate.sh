@@ -12,8 +12,9 @@
 #   timings are not measurements); timing: one job at a time, alone on the machine.
 # - OGBench reads its datasets from $OGBENCH_DATA (default crowdskill-data/ogbench):
 #   the tuning dataset (seed 100) and the evaluation datasets (seeds 10000-10002), each
-#   in DATA/seed{S}-{episodes}/, made beforehand with
-#   `crowdskill data ogbench DATASET --seed S --out DATA/seed{S}-{episodes}`.
+#   in DATA/seed{S}-{episodes}/. `tune ogbench` and `eval ogbench` generate a missing one
+#   by the recipe (`crowdskill data ogbench DATASET --seed S --out DATA/seed{S}-{episodes}`,
+#   about 3 minutes of one core each), so a fresh machine needs nothing beforehand.
 # - About 9 hours of 2 cores in all (bottle evaluation 4, OGBench 3, the rest 2); long
 #   jobs log to OUT/NAME.log. When every phase is done, copy OUT/*.json and OUT/*.png
 #   into benchmarks/results and write the README's "Where it stands" from them.
