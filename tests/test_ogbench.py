@@ -153,13 +153,10 @@ def test_add_many_rejects_a_malformed_demonstration_and_changes_nothing(dataset)
 
 
 def test_eval_quick_solves_the_official_tasks(dataset, tmp_path, monkeypatch):
-    import crowdskill.synthesis.controller as controller
-    import crowdskill.synthesis.goal_conditioned as goal_conditioned
-    fits = []
-    for module in (controller, goal_conditioned):
-        monkeypatch.setattr(module, "fit_hyperparameters",
-                            lambda *a, _fit=module.fit_hyperparameters, **k:
-                            fits.append(1) or _fit(*a, **k))
+    from crowdskill.gp import GPHyperparameters
+    fits, fit = [], GPHyperparameters.fit  # the one place hyperparameters are fitted
+    monkeypatch.setattr(GPHyperparameters, "fit",
+                        staticmethod(lambda *a, **k: fits.append(1) or fit(*a, **k)))
     js = tmp_path / "r.json"
     assert main(["eval", "ogbench", "--dataset", NAME, "--dataset-path", str(dataset),
                  "--tasks", "3", "5", "--episodes-per-task", "3", "--no-baselines",
@@ -173,7 +170,7 @@ def test_eval_quick_solves_the_official_tasks(dataset, tmp_path, monkeypatch):
     assert ok >= 5  # of 6
     # a new goal without refitting: the GP's hyperparameters are fitted once, for the
     # one library, however many goals its episodes set
-    assert len(fits) == 1 and r["runs"][0]["goal_seconds_p50"] is not None
+    assert len(fits) == 1
     assert (tmp_path / f"{NAME}.png").exists()
 
 

@@ -172,11 +172,12 @@ def test_sigkill_in_the_middle_loses_nothing_acknowledged(tmp_path):
     deadline = time.time() + 120
     while len(acked) < 20 and time.time() < deadline:
         threading.Event().wait(0.05)
-    assert len(acked) >= 20, f"only {len(acked)} uploads acknowledged in 120 s"
+    n = len(acked)
     srv.kill()
     stop.set()
     for t in threads:
         t.join()
+    assert n >= 20, f"only {n} uploads acknowledged in 120 s"
     srv.start()
     try:
         c = httpx.Client(base_url=srv.url, timeout=30)
@@ -334,7 +335,9 @@ def test_a_parquet_decode_past_its_memory_or_time_is_refused_and_harms_no_other(
             beside = [pool.submit(post, small) for _ in range(4 if k == 0 else 0)]
             r = first.result()
             assert r.status_code == want and why in r.text, r.text
-            assert [b.result().status_code for b in beside] == [201] * len(beside)
+            answers = [b.result() for b in beside]
+            assert [a.status_code for a in answers] == [201] * len(beside), \
+                [a.text for a in answers]
             assert post(small).status_code == 201
             assert stored() == len(beside) + 1 + (want == 201)
 

@@ -10,10 +10,15 @@ import pytest
 from crowdskill.service.testing import Server, add_mentor
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
-if CHROMIUM is None and os.environ.get("CROWDSKILL_REQUIRE_CHROMIUM"):
-    # CI installs it: a failed install must not pass as a skipped browser test
-    raise RuntimeError("CROWDSKILL_REQUIRE_CHROMIUM is set but no chromium is on PATH")
-pytestmark = pytest.mark.skipif(CHROMIUM is None, reason="Debian's chromium is not installed")
+
+
+@pytest.fixture(autouse=True)
+def _chromium():
+    if CHROMIUM is None:
+        if os.environ.get("CROWDSKILL_REQUIRE_CHROMIUM"):
+            # CI installs it: a failed install must not pass as a skipped browser test
+            pytest.fail("CROWDSKILL_REQUIRE_CHROMIUM is set but no chromium is on PATH")
+        pytest.skip("Debian's chromium is not installed")
 
 
 def _open_teleop(p, srv, token, library):
