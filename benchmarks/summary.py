@@ -26,6 +26,25 @@ def _gym(d):
                      for m, r in d["methods"].items())
 
 
+def bottle_table(d):
+    """The README's per-crowd bottle table from ``bottle.json``."""
+    sweep = {}
+    for s in d.get("sweep", []):
+        sweep.setdefault(s["crowd"], []).append(f"{s['successes']}")
+    methods = list(d["crowds"][0].get("baselines", {}))
+    factors = " / ".join(f"{f:g}" for f in sorted({s["factor"] for s in d.get("sweep", [])}))
+    rows = ["| crowd (failed demos) | cells | crowdskill by start family | after practice rounds"
+            f" | cell size x{factors} | " + ", ".join(methods) + " |", "|---|---|---|---|---|---|"]
+    for c in d["crowds"]:
+        fam = " / ".join(f"{f['successes']}" for f in c.get("start_families", []))
+        practice = ", ".join(map(str, c.get("self_practice", [])[1:]))
+        rows.append(f"| {c['seed']} ({c['demo_failures']} of {c['demos']}) | {c['cells']} | "
+                    f"{fam or c['successes']} of {c['starts']} | {practice} | "
+                    f"{' / '.join(sweep.get(c['seed'], []))} | "
+                    + ", ".join(str(c["baselines"][m]["successes"]) for m in methods) + " |")
+    return "\n".join(rows)
+
+
 def _bottle(d):
     per = ", ".join(str(c["successes"]) for c in d["crowds"])
     out = (f"crowdskill per crowd {per} of {d['starts']} (median {d['median_successes']:g},"
@@ -105,6 +124,9 @@ def summarize(folder):
                      f"{'' if wall is None else f'{wall:.0f} s'} | "
                      f"{'yes' if same else 'no'} |")
         heads.append(f"- **{f.stem}**: {headline(f.stem, d)}")
+    bottle = Path(folder) / "bottle.json"
+    if bottle.exists():
+        heads += ["", bottle_table(json.loads(bottle.read_text()))]
     lines += ["", *heads, "",
               f"{len(files)} files from {len(commits)} commit(s)"
               + ("; some modified or without provenance" if bad else "")]

@@ -52,3 +52,17 @@ def test_mixed_commits_a_dirty_file_or_no_provenance_fail(tmp_path):
     assert summary.main([str(tmp_path)]) == 1
     (tmp_path / "plain.json").unlink()
     assert summary.main([str(tmp_path)]) == 0
+
+
+def test_the_bottle_table_has_a_row_per_crowd(tmp_path):
+    crowd = {"seed": 10000, "demos": 50, "demo_failures": 45, "cells": 824, "starts": 50,
+             "successes": 17, "start_families": [{"successes": 17}, {"successes": 12}],
+             "self_practice": [17, 18, 22], "baselines": {"bc": {"successes": 3}}}
+    d = {"crowds": [crowd, {**crowd, "seed": 10001, "successes": 9, "self_practice": [9],
+                            "start_families": [{"successes": 9}, {"successes": 4}]}],
+         "sweep": [{"crowd": 10000, "factor": 0.8, "successes": 27},
+                   {"crowd": 10000, "factor": 1.0, "successes": 17}]}
+    rows = summary.bottle_table(d).splitlines()
+    assert "cell size x0.8 / 1" in rows[0] and rows[0].endswith("| bc |")
+    assert rows[2] == "| 10000 (45 of 50) | 824 | 17 / 12 of 50 | 18, 22 | 27 / 17 | 3 |"
+    assert rows[3] == "| 10001 (45 of 50) | 824 | 9 / 4 of 50 |  |  | 3 |"
