@@ -8,8 +8,9 @@
 # - Resumes: a file already in OUT made from clean code at a commit whose src/,
 #   pyproject.toml and Makefile are HEAD's is kept (issue 13's rule for a result set;
 #   the bottle's evaluation also keeps its finished crowds, `--resume`).
-# - tune, then evals: success counts only, two jobs at a time on separate cores (their
-#   timings are not measurements); timing: one job at a time, alone on the machine.
+# - tune and evals: success counts only, in two queues on separate cores (their timings
+#   are not measurements), each evaluation as soon as its own tuning is done; then
+#   timing: one job at a time, alone on the machine.
 # - OGBench reads its datasets from $OGBENCH_DATA (default crowdskill-data/ogbench):
 #   the tuning dataset (seed 100) and the evaluation datasets (seeds 10000-10002), each
 #   in DATA/seed{S}-{episodes}/. `tune ogbench` and `eval ogbench` generate a missing one
@@ -51,40 +52,56 @@ job() {  # job NAME ARGS...: crowdskill ARGS, unless OUT/NAME.json is fresh
   echo "$name: $(date -u +%H:%M) done"
 }
 
-tune() {
-  ( job bottle-tuning tune bottle --json "$OUT/bottle-tuning.json"
-    job gym-InvertedPendulum-v5-noisy eval gym --env InvertedPendulum-v5 --crowd noisy \
-      --tuning-seeds 100 101 102 --no-sweep --json "$OUT/gym-InvertedPendulum-v5-noisy.json" --plots "$OUT"
-    job gym-InvertedPendulum-v5-partial eval gym --env InvertedPendulum-v5 --crowd partial \
-      --tuning-seeds 100 101 102 --no-sweep --json "$OUT/gym-InvertedPendulum-v5-partial.json" --plots "$OUT"
-  ) & local a=$!
-  ( job ogbench-tuning tune ogbench --dataset $DATASETS --dataset-seed 100 --tasks 20 \
-      --data "$DATA" --json "$OUT/ogbench-tuning.json"
-    job gym-InvertedDoublePendulum-v5-noisy eval gym --task examples/double_pendulum.py:task \
-      --json "$OUT/gym-InvertedDoublePendulum-v5-noisy.json" --plots "$OUT"
-    job gym-MountainCarContinuous-v0-quitting eval gym --task examples/mountain_car.py:task \
-      --json "$OUT/gym-MountainCarContinuous-v0-quitting.json" --plots "$OUT"
-  ) & local b=$!
-  wait $a; wait $b
+# Two queues, one a core: the bottle's (its tuning, InvertedPendulum, its evaluation) and
+# OGBench's (its tuning, the two example tasks, its four evaluations). An evaluation
+# waits only for its own tuning, not for the other queue.
+tune_a() {
+  job bottle-tuning tune bottle --json "$OUT/bottle-tuning.json"
+  job gym-InvertedPendulum-v5-noisy eval gym --env InvertedPendulum-v5 --crowd noisy \
+    --tuning-seeds 100 101 102 --no-sweep --json "$OUT/gym-InvertedPendulum-v5-noisy.json" --plots "$OUT"
+  job gym-InvertedPendulum-v5-partial eval gym --env InvertedPendulum-v5 --crowd partial \
+    --tuning-seeds 100 101 102 --no-sweep --json "$OUT/gym-InvertedPendulum-v5-partial.json" --plots "$OUT"
 }
 
-evals() {
-  for f in bottle-tuning ogbench-tuning; do
-    fresh "$OUT/$f.json" || { echo "$f.json is not from HEAD's code: run the tune phase" >&2; exit 1; }
+tune_b() {
+  job ogbench-tuning tune ogbench --dataset $DATASETS --dataset-seed 100 --tasks 20 \
+    --data "$DATA" --json "$OUT/ogbench-tuning.json"
+  job gym-InvertedDoublePendulum-v5-noisy eval gym --task examples/double_pendulum.py:task \
+    --json "$OUT/gym-InvertedDoublePendulum-v5-noisy.json" --plots "$OUT"
+  job gym-MountainCarContinuous-v0-quitting eval gym --task examples/mountain_car.py:task \
+    --json "$OUT/gym-MountainCarContinuous-v0-quitting.json" --plots "$OUT"
+}
+
+tuned() {  # tuned NAME: OUT/NAME.json is fresh, or say which phase makes it
+  fresh "$OUT/$1.json" || { echo "$1.json is not from HEAD's code: run the tune phase" >&2; exit 1; }
+}
+
+evals_a() {
+  tuned bottle-tuning
+  # --resume keeps the crowds already written, so this job is not skipped by name
+  echo "bottle: $(date -u +%H:%M) start"
+  CROWDSKILL_PROGRESS=0 "$PY" -u -m crowdskill.cli eval bottle --crowds 5 --cell-size-sweep \
+    --params "$OUT/bottle-tuning.json" --json "$OUT/bottle.json" --out "$OUT/bottle" \
+    --resume >> "$OUT/bottle.log" 2>&1
+  for f in crowds success sweep; do cp "$OUT/bottle/$f.png" "$OUT/bottle-$f.png"; done
+  echo "bottle: $(date -u +%H:%M) done"
+}
+
+evals_b() {
+  tuned ogbench-tuning
+  for d in $DATASETS; do
+    job "ogbench-$d" eval ogbench --dataset "$d" --params "$OUT/ogbench-tuning.json" \
+      --data "$DATA" --out "$OUT/ogbench" --json "$OUT/ogbench-$d.json"
+    if [ -f "$OUT/ogbench/$d.png" ]; then cp "$OUT/ogbench/$d.png" "$OUT/ogbench-$d.png"; fi
   done
-  ( # --resume keeps the crowds already written, so this job is not skipped by name
-    echo "bottle: $(date -u +%H:%M) start"
-    CROWDSKILL_PROGRESS=0 "$PY" -u -m crowdskill.cli eval bottle --crowds 5 --cell-size-sweep \
-      --params "$OUT/bottle-tuning.json" --json "$OUT/bottle.json" --out "$OUT/bottle" \
-      --resume >> "$OUT/bottle.log" 2>&1
-    for f in crowds success sweep; do cp "$OUT/bottle/$f.png" "$OUT/bottle-$f.png"; done
-    echo "bottle: $(date -u +%H:%M) done" ) & local a=$!
-  ( for d in $DATASETS; do
-      job "ogbench-$d" eval ogbench --dataset "$d" --params "$OUT/ogbench-tuning.json" \
-        --data "$DATA" --out "$OUT/ogbench" --json "$OUT/ogbench-$d.json"
-      if [ -f "$OUT/ogbench/$d.png" ]; then cp "$OUT/ogbench/$d.png" "$OUT/ogbench-$d.png"; fi
-    done ) & local b=$!
-  wait $a; wait $b
+}
+
+queues() {  # queues PHASE...: queue a's parts of the phases on one core, queue b's on the other
+  local a=() b=() p
+  for p in "$@"; do a+=("${p}_a"); b+=("${p}_b"); done
+  ( for f in "${a[@]}"; do "$f"; done ) & local qa=$!
+  ( for f in "${b[@]}"; do "$f"; done ) & local qb=$!
+  wait $qa; wait $qb
 }
 
 timing() {
@@ -105,8 +122,14 @@ timing() {
 
 for phase in $PHASES; do
   case $phase in
-    tune|evals|timing) echo "== $phase"; $phase ;;
+    tune|evals|timing) ;;
     *) echo "unknown phase $phase (tune, evals, timing)" >&2; exit 2 ;;
   esac
 done
+counted=()  # in their order whatever the command line's: a tuning before its evaluation
+for phase in tune evals; do
+  case " $PHASES " in *" $phase "*) counted+=("$phase") ;; esac
+done
+if [ ${#counted[@]} -gt 0 ]; then echo "== ${counted[*]}"; queues "${counted[@]}"; fi
+case " $PHASES " in *" timing "*) echo "== timing"; timing ;; esac
 echo "done: every file in $OUT is from the code of $HEAD"
