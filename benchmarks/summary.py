@@ -17,12 +17,8 @@ from crowdskill.evaluation import Provenance
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _frac(n, of):
-    return f"{n}/{of}"
-
-
 def _gym(d):
-    return ", ".join(f"{m} {_frac(r['successes'], r['starts'])}"
+    return ", ".join(f"{m} {r['successes']}/{r['starts']}"
                      for m, r in d["methods"].items())
 
 
@@ -111,7 +107,7 @@ def summarize(folder):
     here = Provenance(argv=[])  # the one rule for "the same code" (src, pyproject, Makefile)
     commits, bad = set(), False
     lines = ["| file | commit | dirty | wall | code as HEAD's |", "|---|---|---|---|---|"]
-    heads = []
+    heads, bottle = [], None
     for f in files:
         d = json.loads(f.read_text())
         p = d.get("provenance") or {}
@@ -124,9 +120,10 @@ def summarize(folder):
                      f"{'' if wall is None else f'{wall:.0f} s'} | "
                      f"{'yes' if same else 'no'} |")
         heads.append(f"- **{f.stem}**: {headline(f.stem, d)}")
-    bottle = Path(folder) / "bottle.json"
-    if bottle.exists():
-        heads += ["", bottle_table(json.loads(bottle.read_text()))]
+        if f.name == "bottle.json":
+            bottle = d
+    if bottle is not None:
+        heads += ["", bottle_table(bottle)]
     lines += ["", *heads, "",
               f"{len(files)} files from {len(commits)} commit(s)"
               + ("; some modified or without provenance" if bad else "")]
