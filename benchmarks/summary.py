@@ -5,8 +5,10 @@
 Prints one table of provenance (commit, dirty flag, wall time, whether the file's code is
 HEAD's) and one line of headline numbers per file, read from the files themselves, so
 that the README's "Where it stands" can be written from them and checked against them.
-Exits 1 when the files come from more than one commit or any from modified code: a
-result set is of one clean commit (issue 13, item 10).
+Exits 1 unless every file was made from clean code that is HEAD's: a result set may be
+written over several commits (one session rarely holds a whole regeneration), but each must
+run the same src/, pyproject.toml and Makefile as HEAD (issue 13, item 10;
+``Provenance.same_code_as``).
 """
 import json
 import sys
@@ -102,7 +104,8 @@ def headline(name, d):
 
 
 def summarize(folder):
-    """(Markdown text, the set of commits, whether any file is dirty or lacks provenance)."""
+    """(Markdown text, the set of commits, whether any file is dirty, lacks provenance or
+    was made from code other than HEAD's)."""
     files = sorted(Path(folder).glob("*.json"))
     here = Provenance(argv=[])  # the one rule for "the same code" (src, pyproject, Makefile)
     commits, bad = set(), False
@@ -114,7 +117,8 @@ def summarize(folder):
         commit = p.get("commit")
         bad |= commit is None or p.get("dirty") is not False
         commits.add(commit)
-        same = here.same_code_as(commit)
+        same = commit is not None and here.same_code_as(commit)
+        bad |= not same
         wall = p.get("wall_s") or p.get("wall_time_s")
         lines.append(f"| {f.name} | {(commit or 'none')[:7]} | {p.get('dirty')} | "
                      f"{'' if wall is None else f'{wall:.0f} s'} | "
@@ -126,7 +130,8 @@ def summarize(folder):
         heads += ["", bottle_table(bottle)]
     lines += ["", *heads, "",
               f"{len(files)} files from {len(commits)} commit(s)"
-              + ("; some modified or without provenance" if bad else "")]
+              + ("; some modified, without provenance or not of HEAD's code" if bad
+                 else ", all of HEAD's code")]
     return "\n".join(lines), commits, bad
 
 
@@ -134,7 +139,7 @@ def main(argv=None):
     argv = sys.argv[1:] if argv is None else argv
     text, commits, bad = summarize(argv[0] if argv else ROOT / "benchmarks" / "results")
     print(text)
-    return 0 if len(commits) <= 1 and not bad else 1
+    return 1 if bad else 0
 
 
 if __name__ == "__main__":

@@ -1,4 +1,4 @@
-"""benchmarks/summary.py: a result set is of one clean commit, and says so when it is not."""
+"""benchmarks/summary.py: a result set is of HEAD's clean code, and says so when it is not."""
 import importlib.util
 import json
 import subprocess
@@ -31,11 +31,11 @@ def test_one_clean_commit_passes_and_reads_the_headline(tmp_path):
     text, commits, bad = summary.summarize(tmp_path)
     assert commits == {head} and not bad
     assert "crowdskill 7/50, bc 9/50" in text and "resynth_p99_ms 3.5" in text
-    assert "2 files from 1 commit(s)" in text
+    assert "2 files from 1 commit(s), all of HEAD's code" in text
     assert summary.main([str(tmp_path)]) == 0
 
 
-def test_mixed_commits_a_dirty_file_or_no_provenance_fail(tmp_path):
+def test_other_code_a_dirty_file_or_no_provenance_fail(tmp_path, monkeypatch):
     head = _git("rev-parse", "HEAD")
     old = "0" * 40  # a commit this clone does not hold: its code cannot be HEAD's
     _write(tmp_path, "gym-A.json", head, **GYM)
@@ -44,6 +44,12 @@ def test_mixed_commits_a_dirty_file_or_no_provenance_fail(tmp_path):
     assert len(commits) == 2 and summary.main([str(tmp_path)]) == 1
     row = next(line for line in text.splitlines() if line.startswith("| gym-B.json"))
     assert row.endswith("| no |")  # its code is not HEAD's
+    # a set written over several commits passes when each ran HEAD's code (item 10's rule)
+    same = summary.Provenance.same_code_as
+    monkeypatch.setattr(summary.Provenance, "same_code_as",
+                        lambda self, c: c == old or same(self, c))
+    assert summary.main([str(tmp_path)]) == 0
+    monkeypatch.undo()
     (tmp_path / "gym-B.json").unlink()
     _write(tmp_path, "gym-C.json", head, dirty=True, **GYM)
     assert summary.main([str(tmp_path)]) == 1
