@@ -701,6 +701,47 @@ def test_teleoperation_sessions_are_capped_rate_limited_and_simulated_off_the_lo
     assert made and set(made) == {"thread"}
 
 
+def test_libraries_are_opened_and_made_off_the_event_loop(tmp_path, monkeypatch):
+    """An open rebuilds the index and a create makes the file: on the event loop either
+    would stall every request of every library, so both run in a worker thread."""
+    import asyncio
+    from fastapi.testclient import TestClient
+    from crowdskill.library import KnowledgeLibrary
+    from crowdskill.service.app import create_app
+    _block_library(tmp_path).close()
+    tok, admin = add_mentor(tmp_path, "ann"), add_mentor(tmp_path, "root", admin=True)
+    where = []
+
+    def on_the_loop():
+        try:
+            asyncio.get_running_loop()
+            return "on the loop"
+        except RuntimeError:
+            return "thread"
+
+    opened, made = KnowledgeLibrary.open.__func__, KnowledgeLibrary.__init__
+
+    def open_(cls, *a, **k):
+        where.append(("open", on_the_loop()))
+        return opened(cls, *a, **k)
+
+    def init(self, *a, **k):
+        where.append(("create", on_the_loop()))
+        made(self, *a, **k)
+
+    monkeypatch.setattr(KnowledgeLibrary, "open", classmethod(open_))
+    monkeypatch.setattr(KnowledgeLibrary, "__init__", init)
+    space = {"names": ["x", "v"], "low": [0, -1], "high": [1, 1]}
+    body = {"name": "fresh", "space": space, "cell_size": 0.05,
+            "controls": {"names": ["f"], "low": [-1], "high": [1]}}
+    with TestClient(create_app(tmp_path)) as client:
+        assert client.get("/v1/libraries/block", headers=H(tok)).status_code == 200
+        r = client.post("/v1/libraries", json=body, headers=H(admin))
+        assert r.status_code == 201, r.text
+    assert ("open", "thread") in where and ("create", "thread") in where
+    assert all(w == "thread" for _, w in where), where
+
+
 def test_a_library_another_process_writes_is_a_conflict_not_a_server_error(tmp_path):
     from fastapi.testclient import TestClient
     from crowdskill.service.app import create_app
