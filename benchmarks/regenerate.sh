@@ -1,5 +1,7 @@
 #!/usr/bin/env bash
-# Every result file of benchmarks/results from one clean commit (issue 13 item 10).
+# Every result file of benchmarks/results from HEAD's clean code (issue 13 item 10: each
+# file stamped with its commit, every such commit with HEAD's src/, pyproject.toml and
+# Makefile).
 #
 #   benchmarks/regenerate.sh OUT [PHASE ...]      PHASE: tune evals timing (default: all)
 #
@@ -19,6 +21,10 @@
 # - About 9 hours of 2 cores in all (bottle evaluation 4, OGBench 3, the rest 2); long
 #   jobs log to OUT/NAME.log. When every phase is done, copy OUT/*.json and OUT/*.png
 #   into benchmarks/results and write the README's "Where it stands" from them.
+# - A session's files outside the repository do not outlive it, and the whole set is longer
+#   than a session: copy each file into benchmarks/results and commit it as it lands, and
+#   start a later run with `cp benchmarks/results/*.json OUT/`, so that what is already of
+#   HEAD's code is kept (the bottle's finished crowds too, by `--resume`).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 OUT=${1:?usage: benchmarks/regenerate.sh OUT [tune|evals|timing ...]}
