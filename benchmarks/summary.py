@@ -115,10 +115,9 @@ def summarize(folder):
         d = json.loads(f.read_text())
         p = d.get("provenance") or {}
         commit = p.get("commit")
-        bad |= commit is None or p.get("dirty") is not False
         commits.add(commit)
-        same = commit is not None and here.same_code_as(commit)
-        bad |= not same
+        same = here.same_code_as(commit)  # False for a file without a commit
+        bad |= p.get("dirty") is not False or not same
         wall = p.get("wall_s") or p.get("wall_time_s")
         lines.append(f"| {f.name} | {(commit or 'none')[:7]} | {p.get('dirty')} | "
                      f"{'' if wall is None else f'{wall:.0f} s'} | "
