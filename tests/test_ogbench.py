@@ -170,7 +170,7 @@ def test_eval_quick_solves_the_official_tasks(dataset, tmp_path, monkeypatch):
     assert ok >= 5  # of 6
     # a new goal without refitting: the GP's hyperparameters are fitted once, for the
     # one library, however many goals its episodes set
-    assert len(fits) == 1
+    assert len(fits) == 1 and r["runs"][0]["goal_seconds_p50"] is not None
     assert (tmp_path / f"{NAME}.png").exists()
 
 
