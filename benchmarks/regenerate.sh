@@ -1,15 +1,15 @@
 #!/usr/bin/env bash
 # Every result file of benchmarks/results from HEAD's clean code (issue 13 item 10: each
-# file stamped with its commit, every such commit with HEAD's src/, pyproject.toml and
-# Makefile).
+# file stamped with its commit, every such commit with HEAD's src/, examples/,
+# pyproject.toml and Makefile).
 #
 #   benchmarks/regenerate.sh OUT [PHASE ...]      PHASE: tune evals timing (default: all)
 #
-# - Runs this checkout's code and refuses to start when src/, pyproject.toml or the
-#   Makefile differ from HEAD: every file it writes is stamped with HEAD's commit.
+# - Runs this checkout's code and refuses to start when src/, examples/, pyproject.toml
+#   or the Makefile differ from HEAD: every file it writes is stamped with HEAD's commit.
 # - Resumes: a file already in OUT made from clean code at a commit whose src/,
-#   pyproject.toml and Makefile are HEAD's is kept (issue 13's rule for a result set;
-#   the bottle's evaluation also keeps its finished crowds, `--resume`).
+#   examples/, pyproject.toml and Makefile are HEAD's is kept (issue 13's rule for a
+#   result set; the bottle's evaluation also keeps its finished crowds, `--resume`).
 # - tune and evals: success counts only, in two queues on separate cores (their timings
 #   are not measurements), each evaluation as soon as its own tuning is done; then
 #   timing: one job at a time, alone on the machine.
@@ -38,14 +38,16 @@ HEAD=$(git rev-parse HEAD)
 # the code paths and the "same code" rule are the result files' own (Provenance)
 if ! "$PY" -c 'import sys; from crowdskill.evaluation import Provenance
 sys.exit(1 if Provenance().dirty else 0)'; then
-  echo "the code (src/, pyproject.toml, Makefile) differs from HEAD, or crowdskill does not" \
-       "import: commit first" >&2
+  echo "the code (src/, examples/, pyproject.toml, Makefile) differs from HEAD, or" \
+       "crowdskill does not import: commit first" >&2
   exit 1
 fi
 DATASETS="pointmaze-medium-stitch-v0 pointmaze-large-stitch-v0 pointmaze-giant-stitch-v0 pointmaze-giant-navigate-v0"
 
-fresh() {  # fresh FILE: made from clean code that is HEAD's (Provenance.same_code_as)
-  [ -f "$1" ] && "$PY" -c 'import json, sys; from crowdskill.evaluation import Provenance
+fresh() {  # fresh FILE: made from clean code that is HEAD's (Provenance.same_code_as), by
+  # a job that finished (a tuning writes its file dataset by dataset: FILE.running marks
+  # one that was stopped part way)
+  [ -f "$1" ] && [ ! -e "$1.running" ] && "$PY" -c 'import json, sys; from crowdskill.evaluation import Provenance
 p = json.load(open(sys.argv[1])).get("provenance", {})
 sys.exit(0 if p.get("dirty") is False and Provenance().same_code_as(p.get("commit")) else 1)' "$1"
 }
@@ -54,7 +56,9 @@ job() {  # job NAME ARGS...: crowdskill ARGS, unless OUT/NAME.json is fresh
   local name=$1; shift
   if fresh "$OUT/$name.json"; then echo "$name: kept"; return; fi
   echo "$name: $(date -u +%H:%M) start"
+  touch "$OUT/$name.json.running"
   CROWDSKILL_PROGRESS=0 "$PY" -u -m crowdskill.cli "$@" > "$OUT/$name.log" 2>&1
+  rm -f "$OUT/$name.json.running"
   echo "$name: $(date -u +%H:%M) done"
 }
 

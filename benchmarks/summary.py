@@ -7,7 +7,7 @@ HEAD's) and one line of headline numbers per file, read from the files themselve
 that the README's "Where it stands" can be written from them and checked against them.
 Exits 1 unless every file was made from clean code that is HEAD's: a result set may be
 written over several commits (one session rarely holds a whole regeneration), but each must
-run the same src/, pyproject.toml and Makefile as HEAD (issue 13, item 10;
+run the same src/, examples/, pyproject.toml and Makefile as HEAD (issue 13, item 10;
 ``Provenance.same_code_as``).
 """
 import json

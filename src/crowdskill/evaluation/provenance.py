@@ -12,8 +12,9 @@ from pathlib import Path
 
 PACKAGES = ("crowdskill", "numpy", "numba", "scipy", "scikit-learn", "mujoco", "gymnasium",
             "hnswlib", "faiss-cpu", "fastapi")
-# the code that makes a result: a change here makes the result "dirty"
-CODE_PATHS = ("src", "pyproject.toml", "Makefile")
+# the code that makes a result: a change here makes the result "dirty" (examples/: the
+# Gym example tasks that `eval gym --task examples/...:task` runs)
+CODE_PATHS = ("src", "examples", "pyproject.toml", "Makefile")
 
 
 def _git(*args):

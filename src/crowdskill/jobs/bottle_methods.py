@@ -31,7 +31,7 @@ PARAMS = {
     "reference_data_scale": 0.02733,
     "bc": {"hidden": [64, 64], "alpha": 1e-4, "max_iter": 200},
     "knn": {"k": 1, "scale": "standard"},
-    "sobol": {"cells": 1 << 12, "spacing": 1.0},
+    "sobol": {"cells": 1 << 12, "spacing": 2.0},
 }
 
 
