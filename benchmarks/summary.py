@@ -107,7 +107,7 @@ def summarize(folder):
     """(Markdown text, the set of commits, whether any file is dirty, lacks provenance or
     was made from code other than HEAD's)."""
     files = sorted(Path(folder).glob("*.json"))
-    here = Provenance(argv=[])  # the one rule for "the same code" (src, pyproject, Makefile)
+    here = Provenance(argv=[])  # the one rule for "the same code" (Provenance.CODE_PATHS)
     commits, bad = set(), False
     lines = ["| file | commit | dirty | wall | code as HEAD's |", "|---|---|---|---|---|"]
     heads, bottle = [], None
