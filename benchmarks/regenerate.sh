@@ -44,17 +44,12 @@ sys.exit(1 if Provenance().dirty else 0)'; then
 fi
 DATASETS="pointmaze-medium-stitch-v0 pointmaze-large-stitch-v0 pointmaze-giant-stitch-v0 pointmaze-giant-navigate-v0"
 
-fresh() {  # fresh FILE: made from clean code that is HEAD's (Provenance.same_code_as), by
-  # a job that finished (a tuning writes its file dataset by dataset: FILE.running marks
-  # one that was stopped part way, and each dataset's own record names its commit, so a
-  # file that kept an older run's datasets is not fresh either)
-  [ -f "$1" ] && [ ! -e "$1.running" ] && "$PY" -c 'import json, sys; from crowdskill.evaluation import Provenance
-d = json.load(open(sys.argv[1]))
-here = Provenance()
-runs = [d.get("provenance", {})] + [r for r in d.get("record", {}).values()
-                                    if isinstance(r, dict) and "commit" in r]
-sys.exit(0 if all(r.get("dirty") is False and here.same_code_as(r.get("commit"))
-                  for r in runs) else 1)' "$1"
+fresh() {  # fresh FILE: made from clean code that is HEAD's, by a job that finished
+  # (summary.fresh, the summary's own rule; FILE.running marks a job stopped part way)
+  [ -f "$1" ] && [ ! -e "$1.running" ] && "$PY" -c 'import json, sys
+sys.path.insert(0, "benchmarks")
+from summary import Provenance, fresh
+sys.exit(0 if fresh(json.load(open(sys.argv[1])), Provenance()) else 1)' "$1"
 }
 
 job() {  # job NAME ARGS...: crowdskill ARGS, unless OUT/NAME.json is fresh

@@ -103,6 +103,24 @@ def headline(name, d):
     return ""
 
 
+def _runs(d):
+    """A result's own provenance and, in a tuning file, each dataset's record (a tuning
+    writes its file dataset by dataset and keeps the datasets it was not given)."""
+    return [d.get("provenance") or {}] + [r for r in (d.get("record") or {}).values()
+                                          if isinstance(r, dict) and "commit" in r]
+
+
+def of_heads_code(d, here):
+    """Every run in result ``d`` was made at a commit with HEAD's code (``here``)."""
+    return all(here.same_code_as(r.get("commit")) for r in _runs(d))
+
+
+def fresh(d, here):
+    """Result ``d`` was made from clean code that is HEAD's: the rule this summary and
+    regenerate.sh share."""
+    return of_heads_code(d, here) and all(r.get("dirty") is False for r in _runs(d))
+
+
 def summarize(folder):
     """(Markdown text, the set of commits, whether any file is dirty, lacks provenance or
     was made from code other than HEAD's)."""
@@ -116,8 +134,8 @@ def summarize(folder):
         p = d.get("provenance") or {}
         commit = p.get("commit")
         commits.add(commit)
-        same = here.same_code_as(commit)  # False for a file without a commit
-        bad |= p.get("dirty") is not False or not same
+        same = of_heads_code(d, here)  # False for a file without a commit
+        bad |= not fresh(d, here)
         wall = p.get("wall_s") or p.get("wall_time_s")
         lines.append(f"| {f.name} | {(commit or 'none')[:7]} | {p.get('dirty')} | "
                      f"{'' if wall is None else f'{wall:.0f} s'} | "

@@ -72,3 +72,16 @@ def test_the_bottle_table_has_a_row_per_crowd(tmp_path):
     assert "cell size x0.8 / 1" in rows[0] and rows[0].endswith("| bc |")
     assert rows[2] == "| 10000 (45 of 50) | 824 | 17 / 12 of 50 | 18, 22 | 27 / 17 | 3 |"
     assert rows[3] == "| 10001 (45 of 50) | 824 | 9 / 4 of 50 |  |  | 3 |"
+
+
+def test_a_tuning_file_that_kept_another_runs_dataset_is_not_heads(tmp_path):
+    """A tuning writes its file dataset by dataset and keeps the datasets it was not
+    given: a dataset's record from other code makes the file stale, whatever its
+    top-level stamp (the rule regenerate.sh uses too)."""
+    head = _git("rev-parse", "HEAD")
+    rec = {"a": {"commit": head, "dirty": False}, "b": {"commit": "0" * 40, "dirty": False}}
+    _write(tmp_path, "x-tuning.json", head, chosen={}, record=rec)
+    assert summary.main([str(tmp_path)]) == 1
+    rec["b"]["commit"] = head
+    _write(tmp_path, "x-tuning.json", head, chosen={}, record=rec)
+    assert summary.main([str(tmp_path)]) == 0
