@@ -191,3 +191,19 @@ def test_same_code_as_compares_the_code_not_the_commit():
         assert prov.same_code_as(c) == same, c
         seen.add(same)
     assert False in seen  # some older commit has other code
+
+
+def test_the_code_a_result_runs_is_under_the_provenance_code_paths():
+    """A result is stale when the code it ran changes: every module the result set runs
+    with ``--task PATH:function`` must lie under ``CODE_PATHS``, or a change to it would
+    leave the result looking fresh."""
+    import re
+    from pathlib import Path
+    from crowdskill.evaluation.provenance import CODE_PATHS
+    root = Path(__file__).resolve().parents[1]
+    script = (root / "benchmarks" / "regenerate.sh").read_text()
+    tasks = re.findall(r"--task\s+(\S+?):\w+", script)
+    assert len(tasks) >= 2  # the two example tasks of the result set
+    for path in tasks:
+        assert (root / path).is_file(), path
+        assert Path(path).parts[0] in CODE_PATHS, f"{path} is not under {CODE_PATHS}"
