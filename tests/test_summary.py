@@ -4,6 +4,8 @@ import json
 import subprocess
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 spec = importlib.util.spec_from_file_location("summary", ROOT / "benchmarks" / "summary.py")
 summary = importlib.util.module_from_spec(spec)
@@ -18,6 +20,16 @@ def _git(*args):
 def _write(folder, name, commit, dirty=False, **body):
     (folder / name).write_text(json.dumps({"provenance": {"commit": commit, "dirty": dirty,
                                                           "wall_s": 12.0}, **body}))
+
+
+def _same_code_ancestor(head):
+    """The newest commit before HEAD with HEAD's code (CODE_PATHS), by git's own diff."""
+    from crowdskill.evaluation.provenance import CODE_PATHS
+    for c in _git("rev-list", "--max-count=200", "HEAD").split()[1:]:
+        if subprocess.run(["git", "-C", str(ROOT), "diff", "--quiet", c, head, "--",
+                           *CODE_PATHS]).returncode == 0:
+            return c
+    return None
 
 
 GYM = {"methods": {"crowdskill": {"successes": 7, "starts": 50},
@@ -35,7 +47,7 @@ def test_one_clean_commit_passes_and_reads_the_headline(tmp_path):
     assert summary.main([str(tmp_path)]) == 0
 
 
-def test_other_code_a_dirty_file_or_no_provenance_fail(tmp_path, monkeypatch):
+def test_other_code_a_dirty_file_or_no_provenance_fail(tmp_path):
     head = _git("rev-parse", "HEAD")
     old = "0" * 40  # a commit this clone does not hold: its code cannot be HEAD's
     _write(tmp_path, "gym-A.json", head, **GYM)
@@ -44,12 +56,6 @@ def test_other_code_a_dirty_file_or_no_provenance_fail(tmp_path, monkeypatch):
     assert len(commits) == 2 and summary.main([str(tmp_path)]) == 1
     row = next(line for line in text.splitlines() if line.startswith("| gym-B.json"))
     assert row.endswith("| no |")  # its code is not HEAD's
-    # a set written over several commits passes when each ran HEAD's code (item 10's rule)
-    same = summary.Provenance.same_code_as
-    monkeypatch.setattr(summary.Provenance, "same_code_as",
-                        lambda self, c: c == old or same(self, c))
-    assert summary.main([str(tmp_path)]) == 0
-    monkeypatch.undo()
     (tmp_path / "gym-B.json").unlink()
     _write(tmp_path, "gym-C.json", head, dirty=True, **GYM)
     assert summary.main([str(tmp_path)]) == 1
@@ -57,6 +63,13 @@ def test_other_code_a_dirty_file_or_no_provenance_fail(tmp_path, monkeypatch):
     (tmp_path / "plain.json").write_text("{}")
     assert summary.main([str(tmp_path)]) == 1
     (tmp_path / "plain.json").unlink()
+    assert summary.main([str(tmp_path)]) == 0
+    # a set written over several commits passes when each ran HEAD's code (item 10's
+    # rule): an older commit of this history whose code is HEAD's (results or docs only)
+    older = _same_code_ancestor(head)
+    if older is None:
+        pytest.skip("no older commit with HEAD's code in this clone's history")
+    _write(tmp_path, "gym-B.json", older, **GYM)
     assert summary.main([str(tmp_path)]) == 0
 
 
