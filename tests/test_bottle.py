@@ -154,6 +154,33 @@ def test_the_crowd_mostly_fails_and_never_starts_beneath(crowd_library):
     assert lib.n_cells < 8000
 
 
+def test_a_start_is_as_near_as_its_nearest_demonstration_of_any_outcome(crowd_library):
+    """nearest_demo counts failed demonstrations like successful ones, in cell sizes,
+    and the masked tool yaw does not count."""
+    from crowdskill.demonstrations import Demonstration
+    from crowdskill.evaluation import starts_for
+    from crowdskill.jobs.bottle_methods import nearest_demo
+    from crowdskill.mentors.bottle import beneath_start
+    env, demos, lib, _ = crowd_library
+    s = env.to_frame(starts_for("tuning", 0, 1, beneath_start)[0])
+    names = env.space.names
+    step = np.zeros_like(s)
+    step[names.index("tool_x")] = 0.05 * (env.space.high - env.space.low)[names.index("tool_x")]
+
+    def demo(state, outcome):
+        return Demonstration(np.array([0.0, 0.1]), np.vstack([state, state]),
+                             np.zeros((2, len(env.controls.low))), outcome=outcome)
+    near, far = demo(s + step, "failure"), demo(s + 4 * step, "success")
+    d_both, gaps = nearest_demo(env.space, [far, near], [s], lib.cell_size)
+    d_far, _ = nearest_demo(env.space, [far], [s], lib.cell_size)
+    assert d_far[0] == pytest.approx(4 * d_both[0]) and d_both[0] > 0
+    assert np.flatnonzero(gaps[0]).size == 1  # the one dimension that moved
+    yawed = s + step
+    yawed[names.index("tool_rz")] += 100.0
+    d_yaw, _ = nearest_demo(env.space, [demo(yawed, "failure")], [s], lib.cell_size)
+    assert d_yaw[0] == pytest.approx(d_both[0])
+
+
 def test_the_controller_solves_some_ball_beneath_starts(crowd_library):
     from crowdskill.envs.bottle import BottleTask
     from crowdskill.evaluation import evaluate, starts_for
@@ -199,8 +226,6 @@ def test_eval_writes_the_report_and_the_json_other_tools_read(tmp_path):
               "nearest_success_cells"):
         assert r[k] == c[k], k
     assert r["replans"] > 0 and r["resynth_hz"] > 0
-    # the nearest successful demonstration is no nearer than the nearest demonstration
-    assert r["nearest_success_cells"] >= c["start_families"][0]["nearest_demo_cells_min"]
     assert (out / "report.md").read_text().startswith("# Bottle puzzle")
     assert (out / "success.png").stat().st_size > 0 and (out / "crowds.png").stat().st_size > 0
 

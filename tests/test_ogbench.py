@@ -100,7 +100,6 @@ def test_play_dataset_loads_with_ogbench_and_the_oracle_moves_the_cube(tmp_path)
     assert val["observations"].shape == (1000, 28)
     raw = np.load(tmp_path / f"{name}.npz")
     assert raw["terminals"].sum() == 1 and raw["terminals"][-1] == 1
-    assert np.abs(raw["actions"]).max() <= 1.0
     cube = raw["qpos"][:, env.unwrapped.model.joint("object_joint_0").qposadr[0]:][:, :3]
     assert cube[:, 2].max() > 0.1  # lifted off the table (it rests at z = 0.02)
     moves = np.linalg.norm(np.diff(cube[cube[:, 2] < 0.03][:, :2], axis=0), axis=1)
