@@ -185,8 +185,15 @@ def test_same_code_as_compares_the_code_not_the_commit():
     # against git's own answer for the recent history: commits that changed only
     # results or docs count as the same code, the others not
     git = lambda *a: subprocess.run(["git", *a], capture_output=True, text=True)
+    recent = git("rev-list", "--max-count=40", "HEAD").stdout.split()[1:]
+    # ... and the commit before the newest change to the code, which has other code
+    # however many commits of results and docs came since
+    changed = git("rev-list", "--max-count=1", "HEAD", "--", *CODE_PATHS).stdout.split()
+    before = git("rev-parse", "--verify", "--quiet", f"{changed[0]}^").stdout.split() if changed else []
+    if not before:
+        pytest.skip("no commit before the code's newest change in this clone")
     seen = set()
-    for c in git("rev-list", "--max-count=40", "HEAD").stdout.split()[1:]:
+    for c in recent + before:
         same = git("diff", "--quiet", c, prov.commit, "--", *CODE_PATHS).returncode == 0
         assert prov.same_code_as(c) == same, c
         seen.add(same)
