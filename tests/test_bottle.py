@@ -165,11 +165,11 @@ def test_a_start_is_as_near_as_its_nearest_demonstration_of_any_outcome(crowd_li
     s = env.to_frame(starts_for("tuning", 0, 1, beneath_start)[0])
     names = env.space.names
     step = np.zeros_like(s)
-    step[names.index("tool_x")] = 0.05 * (env.space.high - env.space.low)[names.index("tool_x")]
+    step[names.index("tool_x")] = 0.05 * env.space.span[names.index("tool_x")]
 
     def demo(state, outcome):
         return Demonstration(np.array([0.0, 0.1]), np.vstack([state, state]),
-                             np.zeros((2, len(env.controls.low))), outcome=outcome)
+                             np.zeros((2, env.controls.dim)), outcome=outcome)
     near, far = demo(s + step, "failure"), demo(s + 4 * step, "success")
     d_both, gaps = nearest_demo(env.space, [far, near], [s], lib.cell_size)
     d_far, _ = nearest_demo(env.space, [far], [s], lib.cell_size)
