@@ -14,10 +14,11 @@
 #   are not measurements), each evaluation as soon as its own tuning is done; then
 #   timing: one job at a time, alone on the machine.
 # - OGBench reads its datasets from $OGBENCH_DATA (default crowdskill-data/ogbench):
-#   the tuning dataset (seed 100) and the evaluation datasets (seeds 10000-10002), each
-#   in DATA/seed{S}-{episodes}/. `tune ogbench` and `eval ogbench` generate a missing one
-#   by the recipe (`crowdskill data ogbench DATASET --seed S --out DATA/seed{S}-{episodes}`,
-#   about 3 minutes of one core each), so a fresh machine needs nothing beforehand.
+#   the tuning dataset (seed 100) and the evaluation datasets (seeds 10000-10002; the
+#   cube's: 10000 only), each in DATA/seed{S}-{episodes}/. `tune ogbench` and `eval
+#   ogbench` generate a missing one by the recipe (`crowdskill data ogbench DATASET --seed
+#   S --out DATA/seed{S}-{episodes}`, about 3 minutes of one core for a maze, an hour for
+#   the cube), so a fresh machine needs nothing beforehand.
 # - About 9 hours of 2 cores in all (bottle evaluation 4, OGBench 3, the rest 2); long
 #   jobs log to OUT/NAME.log. When every phase is done, copy OUT/*.json and OUT/*.png
 #   into benchmarks/results and write the README's "Where it stands" from them.
@@ -42,7 +43,7 @@ sys.exit(1 if Provenance().dirty else 0)'; then
        "crowdskill does not import: commit first" >&2
   exit 1
 fi
-DATASETS="pointmaze-medium-stitch-v0 pointmaze-large-stitch-v0 pointmaze-giant-stitch-v0 pointmaze-giant-navigate-v0"
+DATASETS="pointmaze-medium-stitch-v0 pointmaze-large-stitch-v0 pointmaze-giant-stitch-v0 pointmaze-giant-navigate-v0 cube-single-play-v0"
 
 fresh() {  # fresh FILE: made from clean code that is HEAD's, by a job that finished
   # (summary.fresh, the summary's own rule; FILE.running marks a job stopped part way)

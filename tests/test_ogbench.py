@@ -104,15 +104,29 @@ def test_play_dataset_loads_with_ogbench_and_the_oracle_moves_the_cube(tmp_path)
     assert cube[:, 2].max() > 0.1  # lifted off the table (it rests at z = 0.02)
     moves = np.linalg.norm(np.diff(cube[cube[:, 2] < 0.03][:, :2], axis=0), axis=1)
     assert (moves > 0.05).sum() >= 2  # set down somewhere new, at least twice
-    # into a library in the task's 11 state dimensions
+    # into one library per phase, each in its phase's dimensions of the task's features
     assert main(["import", "ogbench", str(tmp_path / f"{name}.npz"),
                  "--library", str(tmp_path / "lib.sqlite")]) == 0
-    from crowdskill.envs.ogbench_cube import STATE_DIMS
+    from crowdskill.envs.ogbench_cube import CARRY, NAMES, REACH, features
     from crowdskill.library import KnowledgeLibrary
-    lib = KnowledgeLibrary.open(tmp_path / "lib.sqlite")
-    assert lib.stats()["demonstrations"] == 1 and lib.space.dim == 11
-    np.testing.assert_allclose(lib.demonstration(1).states,
-                               raw["observations"][:, STATE_DIMS], atol=1e-6)
+    X = features(raw["observations"])
+    for phase, dims in (("reach", REACH), ("carry", CARRY)):
+        lib = KnowledgeLibrary.open(tmp_path / f"lib.{phase}.sqlite")
+        assert lib.stats()["demonstrations"] == 1 and lib.space.names == list(dims)
+        np.testing.assert_allclose(lib.demonstration(1).states,
+                                   X[:, [NAMES.index(n) for n in dims]], atol=1e-6)
+        lib.close()
+    assert not (tmp_path / "lib.sqlite").exists()
+    # and the evaluation runs the two phases on the official task's goal
+    js = tmp_path / "cube.json"
+    assert main(["eval", "ogbench", "--dataset", name, "--dataset-path",
+                 str(tmp_path / f"{name}.npz"), "--tasks", "1", "--episodes-per-task", "1",
+                 "--no-baselines", "--out", str(tmp_path), "--json", str(js)]) == 0
+    run = json.loads(js.read_text())["runs"][0]
+    assert set(run["phases"]) == {"reach", "carry"}
+    assert run["cells"] == sum(v["cells"] for v in run["phases"].values())
+    assert run["phases"]["carry"]["dims"] == list(CARRY)
+    assert sum(run["methods"]["crowdskill"]["modes"].values()) > 0
 
 
 def test_maze_helpers():
@@ -140,9 +154,9 @@ def test_import_reads_every_episode_through_the_library(dataset, tmp_path):
 def test_add_many_rejects_a_malformed_demonstration_and_changes_nothing(dataset):
     from crowdskill.jobs.ogbench_eval import build_library, demonstrations
     task = OGBenchTask(NAME)
-    lib, _ = build_library(task, demonstrations(task, dataset))
+    lib, _ = build_library(task.space, task.controls, demonstrations(task, dataset))
     demos = ogbench_data.demonstrations(
-        {k: v[:2010] for k, v in np.load(dataset).items()}, NAME, 0.1)
+        {k: v[:2010] for k, v in np.load(dataset).items()}, NAME, 0.1, task.observe)
     bad = demos[3]
     bad.controls[5, 0] = np.nan
     before = lib.stats()
@@ -175,14 +189,15 @@ def test_eval_quick_solves_the_official_tasks(dataset, tmp_path, monkeypatch):
 
 def test_the_baselines_act_on_the_same_data(dataset):
     from crowdskill.evaluation import run_episode
-    from crowdskill.jobs.ogbench_eval import build_library, demonstrations, make_policy
+    from crowdskill.jobs.ogbench_eval import build_libraries, demonstrations, make_policy
     task = OGBenchTask(NAME)
     demos = demonstrations(task, dataset)
-    lib, _ = build_library(task, demos, factor=2.0)
+    libs, _ = build_libraries(task, demos, factor=2.0)
     env = task.make_env()
-    graph = make_policy("graph_search", lib, demos, {"cell_size_factor": 2.0, "gain": 2.5})
-    gcbc = make_policy("gcbc", lib, demos, {"hidden": [32], "alpha": 1e-4, "max_iter": 3,
-                                            "samples": 5000})
+    graph = make_policy("graph_search", task, libs, demos,
+                        {"cell_size_factor": 2.0, "gain": 2.5})
+    gcbc = make_policy("gcbc", task, libs, demos, {"hidden": [32], "alpha": 1e-4,
+                                                   "max_iter": 3, "samples": 5000})
     e = run_episode(task, env, graph, 3, 1)
     assert e.modes["route"] > 0 and e.success  # task 3 is a short one
     # GCBC is goal-conditioned: the same state gets other controls for other goals
@@ -220,10 +235,12 @@ def test_cube_task_goal_is_the_cube_position_whatever_the_arm_does():
     env = task.make_env()
     here = {"init_xyzs": [[0.40, 0.10, 0.02]], "goal_xyzs": [[0.40, 0.10, 0.02]]}
     s = task.reset(env, here, seed=1)
-    assert s.shape == (11,) and task.goal.contains(s[None])[0]
+    assert s.shape == (10,) and task.goal.contains(s[None])[0]
     moved = s.copy()
-    moved[:6] = task.space.low[:6]  # the arm elsewhere, the gripper shut: still the goal
+    moved[:7] = task.space.low[:7]  # the arm elsewhere, the gripper shut: still the goal
     assert task.goal.contains(moved[None])[0]
+    carry = task.phases["carry"].space  # and on the carry's space, which holds the cube
+    assert task.goal.on(carry).contains(task.phases.cut("carry", moved)[None])[0]
     s, _, _, _, info = task.step(env, np.zeros(5))
     assert info["success"] and task.goal.contains(s[None])[0]
     # either side of the 0.04 m tolerance (the start is jittered by up to 0.014 m)
@@ -234,6 +251,40 @@ def test_cube_task_goal_is_the_cube_position_whatever_the_arm_does():
         assert bool(info["success"]) == inside == bool(task.goal.contains(s[None])[0]), dy
     np.testing.assert_allclose(task.reset(env, 1, seed=4), task.reset(env, 1, seed=4))
     env.close()
+
+
+def test_cube_reach_is_in_the_cubes_frame_and_the_carry_lasts_while_held():
+    """The reach's state does not depend on where the cube lies, nor on a quarter turn
+    of it; the phase is carry once the held cube is off the table, and stays so while
+    it is held, down to the table."""
+    from crowdskill.envs.ogbench_cube import NAMES, CubeTask, features
+    task = CubeTask("cube-single-play-v0")
+    O = np.zeros(28)
+    O[19:22] = (0.5, -1.0, 0.2)                   # the cube at rest (observation units)
+    O[12:15] = O[19:22] + (0.03, 0.0, 0.4)        # the effector 3 mm aside, 4 cm above
+    O[15:17] = np.cos(0.3), np.sin(0.3)
+    O[26:28] = np.cos(0.1), np.sin(0.1)
+    moved = O.copy()
+    moved[[12, 13, 19, 20]] += (1.5, 2.0, 1.5, 2.0)  # arm and cube 15 cm and 20 cm away
+    turned = O.copy()
+    turned[26:28] = np.cos(0.1 + np.pi / 2), np.sin(0.1 + np.pi / 2)
+    X = features(np.array([O, moved, turned]))
+    reach, carry = task.phases.cut("reach", X), task.phases.cut("carry", X)
+    np.testing.assert_allclose(reach[1], reach[0], atol=1e-12)
+    np.testing.assert_allclose(reach[2], reach[0], atol=1e-12)
+    assert not np.allclose(carry[1], carry[0])
+    assert X[0, NAMES.index("rel_x")] == pytest.approx(np.arcsinh(0.3))  # 3 mm / 1 cm
+    # the phases along a pick and place
+    state = X[0].copy()
+    c, z = NAMES.index("gripper_contact"), NAMES.index("cube_z")
+    previous = None
+    seen = []
+    for contact, height in ((0.0, 0.2), (1.0, 0.2), (1.0, 0.5), (1.0, 0.3), (1.0, 0.2),
+                            (0.0, 0.2), (1.0, 0.3)):
+        state[c], state[z] = contact, height
+        previous = task.phases.select(state, previous)
+        seen.append(previous)
+    assert seen == ["reach", "reach", "carry", "carry", "carry", "reach", "reach"]
 
 
 def test_gcbc_conditions_on_the_goal_dimensions_only():

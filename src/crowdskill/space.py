@@ -25,9 +25,9 @@ class StateSpace:
     units : sequence of str, optional
     periodic : sequence of bool or of names, optional
         Dimensions that wrap around (angles).
-    tolerance : float
+    tolerance : float or array-like (D,)
         How far outside its range a state may lie, as a fraction of the range, before
-        validation rejects it.
+        validation rejects it (one for all dimensions, or one each).
 
     Normalised coordinates (:meth:`encode`) map each linear dimension's range onto
     [0, 1] and each periodic dimension onto a circle of circumference 1 (two
@@ -67,7 +67,10 @@ class StateSpace:
                     raise ValueError(f"periodic dimension {p!r} is not a state name")
                 per[self.names.index(p)] = True
         self.periodic = per
-        self.tolerance = float(tolerance)
+        tol = np.asarray(tolerance, np.float64)
+        if tol.shape not in ((), (D,)) or not np.isfinite(tol).all() or (tol < 0).any():
+            raise ValueError(f"tolerance must be one number >= 0 or {D}, one per name")
+        self.tolerance = float(tol) if tol.ndim == 0 else tol
         self._lin = np.flatnonzero(~per)
         self._per = np.flatnonzero(per)
 
@@ -126,6 +129,11 @@ class StateSpace:
         """Units of each dimension per unit of normalised distance (for small steps)."""
         return self.span.copy()
 
+    @property
+    def tolerances(self):
+        """The tolerance of each dimension (D,), a fraction of its range."""
+        return np.broadcast_to(self.tolerance, (self.dim,)).astype(np.float64)
+
     def out_of_range(self, X):
         """Boolean mask (N, D) of entries outside the range by more than the tolerance
         (periodic dimensions are never out of range)."""
@@ -138,7 +146,8 @@ class StateSpace:
     def to_dict(self):
         return {"names": self.names, "low": self.low.tolist(), "high": self.high.tolist(),
                 "units": self.units, "periodic": self.periodic.tolist(),
-                "tolerance": self.tolerance}
+                "tolerance": (self.tolerance if isinstance(self.tolerance, float)
+                              else self.tolerance.tolist())}
 
     @classmethod
     def from_dict(cls, d):

@@ -102,12 +102,13 @@ class Demonstration:
         out = space.out_of_range(states)
         if out.any():
             r, c = np.argwhere(out)[0]
-            tol = space.tolerance * space.span[c]
+            frac = space.tolerances[c]
+            tol = frac * space.span[c]
             raise DemonstrationError(
                 "states", f"{space.names[c]} = {states[r, c]:g} is outside its accepted range "
                           f"[{space.low[c] - tol:g}, {space.high[c] + tol:g}] (the range "
                           f"[{space.low[c]:g}, {space.high[c]:g}] widened by the tolerance, "
-                          f"{space.tolerance:g} of the span)", int(r))
+                          f"{frac:g} of the span)", int(r))
         return Demonstration(self.t.copy(), space.wrap(states), controls.copy(), self.mentor,
                              self.task, self.source, self.outcome, None, None, dict(self.meta))
 

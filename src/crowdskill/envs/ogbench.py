@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..goals import Region
+from ..phases import Phases
 from ..space import StateSpace
 
 
@@ -165,9 +166,8 @@ class OGBenchTask:
     protocol, :mod:`crowdskill.evaluation.episodes`). A start is a task id (1-5, the
     official evaluation tasks) or ``{"init_ij", "goal_ij"}`` (tasks of our own drawing,
     for tuning); ``episode_goal(env)`` is the goal the last reset gave, as a
-    :class:`Region`."""
+    :class:`Region`; ``phases``: one (the whole task)."""
 
-    state_dims = slice(0, 2)  # of the observation: the point's (x, y)
     goal_dims = None          # a goal gives every state dimension
 
     def __init__(self, dataset):
@@ -185,6 +185,7 @@ class OGBenchTask:
         hi = np.array(u.ij_to_xy((rows - 1, cols - 1))) + self.unit / 2
         self.space = StateSpace(["x", "y"], lo, hi, units=["maze unit", "maze unit"])
         self.controls = StateSpace(["ax", "ay"], [-1.0, -1.0], [1.0, 1.0])
+        self.phases = Phases.single(self.space)
         self.max_steps = int(env.spec.max_episode_steps)
         self._dt = float(u.dt)
         self.goal = None
@@ -201,7 +202,12 @@ class OGBenchTask:
             ob, info = env.reset(seed=seed, options=opts)
         self.goal_xy = np.asarray(info["goal"], np.float64)[:2]
         self.goal = self.goal_region(self.goal_xy)
-        return np.asarray(ob, np.float64)[:2]
+        return self.observe(ob)
+
+    @staticmethod
+    def observe(ob):
+        """The task's state (..., 2) of observations (..., D): the point's (x, y)."""
+        return np.asarray(ob, np.float64)[..., :2]
 
     def episode_goal(self, env=None):
         return self.goal
@@ -216,7 +222,7 @@ class OGBenchTask:
 
     def step(self, env, u):
         ob, r, term, trunc, info = env.step(np.asarray(u, np.float32))
-        return np.asarray(ob, np.float64)[:2], r, term, trunc, info
+        return self.observe(ob), r, term, trunc, info
 
     @staticmethod
     def success(states, terminated, truncated, info):

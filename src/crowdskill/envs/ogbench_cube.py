@@ -1,36 +1,85 @@
-"""OGBench's cube-single manipulation environment as a crowdskill task.
+"""OGBench's cube-single manipulation environment as a crowdskill task, in two phases.
 
 The observation is 28-D: joint positions (6) and velocities (6); the effector's position
 (m, less (0.425, 0, 0), times 10), its yaw as cos and sin, the gripper's opening (times
 3) and contact; the cube's position (scaled like the effector's), quaternion (4) and yaw
-as cos and sin. The task's state keeps the 11 dimensions the oracle's plan depends on
-(effector pose, gripper opening, cube position and yaw): joint velocities differ between
-passes through the same pose and would split cells for no reason. The control is the
-arm's 5-D relative command in [-1, 1]. Success is the environment's own
-``info["success"]``: the cube within 0.04 m (0.4 observation units) of the task's target.
-The goal a policy may use is ``info["goal"]`` from the reset, a full 28-D observation of
-the scene at the goal, taken after two settling steps; its cube position is the target
-to within the settling's motion (the test checks the region against the success flag).
+as cos and sin. The control is the arm's 5-D relative command in [-1, 1]. Success is the
+environment's own ``info["success"]``: the cube within 0.04 m (0.4 observation units) of
+the task's target. The goal a policy may use is ``info["goal"]`` from the reset, a full
+28-D observation of the scene at the goal, taken after two settling steps; its cube
+position is the target to within the settling's motion (the test checks the region
+against the success flag).
+
+The task's state is 10 features of the observation (:func:`features`), and the task is
+two skills, each with its own library (docs/design.md, "Two phases, each its own
+library"; the task's knowledge, given to the method as its features are):
+
+- *reach*: the effector less the cube, as ``asinh(rel / 1 cm)`` (fine near the cube,
+  where a grasp needs millimetres, coarse far from it), the yaw between gripper and cube
+  as cos and sin of 4x (the cube looks the same every quarter turn), the gripper's
+  opening and contact, and the cube's height. Its cells do not depend on where the cube
+  lies, so every pick in the data lands in the same cells. Its goal: held and lifted.
+- *carry*: the cube's position (its cells twice as fine along it), the gripper's
+  opening and contact. Its goal: the episode's.
+- The phase is *carry* once the gripper touches the cube with the cube off the table,
+  and stays so while the contact lasts (lowering the cube onto a target on the table
+  is part of the carry).
 """
 from __future__ import annotations
 
 import numpy as np
 
 from ..goals import Region
+from ..phases import Phase, Phases, subspace
 from ..space import StateSpace
 from .ogbench import SeededGlobalRandom, make_env, spec
 
-# observation index, name, (low, high) in observation units
-STATE = (
-    (12, "effector_x", (-2.5, 2.5)), (13, "effector_y", (-4.0, 4.0)),
-    (14, "effector_z", (-0.5, 4.0)), (15, "effector_cos_yaw", (-1.0, 1.0)),
-    (16, "effector_sin_yaw", (-1.0, 1.0)), (17, "gripper_opening", (0.0, 3.0)),
-    (19, "cube_x", (-2.5, 2.5)), (20, "cube_y", (-4.0, 4.0)), (21, "cube_z", (-0.5, 4.0)),
-    (26, "cube_cos_yaw", (-1.0, 1.0)), (27, "cube_sin_yaw", (-1.0, 1.0)),
-)
-STATE_DIMS = np.array([i for i, _, _ in STATE])
-CUBE_POS = (19, 20, 21)        # where the goal is, in the observation
-GOAL_TOLERANCE = 0.4           # 0.04 m in observation units
+GOAL_TOLERANCE = 0.4   # 0.04 m in observation units
+REL_SCALE = 0.1        # asinh(rel / 1 cm), in observation units (m x 10)
+HELD = 0.5             # the gripper's contact (0-1) that means "holding"
+CARRIED = 0.45         # cube height that starts a carry: 2.5 cm above rest (0.2)
+LIFTED = 0.6           # the reach's goal: 4 cm above rest
+CUBE_WEIGHT = 2.0      # carry cells twice as fine along the cube's position
+
+NAMES = ("rel_x", "rel_y", "rel_z", "cos4_yaw", "sin4_yaw", "gripper_opening",
+         "gripper_contact", "cube_x", "cube_y", "cube_z")
+# ranges in observation units (rel: of the effector less the cube, before asinh)
+_REL = ((-5.0, 5.0), (-8.0, 8.0), (-1.0, 4.0))
+_OTHER = ((-1.0, 1.0), (-1.0, 1.0), (0.0, 3.0), (0.0, 1.0), (-2.5, 2.5), (-4.0, 4.0),
+          (-0.5, 4.0))
+REACH = ("rel_x", "rel_y", "rel_z", "cos4_yaw", "sin4_yaw", "gripper_opening",
+         "gripper_contact", "cube_z")
+CARRY = ("cube_x", "cube_y", "cube_z", "gripper_opening", "gripper_contact")
+
+
+def features(obs):
+    """The task's state (..., 10) of observations (..., 28), in :data:`NAMES` order."""
+    O = np.asarray(obs, np.float64)
+    rel = np.arcsinh((O[..., 12:15] - O[..., 19:22]) / REL_SCALE)
+    d = np.arctan2(O[..., 16], O[..., 15]) - np.arctan2(O[..., 27], O[..., 26])
+    return np.concatenate([rel, np.cos(4 * d)[..., None], np.sin(4 * d)[..., None],
+                           O[..., 17:19], O[..., 19:22]], axis=-1)
+
+
+def state_space():
+    rel = np.arcsinh(np.array(_REL) / REL_SCALE)
+    bounds = np.vstack([rel, np.array(_OTHER)])
+    return StateSpace(NAMES, bounds[:, 0], bounds[:, 1])
+
+
+def phases(space):
+    """Reach, then carry (the module's docstring), on the task's ``space``."""
+    reach = subspace(space, REACH)
+    k = reach.names.index("gripper_contact"), reach.names.index("cube_z")
+    lifted = Region(reach, predicate=lambda S: (S[:, k[0]] >= HELD) & (S[:, k[1]] >= LIFTED),
+                    name="held and lifted", dims=("gripper_contact", "cube_z"))
+    carry = subspace(space, CARRY, {n: CUBE_WEIGHT for n in ("cube_x", "cube_y", "cube_z")})
+    i, j = space.names.index("gripper_contact"), space.names.index("cube_z")
+
+    def select(state, previous):
+        held = state[i] >= HELD and (state[j] >= CARRIED or previous == "carry")
+        return "carry" if held else "reach"
+    return Phases(space, [Phase("reach", reach, goal=lifted), Phase("carry", carry)], select)
 
 
 class CubeTask:
@@ -38,17 +87,16 @@ class CubeTask:
     protocol, :mod:`crowdskill.evaluation.episodes`). A start is a task id (1-5, the
     official evaluation tasks) or ``{"init_xyzs", "goal_xyzs"}`` in metres (tasks of our
     own drawing); ``episode_goal(env)`` is the goal the last reset gave, as a
-    :class:`Region` over the cube's position."""
+    :class:`Region` over the cube's position; ``phases``: reach, then carry."""
 
-    state_dims = STATE_DIMS
     goal_dims = ("cube_x", "cube_y", "cube_z")
     maze_map = None
 
     def __init__(self, dataset):
         self.dataset = dataset
         self.spec = spec(dataset)
-        self.space = StateSpace([n for _, n, _ in STATE], [b[0] for _, _, b in STATE],
-                                [b[1] for _, _, b in STATE])
+        self.space = state_space()
+        self.phases = phases(self.space)
         self.controls = StateSpace(["dx", "dy", "dz", "dyaw", "dgrip"], [-1.0] * 5, [1.0] * 5)
         env = make_env(self.spec.env_id)
         self.max_steps = int(env.spec.max_episode_steps)
@@ -67,12 +115,13 @@ class CubeTask:
         # varies between runs; the cube's position, all the goal region uses, barely.
         with SeededGlobalRandom(seed):
             ob, info = env.reset(seed=seed, options=opts)
-        self.goal = self.goal_region(np.asarray(info["goal"], np.float64)[list(CUBE_POS)])
+        self.goal = self.goal_region(np.asarray(info["goal"], np.float64)[19:22])
         return self.observe(ob)
 
-    def observe(self, ob):
-        """The task's state (11,) of an observation (28,) (or rows of them)."""
-        return np.asarray(ob, np.float64)[..., STATE_DIMS]
+    @staticmethod
+    def observe(ob):
+        """The task's state (..., 10) of observations (..., 28): :func:`features`."""
+        return features(ob)
 
     def episode_goal(self, env=None):
         return self.goal
@@ -85,7 +134,7 @@ class CubeTask:
         cols = [self.space.names.index(n) for n in self.goal_dims]
         return Region(self.space, {n: (v - r, v + r) for n, v in zip(self.goal_dims, c)},
                       predicate=lambda S: ((S[:, cols] - c) ** 2).sum(1) <= r * r,
-                      name=f"cube within {r:g} of ({c[0]:.2f}, {c[1]:.2f}, {c[2]:.2f})")
+                      dims=self.goal_dims, name=f"cube within {r:g} of ({c[0]:.2f}, {c[1]:.2f}, {c[2]:.2f})")
 
     def step(self, env, u):
         ob, r, term, trunc, info = env.step(np.asarray(u, np.float32))

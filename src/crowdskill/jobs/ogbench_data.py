@@ -59,7 +59,8 @@ def register(sub_data, sub_import):
                                               "file) into a knowledge library")
     i.add_argument("path")
     i.add_argument("--library", default=None,
-                   help="SQLite file (default crowdskill-data/ogbench/NAME.sqlite)")
+                   help="SQLite file (default crowdskill-data/ogbench/NAME.sqlite; a task in "
+                        "phases gets one per phase, STEM.PHASE.sqlite)")
     i.add_argument("--cell-size", type=float, default=None,
                    help="normalised units (default: the cell-size factor of --params, or "
                         "1, times the data's segment scale)")
@@ -233,11 +234,12 @@ def episodes_of(data):
     return list(zip(starts.tolist(), ends.tolist()))
 
 
-def demonstrations(data, dataset, dt, state_dims=slice(0, 2)):
-    """Every episode of a dataset as a :class:`Demonstration` (mentor: the oracle,
-    source "dataset", task: the dataset's name, outcome unknown: the files carry no
-    task labels)."""
-    X = np.asarray(data["observations"], np.float64)[:, state_dims]
+def demonstrations(data, dataset, dt, observe):
+    """Every episode of a dataset as a :class:`Demonstration` in the task's state
+    (``observe(observations (N, D_obs)) -> (N, D)``; mentor: the oracle, source
+    "dataset", task: the dataset's name, outcome unknown: the files carry no task
+    labels)."""
+    X = np.asarray(observe(np.asarray(data["observations"], np.float64)), np.float64)
     U = np.asarray(data["actions"], np.float64)
     out = []
     for a, b in episodes_of(data):
@@ -254,7 +256,7 @@ def _generate_cmd(args):
 
 
 def _import_cmd(args):
-    from .ogbench_eval import (build_library, dataset_name, demonstrations, params_for,
+    from .ogbench_eval import (build_libraries, dataset_name, demonstrations, params_for,
                                task_or_exit)
     path = Path(args.path)
     name = dataset_name(path)
@@ -262,9 +264,16 @@ def _import_cmd(args):
     lib_path = Path(args.library or Path("crowdskill-data/ogbench") / f"{name}.sqlite")
     lib_path.parent.mkdir(parents=True, exist_ok=True)
     factor = params_for(name, args.params)["crowdskill"]["cell_size_factor"]
-    lib, info = build_library(task, demonstrations(task, path), path=lib_path,
-                              cell_size=args.cell_size, factor=factor)
-    print(f"{path}: {info['transitions']} transitions -> {lib_path}: {lib.n_cells} cells, "
-          f"{lib.stats()['segments']} segments in {info['build_s']:.1f} s")
-    lib.close()
+    demos = demonstrations(task, path)
+    if args.cell_size is not None and len(task.phases) > 1:
+        raise SystemExit(f"--cell-size: {name} has {len(task.phases)} phases, each with "
+                         "its own cell size (set by --params)")
+    libs, info = build_libraries(task, demos, factor=factor, path=lib_path,
+                                 cell_size=args.cell_size)
+    for ph_name, lib in libs.items():
+        print(f"{path}: {info['transitions']} transitions -> {lib.path}: {lib.n_cells} "
+              f"cells, {lib.stats()['segments']} segments" +
+              (f" (phase {ph_name})" if len(libs) > 1 else ""))
+        lib.close()
+    print(f"built in {info['build_s']:.1f} s")
     return 0

@@ -19,7 +19,8 @@ from ..baselines import GraphSearch
 from ..envs.ogbench import free_cells, grid_distances, task_for
 from ..evaluation import Provenance, TuningSplit, coarser, grid_search, write_result
 from . import ogbench_data
-from .ogbench_eval import DEFAULTS, build_library, demonstrations, make_policy
+from .ogbench_eval import (DEFAULTS, build_libraries, build_library, demonstrations,
+                           make_policy)
 
 DEFAULT_SEED = 100
 CELL_FACTORS = (1.0, 0.5, 2.0)
@@ -112,16 +113,21 @@ def tune(dataset, seed, n_tasks, data_dir, log=print):
     demos = demonstrations(task, npz)
     libs = {}
 
-    def library(factor):
-        if factor not in libs:
-            libs[factor] = build_library(task, demos, factor=factor)[0]
-        return libs[factor]
+    def libraries(name, factor):
+        # graph search steers one library over the task's whole state; crowdskill has
+        # one per phase (the same, for a task of one phase)
+        key = ("task" if name == "graph_search" and len(task.phases) > 1 else "phases",
+               factor)
+        if key not in libs:
+            libs[key] = (build_libraries(task, demos, factor=factor)[0] if key[0] == "phases"
+                         else {"task": build_library(task.space, task.controls, demos,
+                                                     factor=factor)[0]})
+        return libs[key]
 
     def builder(name):
         def build(p, ci):
-            lib = library(p.get("cell_size_factor", 1.0))
-            return make_policy(name, lib, demos, p, seed=seed,
-                               goal_dims=task.goal_dims)
+            return make_policy(name, task, libraries(name, p.get("cell_size_factor", 1.0)),
+                               demos, p, seed=seed)
         return build
 
     chosen, record = {}, {}
@@ -132,8 +138,9 @@ def tune(dataset, seed, n_tasks, data_dir, log=print):
                                          prefer=_prefer(DEFAULTS[name]))
         chosen[name] = best
         record[name] = {"scores": scores, "episodes": used}
-    for lib in libs.values():
-        lib.close()
+    for group in libs.values():
+        for lib in group.values():
+            lib.close()
     return chosen, record, split
 
 

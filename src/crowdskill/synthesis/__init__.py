@@ -5,10 +5,12 @@
 - :mod:`.targets`: the target state the GP is asked to reach.
 - :mod:`.recovery`: stalled routes, cells without a route, states off the library.
 - :mod:`.goal_conditioned`: a new goal per episode without refitting.
+- :mod:`.phased`: a task in phases, one goal-conditioned controller per phase.
 """
 from .controller import Decision, SkillController
 from .goal_conditioned import GoalConditioned
+from .phased import PhasedController
 from .training import fit_hyperparameters, pairs, relative_mask
 
-__all__ = ["SkillController", "Decision", "GoalConditioned", "pairs", "relative_mask",
+__all__ = ["SkillController", "Decision", "GoalConditioned", "PhasedController", "pairs", "relative_mask",
            "fit_hyperparameters"]
