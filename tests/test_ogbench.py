@@ -123,10 +123,12 @@ def test_play_dataset_loads_with_ogbench_and_the_oracle_moves_the_cube(tmp_path)
                  str(tmp_path / f"{name}.npz"), "--tasks", "1", "--episodes-per-task", "1",
                  "--no-baselines", "--out", str(tmp_path), "--json", str(js)]) == 0
     run = json.loads(js.read_text())["runs"][0]
-    assert set(run["phases"]) == {"reach", "carry"}
-    assert run["cells"] == sum(v["cells"] for v in run["phases"].values())
-    assert run["phases"]["carry"]["dims"] == list(CARRY)
-    assert sum(run["methods"]["crowdskill"]["modes"].values()) > 0
+    assert {k: v["dims"] for k, v in run["phases"].items()} == {"reach": list(REACH),
+                                                                 "carry": list(CARRY)}
+    assert all(v["cells"] > 1 for v in run["phases"].values())
+    with pytest.raises(SystemExit, match="phases, each with its own cell size"):
+        main(["import", "ogbench", str(tmp_path / f"{name}.npz"), "--cell-size", "0.1",
+              "--library", str(tmp_path / "other.sqlite")])
 
 
 def test_maze_helpers():

@@ -18,7 +18,6 @@ def test_a_region_on_another_space_keeps_its_box_and_its_predicate():
     r = Region(SPACE, {"c": (4.0, 6.0)}, predicate=lambda S: S[:, 1] > 0, dims=("b",))
     other = StateSpace(["c", "b"], [0.0, -2.0], [10.0, 2.0])  # fewer, in another order
     on = r.on(other)
-    S = np.array([[1.0, 5.0, 0.5], [1.0, 5.0, -0.5], [1.0, 7.0, 0.5]])  # (a, c, b)... no:
     S = np.array([[0.5, 1.0, 5.0], [0.5, -1.0, 5.0], [0.5, 1.0, 7.0]])  # rows in SPACE
     here = S[:, [2, 1]]                                                 # the same, (c, b)
     np.testing.assert_array_equal(r.contains(S), [True, False, False])
@@ -38,7 +37,7 @@ def test_a_region_on_another_space_keeps_its_box_and_its_predicate():
         Region(SPACE, predicate=lambda S: S[:, 0] > 0, dims=("d",))
 
 
-def test_a_weight_makes_cells_finer_and_validation_stays_the_tasks():
+def test_a_weight_makes_cells_finer_and_validation_accepts_what_the_task_does():
     sub = subspace(SPACE, ["c", "a"], {"c": 2.0})
     assert sub.names == ["c", "a"]
     np.testing.assert_allclose(sub.span, [5.0, 1.0])  # c's range halved: distances doubled
@@ -53,6 +52,13 @@ def test_a_weight_makes_cells_finer_and_validation_stays_the_tasks():
     assert sub.out_of_range([[0.5, 1.2]])[0, 1]  # an unweighted dimension: as before
     with pytest.raises(ValueError, match=r"\['d'\] are not dimensions"):
         subspace(SPACE, ["a", "d"])
+    wide = subspace(SPACE, ["b"], {"b": 0.5})  # coarser: a range wider than the task's
+    np.testing.assert_allclose(wide.span, [8.0])
+    assert wide.tolerance == 0.0 and not wide.out_of_range([[3.9]]).any()
+    # a tolerance per dimension survives the store's round trip; equal spaces are equal
+    assert StateSpace.from_dict(sub.to_dict()) == sub and sub.tolerances.shape == (2,)
+    assert StateSpace(["a", "b"], [0, 0], [1, 1], tolerance=[0.05, 0.05]) == StateSpace(
+        ["a", "b"], [0, 0], [1, 1])
 
 
 def test_phases_check_their_dimensions_and_cut_each_demonstration():
@@ -63,11 +69,11 @@ def test_phases_check_their_dimensions_and_cut_each_demonstration():
     X = np.arange(12, dtype=float).reshape(4, 3)
     np.testing.assert_array_equal(ph.cut("second", X), X[:, [2, 1]])
     d = Demonstration(np.arange(4) * 0.1, X * 0.1, np.zeros((4, 1)), mentor="m7",
-                      source="practice", outcome="success")
+                      source="self-practice", outcome="success")
     cut = ph.demonstrations([d])
     np.testing.assert_array_equal(cut["second"][0].states, d.states[:, [2, 1]])
     assert (cut["first"][0].mentor, cut["first"][0].source, cut["first"][0].outcome) == (
-        "m7", "practice", "success")
+        "m7", "self-practice", "success")
     # a demonstration naming its columns in another order is cut by name
     named = Demonstration(d.t, d.states[:, [1, 2, 0]], d.controls, state_names=["b", "c", "a"])
     np.testing.assert_array_equal(ph.demonstrations([named])["second"][0].states,

@@ -21,8 +21,9 @@ from .space import StateSpace
 
 def subspace(space, names, weights=None):
     """The dimensions ``names`` of ``space`` as a space of their own. A weight ``w`` (by
-    name; default 1) divides that dimension's range, so its cells are ``w`` times finer
-    (normalised coordinates map a range onto [0, 1]). Each dimension's tolerance is set
+    name; default 1) divides that dimension's range (its ends, so the range shrinks
+    toward 0), so its cells are ``w`` times finer (normalised coordinates map a range
+    onto [0, 1]). Each dimension's tolerance is set
     so that it accepts all that ``space`` accepts along it: exactly that where the
     weight is 1, and where it is not, no less (on the side where the divided range
     ends nearer the task's, more)."""
@@ -39,8 +40,9 @@ def subspace(space, names, weights=None):
     low, high = space.low[cols] / w, space.high[cols] / w
     # the task's accepted range, as a fraction of this span beyond this range
     accepted = space.tolerances[cols] * space.span[cols]
-    tol = np.maximum(low - (space.low[cols] - accepted),
-                     (space.high[cols] + accepted) - high) / (high - low)
+    # (0 where a weight below 1 widens the range past what the task accepts)
+    tol = np.maximum(np.maximum(low - (space.low[cols] - accepted),
+                                (space.high[cols] + accepted) - high), 0.0) / (high - low)
     return StateSpace(list(names), low, high, [space.units[c] for c in cols],
                       space.periodic[cols], tolerance=tol)
 

@@ -67,10 +67,11 @@ class StateSpace:
                     raise ValueError(f"periodic dimension {p!r} is not a state name")
                 per[self.names.index(p)] = True
         self.periodic = per
-        tol = np.asarray(tolerance, np.float64)
+        tol = np.array(tolerance, np.float64)  # a copy
         if tol.shape not in ((), (D,)) or not np.isfinite(tol).all() or (tol < 0).any():
             raise ValueError(f"tolerance must be one number >= 0 or {D}, one per name")
-        self.tolerance = float(tol) if tol.ndim == 0 else tol
+        # one number where they are all the same, so that equal spaces compare equal
+        self.tolerance = float(tol.flat[0]) if (tol == tol.flat[0]).all() else tol
         self._lin = np.flatnonzero(~per)
         self._per = np.flatnonzero(per)
 

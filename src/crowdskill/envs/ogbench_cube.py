@@ -62,6 +62,8 @@ def features(obs):
 
 
 def state_space():
+    """The task's space over :data:`NAMES`: rel as asinh(observation units / REL_SCALE),
+    the rest in observation units (the cube's position m x 10, less (0.425, 0, 0))."""
     rel = np.arcsinh(np.array(_REL) / REL_SCALE)
     bounds = np.vstack([rel, np.array(_OTHER)])
     return StateSpace(NAMES, bounds[:, 0], bounds[:, 1])
@@ -134,7 +136,8 @@ class CubeTask:
         cols = [self.space.names.index(n) for n in self.goal_dims]
         return Region(self.space, {n: (v - r, v + r) for n, v in zip(self.goal_dims, c)},
                       predicate=lambda S: ((S[:, cols] - c) ** 2).sum(1) <= r * r,
-                      dims=self.goal_dims, name=f"cube within {r:g} of ({c[0]:.2f}, {c[1]:.2f}, {c[2]:.2f})")
+                      dims=self.goal_dims,
+                      name=f"cube within {r:g} of ({c[0]:.2f}, {c[1]:.2f}, {c[2]:.2f})")
 
     def step(self, env, u):
         ob, r, term, trunc, info = env.step(np.asarray(u, np.float32))

@@ -261,13 +261,13 @@ def _import_cmd(args):
     path = Path(args.path)
     name = dataset_name(path)
     task = task_or_exit(name)
-    lib_path = Path(args.library or Path("crowdskill-data/ogbench") / f"{name}.sqlite")
-    lib_path.parent.mkdir(parents=True, exist_ok=True)
-    factor = params_for(name, args.params)["crowdskill"]["cell_size_factor"]
-    demos = demonstrations(task, path)
     if args.cell_size is not None and len(task.phases) > 1:
         raise SystemExit(f"--cell-size: {name} has {len(task.phases)} phases, each with "
-                         "its own cell size (set by --params)")
+                         "its own cell size (a factor of --params)")
+    factor = params_for(name, args.params)["crowdskill"]["cell_size_factor"]
+    lib_path = Path(args.library or Path("crowdskill-data/ogbench") / f"{name}.sqlite")
+    lib_path.parent.mkdir(parents=True, exist_ok=True)
+    demos = demonstrations(task, path)
     libs, info = build_libraries(task, demos, factor=factor, path=lib_path,
                                  cell_size=args.cell_size)
     for ph_name, lib in libs.items():

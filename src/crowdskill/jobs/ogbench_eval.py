@@ -130,6 +130,9 @@ def build_libraries(task, demos, factor=1.0, path=None, cell_size=None):
     transitions, cells, segments and build time in all, and per phase (``phases``). A
     ``path`` is the SQLite file of a one-phase task; with several, ``STEM.PHASE.sqlite``
     beside it."""
+    if cell_size is not None and len(task.phases) > 1:
+        raise ValueError(f"{task.dataset}: {len(task.phases)} phases, each with its own "
+                         "cell size (a factor of its data's segment scale)")
     per = task.phases.demonstrations(demos)
     libs, phases = {}, {}
     for ph in task.phases:
@@ -137,12 +140,12 @@ def build_libraries(task, demos, factor=1.0, path=None, cell_size=None):
             Path(path).with_name(f"{Path(path).stem}.{ph.name}{Path(path).suffix}"))
         lib, i = build_library(ph.space, task.controls, per[ph.name], path=where,
                                cell_size=cell_size, factor=factor)
+        counts = {k: i[k] for k in ("transitions", "episodes")}  # every phase's the same
         libs[ph.name] = lib
         phases[ph.name] = {"cells": lib.n_cells, "segments": lib.stats()["segments"],
                            "cell_size": i["cell_size"], "build_s": i["build_s"],
                            "dims": ph.space.names}
-    info = {"transitions": int(sum(len(d.controls) for d in demos)), "episodes": len(demos),
-            "cells": sum(v["cells"] for v in phases.values()),
+    info = {**counts, "cells": sum(v["cells"] for v in phases.values()),
             "segments": sum(v["segments"] for v in phases.values()),
             "build_s": sum(v["build_s"] for v in phases.values())}
     if len(phases) == 1:
@@ -156,11 +159,21 @@ def without_cell_size(p):
     return {k: v for k, v in p.items() if k != "cell_size_factor"}
 
 
+def graph_search_applies(task):
+    """Graph search steers one library's state directly: a task of one phase, with a
+    control per state dimension; else the reason it does not apply."""
+    if not GraphSearch.applies(task.space, task.controls):
+        return GraphSearch.NOT_APPLICABLE
+    if len(task.phases) > 1:
+        return "a task in phases: graph search steers the state of one library"
+    return True
+
+
 def make_policy(name, task, libs, demos, p, seed=0):
     """One method with its parameters ``p``: crowdskill on the task's phase libraries
-    ``libs`` (:func:`build_libraries`); plain graph search on a library over the task's
-    whole state (``libs`` of a one-phase task, or one of its own: ``{"task": library}``);
-    GCBC on the demonstrations, its goals given in the task's ``goal_dims``."""
+    ``libs`` (:func:`build_libraries`), plain graph search on the one library of a
+    one-phase task, GCBC on the demonstrations, its goals given in the task's
+    ``goal_dims``."""
     if name == "crowdskill":
         return PhasedController(task.phases, libs, seed=seed, **without_cell_size(p))
     if name == "graph_search":
@@ -172,15 +185,6 @@ def make_policy(name, task, libs, demos, p, seed=0):
     raise ValueError(f"unknown method {name!r}")
 
 
-def graph_search_libraries(task, demos, libs, factor, own_factor):
-    """The one library graph search steers in (its own unless a one-phase task's at the
-    same cell size serves): ``({"task": library}, built)``, ``built`` True when new."""
-    if len(task.phases) == 1 and factor == own_factor:
-        return libs, False
-    lib, _ = build_library(task.space, task.controls, demos, factor=factor)
-    return {"task": lib}, True
-
-
 def evaluate_dataset(task, npz, seed, plan, bar_desc="", plot=None):
     """Every method on the official tasks of one dataset file."""
     params = plan["params"]
@@ -190,13 +194,14 @@ def evaluate_dataset(task, npz, seed, plan, bar_desc="", plot=None):
                                       seed)}
     opened, not_applicable = list(libs.values()), {}
     if plan["baselines"]:
-        if not GraphSearch.applies(task.space, task.controls):
-            not_applicable["graph_search"] = GraphSearch.NOT_APPLICABLE
+        applies = graph_search_applies(task)
+        if applies is not True:
+            not_applicable["graph_search"] = applies
         else:
             g = params["graph_search"]
-            glibs, built = graph_search_libraries(task, demos, libs, g["cell_size_factor"],
-                                                  params["crowdskill"]["cell_size_factor"])
-            if built:
+            glibs = libs
+            if g["cell_size_factor"] != params["crowdskill"]["cell_size_factor"]:
+                glibs = build_libraries(task, demos, factor=g["cell_size_factor"])[0]
                 opened += list(glibs.values())
             pols["graph_search"] = make_policy("graph_search", task, glibs, demos, g, seed)
         pols["gcbc"] = make_policy("gcbc", task, libs, demos, params["gcbc"], seed)

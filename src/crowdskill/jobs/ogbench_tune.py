@@ -15,11 +15,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ..baselines import GraphSearch
 from ..envs.ogbench import free_cells, grid_distances, task_for
 from ..evaluation import Provenance, TuningSplit, coarser, grid_search, write_result
 from . import ogbench_data
-from .ogbench_eval import (DEFAULTS, build_libraries, build_library, demonstrations,
+from .ogbench_eval import (DEFAULTS, build_libraries, demonstrations, graph_search_applies,
                            make_policy)
 
 DEFAULT_SEED = 100
@@ -48,9 +47,10 @@ def register(sub):
 
 def candidates(task=None):
     """The same number for every method; the defaults first (a tie goes to the coarsest
-    library among the tied, then to the first listed: :func:`~crowdskill.evaluation.tuning.coarser`). Graph
-    search steers the state directly: not where there are fewer controls than state
-    dimensions (the cube)."""
+    library among the tied, then to the first listed:
+    :func:`~crowdskill.evaluation.tuning.coarser`). Graph search only where it applies
+    (:func:`~.ogbench_eval.graph_search_applies`: not on the cube, which has fewer
+    controls than state dimensions, and phases)."""
     ours = DEFAULTS["crowdskill"]
     g = DEFAULTS["graph_search"]
     b = DEFAULTS["gcbc"]
@@ -63,7 +63,7 @@ def candidates(task=None):
         "gcbc": [{**b, "alpha": a, "samples": n} for n in (100_000, 50_000)
                  for a in (1e-4, 1e-5, 1e-3)],
     }
-    if task is not None and not GraphSearch.applies(task.space, task.controls):
+    if task is not None and graph_search_applies(task) is not True:
         del out["graph_search"]
     return out
 
@@ -113,21 +113,15 @@ def tune(dataset, seed, n_tasks, data_dir, log=print):
     demos = demonstrations(task, npz)
     libs = {}
 
-    def libraries(name, factor):
-        # graph search steers one library over the task's whole state; crowdskill has
-        # one per phase (the same, for a task of one phase)
-        key = ("task" if name == "graph_search" and len(task.phases) > 1 else "phases",
-               factor)
-        if key not in libs:
-            libs[key] = (build_libraries(task, demos, factor=factor)[0] if key[0] == "phases"
-                         else {"task": build_library(task.space, task.controls, demos,
-                                                     factor=factor)[0]})
-        return libs[key]
+    def libraries(factor):
+        if factor not in libs:
+            libs[factor] = build_libraries(task, demos, factor=factor)[0]
+        return libs[factor]
 
     def builder(name):
         def build(p, ci):
-            return make_policy(name, task, libraries(name, p.get("cell_size_factor", 1.0)),
-                               demos, p, seed=seed)
+            return make_policy(name, task, libraries(p.get("cell_size_factor", 1.0)), demos,
+                               p, seed=seed)
         return build
 
     chosen, record = {}, {}

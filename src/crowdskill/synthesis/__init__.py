@@ -12,5 +12,5 @@ from .goal_conditioned import GoalConditioned
 from .phased import PhasedController
 from .training import fit_hyperparameters, pairs, relative_mask
 
-__all__ = ["SkillController", "Decision", "GoalConditioned", "PhasedController", "pairs", "relative_mask",
-           "fit_hyperparameters"]
+__all__ = ["SkillController", "Decision", "GoalConditioned", "PhasedController", "pairs",
+           "relative_mask", "fit_hyperparameters"]
