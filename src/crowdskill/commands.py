@@ -61,7 +61,7 @@ def register_all(sub):
     ogbench_tune.register(tsub)
     bt = dsub.add_parser("bottle", help="the bottle puzzle end to end: crowd -> library -> "
                                         "autonomous solves -> report (the main job)")
-    bottle_eval._args(bt)
+    bottle_eval.add_arguments(bt)
     bt.set_defaults(func=bottle_eval.run)
 
 

@@ -35,11 +35,13 @@ def register_eval(sub):
     p = sub.add_parser("bottle", help="autonomous bottle-puzzle solving from starts no "
                                       "demonstration begins from, on one or more crowds, "
                                       "with baselines and self-practice")
-    _args(p)
+    add_arguments(p)
     p.set_defaults(func=run)
 
 
-def _args(p):
+def add_arguments(p):
+    """The bottle evaluation's options on parser ``p`` (``eval bottle`` and the main job,
+    ``demo bottle``, share them)."""
     p.add_argument("--starts", type=int, default=None,
                    help="starts per family (default 10; --full and --crowds: 50)")
     p.add_argument("--full", action="store_true", help="50 starts, 3 self-practice rounds")
