@@ -319,7 +319,9 @@ def test_tuning_ties_keep_the_default_knobs_then_take_the_coarser_cells():
     key = _prefer(DEFAULTS["crowdskill"])
     by_cells = [c for c in cands if key(c)[0]]
     knobs = [c for c in cands if not key(c)[0]]
-    assert {c["cell_size_factor"] for c in by_cells} == {0.5, 1.0, 2.0} and knobs
+    assert {c["cell_size_factor"] for c in by_cells} == {0.25, 0.5, 1.0, 2.0} and knobs
+    # every method the same budget of candidates
+    assert len({len(v) for v in candidates().values()}) == 1
     # a knob change never wins a tie against the default knobs, even at a finer cell size
     finest = min(by_cells, key=lambda c: c["cell_size_factor"])
     assert all(key(finest) > key(k) for k in knobs)

@@ -22,7 +22,8 @@ from .ogbench_eval import (DEFAULTS, build_libraries, demonstrations, graph_sear
                            make_policy)
 
 DEFAULT_SEED = 100
-CELL_FACTORS = (1.0, 0.5, 2.0)
+# 0.25 since the cube: its tuning tasks went 0, 4 and 12 of 20 from 2x to 0.5x
+CELL_FACTORS = (1.0, 0.5, 2.0, 0.25)
 
 
 def _prefer(defaults):
@@ -57,11 +58,11 @@ def candidates(task=None):
     out = {
         "crowdskill": [{**ours, "cell_size_factor": f} for f in CELL_FACTORS] + [
             {**ours, "min_step": 0.0}, {**ours, "stall_seconds": None},
-            {**ours, "lookahead": 5}],
+            {**ours, "lookahead": 5}, {**ours, "fallback_distance": 4.0}],
         "graph_search": [{**g, "cell_size_factor": f, "gain": k}
                          for k in (5.0, 2.5) for f in CELL_FACTORS],
         "gcbc": [{**b, "alpha": a, "samples": n} for n in (100_000, 50_000)
-                 for a in (1e-4, 1e-5, 1e-3)],
+                 for a in (1e-4, 1e-5, 1e-3, 1e-2)],
     }
     if task is not None and graph_search_applies(task) is not True:
         del out["graph_search"]
