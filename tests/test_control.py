@@ -576,3 +576,35 @@ def test_a_plan_keeps_its_route_while_the_state_follows_the_routes_motion():
     assert ctrl.route.cells[0] == 11
     reached, _ = _plane_run(lib, goal, C[3], steps=150)
     assert reached
+
+
+def test_a_goals_cells_are_the_segments_through_it_also_after_an_add():
+    """A goal's cells: centres within t of its box, and the first and last cells of the
+    segments that pass through or end in it, computed here segment by segment; a
+    demonstration added later counts at once, even where only its segment's points
+    (no cell centre) lie in the goal."""
+    from crowdskill.demonstrations import Demonstration
+    lib = _plane_library()
+
+    def expected(goal):
+        C = lib.cell_states
+        hit = set(np.flatnonzero(goal.contains(C))) | set(
+            np.flatnonzero(goal.distance(C) <= lib.cell_size))
+        for s in lib.segments():
+            inside = goal.contains(s.states)
+            hit |= {s.src} if inside.any() else set()
+            hit |= {s.dst} if inside[-1] else set()
+        return sorted(int(c) for c in hit)
+
+    goal = _plane_goal(lib, [0.5, 0.5], 0.02)
+    assert lib.target_cells(goal).tolist() == expected(goal) and len(expected(goal)) > 2
+    # up the square at x = 0.3, far from the others, 0.04 a step: a segment's middle
+    # point is two steps (0.08 > t) from the cells at its ends
+    y = np.arange(0.6, 0.97, 0.04)
+    lib.add(Demonstration(0.1 * np.arange(len(y)), np.column_stack([np.full(len(y), 0.3), y]),
+                          np.tile([0.0, 1.0], (len(y), 1))))
+    new = [s for s in lib.segments() if np.allclose(s.states[:, 0], 0.3) and len(s.states) >= 5]
+    mid = new[0].states[len(new[0].states) // 2]
+    tiny = _plane_goal(lib, mid, 0.003)
+    assert np.min(np.linalg.norm(lib.cell_states - mid, axis=1)) > lib.cell_size + 0.003
+    assert lib.target_cells(tiny).tolist() == expected(tiny) == [new[0].src]

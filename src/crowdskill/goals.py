@@ -40,8 +40,9 @@ class Region:
         for k, (lo, hi) in self.bounds.items():
             c = S[:, self.space.names.index(k)]
             ok &= (c >= lo) & (c <= hi)
-        if self.predicate is not None:
-            ok &= np.asarray(self.predicate(S), bool)
+        if self.predicate is not None and ok.any():
+            # only the rows inside the box: a goal scans every archived point
+            ok[ok] = np.asarray(self.predicate(S[ok]), bool)
         return ok
 
     def distance(self, states):

@@ -42,14 +42,31 @@ class Route:
 
 class Router:
     """Routes over one library, through its public queries (cells, segments, locate).
-    The routing graph is cached until :meth:`invalidate`."""
+    The routing graph and the segments' points are cached until :meth:`invalidate`."""
 
     def __init__(self, library):
         self.lib = library
         self._graph = None
+        self._points = None
 
     def invalidate(self):
         self._graph = None
+        self._points = None
+
+    def _segment_points(self):
+        """Every archived segment's states stacked (M, D), the row each segment starts
+        and ends at, and its first and last cells; None without segments. Cached: every
+        new goal scans them all (a goal change is milliseconds, a rebuild is not)."""
+        if self._points is None:
+            segs = [self.lib.segment(i) for i in self.lib.segment_ids()]
+            if not segs:
+                return None
+            ends = np.cumsum([len(s.states) for s in segs])
+            self._points = (np.vstack([s.states for s in segs]),
+                            np.concatenate([[0], ends[:-1]]), ends,
+                            np.array([s.src for s in segs], np.int64),
+                            np.array([s.dst for s in segs], np.int64))
+        return self._points
 
     def graph(self):
         if self._graph is None:
@@ -77,14 +94,13 @@ class Router:
         hit = set(np.flatnonzero(goal.contains(lib.cell_states)).tolist())
         if goal.bounds:
             hit.update(np.flatnonzero(goal.distance(lib.cell_states) <= lib.cell_size).tolist())
-        segs = [lib.segment(i) for i in lib.segment_ids()]
-        if segs:
-            inside = goal.contains(np.vstack([s.states for s in segs]))
-            ends = np.cumsum([len(s.states) for s in segs])
-            starts = np.concatenate([[0], ends[:-1]])
+        points = self._segment_points()
+        if points is not None:
+            X, starts, ends, src, dst = points
+            inside = goal.contains(X)
             passes = np.add.reduceat(inside, starts) > 0
-            hit.update(s.src for s, f in zip(segs, passes) if f)
-            hit.update(s.dst for s, f in zip(segs, inside[ends - 1]) if f)
+            hit.update(src[passes].tolist())
+            hit.update(dst[inside[ends - 1]].tolist())
         return np.array(sorted(hit), int)
 
     def route_from_cell(self, cell, goal, via=(), start_distance=0.0, targets=None,
