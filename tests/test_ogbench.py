@@ -327,3 +327,29 @@ def test_tuning_ties_keep_the_default_knobs_then_take_the_coarser_cells():
     assert all(key(finest) > key(k) for k in knobs)
     # among the default knobs, the coarser cells
     assert max(by_cells, key=key)["cell_size_factor"] == 2.0
+
+
+def test_every_recorded_ogbench_evaluation_ran_its_tuning_choice_on_test_datasets():
+    """Each OGBench result file ran the parameters the tuning file chose for its
+    dataset, on test-seed datasets, every method on the same tasks; the tuning chose on
+    a tuning-seed dataset with the same budget for every method."""
+    from pathlib import Path
+    results = Path(__file__).resolve().parents[1] / "benchmarks" / "results"
+    tuning = results / "ogbench-tuning.json"
+    evals = sorted(p for p in results.glob("ogbench-*.json") if p != tuning)
+    if not tuning.exists() or not evals:
+        pytest.skip("no OGBench tuning or evaluation recorded")
+    t = json.loads(tuning.read_text())
+    for path in evals:
+        ev = json.loads(path.read_text())
+        name = ev["dataset"]
+        assert ev["params"] == t["chosen"][name], path.name
+        assert all(s >= 10_000 for s in ev["plan"]["dataset_seeds"]), path.name
+        rec = t["record"][name]
+        assert all(s < 10_000 for s in rec["split"]["crowds"]), name
+        budget = {m: v["episodes"] for m, v in rec.items() if isinstance(v, dict)
+                  and "episodes" in v}
+        assert len(set(budget.values())) == 1, (name, budget)
+        for run in ev["runs"]:
+            tasks = {m: [x["task_id"] for x in v["tasks"]] for m, v in run["methods"].items()}
+            assert all(v == ev["plan"]["tasks"] for v in tasks.values()), path.name
