@@ -14,7 +14,7 @@ import json
 import sys
 from pathlib import Path
 
-from crowdskill.evaluation import Provenance
+from crowdskill.evaluation import Provenance, ledger
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -152,10 +152,30 @@ def summarize(folder):
     return "\n".join(lines), commits, bad
 
 
+def seen_table(folder):
+    """How often each test seed was evaluated (the test ledger), first time first: a
+    result on a seed is held-out only on the seed's first evaluation."""
+    rows = ledger.entries(Path(folder) / ledger.NAME)
+    if not rows:
+        return "no test ledger"
+    first, count = {}, ledger.seen(Path(folder) / ledger.NAME)
+    for e in rows:
+        first.setdefault((e["task"], int(e["seed"])), e)
+    out = ["| task | test seed | evaluations | first (commit, file) |", "|---|---|---|---|"]
+    for (task, seed), n in sorted(count.items()):
+        f = first[(task, seed)]
+        out.append(f"| {task} | {seed} | {n} | {(f.get('commit') or '?')[:7]}, "
+                   f"{f.get('result_file')} |")
+    return "\n".join(out)
+
+
 def main(argv=None):
     argv = sys.argv[1:] if argv is None else argv
-    text, commits, bad = summarize(argv[0] if argv else ROOT / "benchmarks" / "results")
+    folder = argv[0] if argv else ROOT / "benchmarks" / "results"
+    text, commits, bad = summarize(folder)
     print(text)
+    print("\nTest seeds seen (benchmarks/results/test-ledger.jsonl):\n")
+    print(seen_table(folder))
     return 1 if bad else 0
 
 

@@ -608,3 +608,59 @@ def test_a_goals_cells_are_the_segments_through_it_also_after_an_add():
     tiny = _plane_goal(lib, mid, 0.003)
     assert np.min(np.linalg.norm(lib.cell_states - mid, axis=1)) > lib.cell_size + 0.003
     assert lib.target_cells(tiny).tolist() == expected(tiny) == [new[0].src]
+
+
+def _inverted_pendulum_crowd(n=30, seed=0):
+    """A linearised inverted pendulum (theta rad, omega rad/s; dt 0.02 s, torque +-1)
+    and a crowd of noisy balancers who each give up after a few seconds: every
+    demonstration falls."""
+    from crowdskill.demonstrations import Demonstration
+    from crowdskill.space import StateSpace
+    F = np.array([[1.0, 0.02], [0.2, 1.0]])
+    B = np.array([0.0, 0.04])
+    space = StateSpace(["theta", "omega"], [-0.6, -3.0], [0.6, 3.0], tolerance=1.0)
+    controls = StateSpace(["torque"], [-1.0], [1.0])
+    rng = np.random.default_rng(seed)
+    demos = []
+    for i in range(n):
+        x = rng.uniform(-0.03, 0.03, 2)
+        quit_at, gain = int(rng.integers(100, 250)), rng.uniform(0.6, 1.4)
+        X, U = [], []
+        for k in range(300):
+            u = -gain * (8.0 * x[0] + 2.0 * x[1]) if k < quit_at else 0.0
+            u = float(np.clip(u + 0.3 * rng.normal(), -1, 1))
+            X.append(x.copy()), U.append([u])
+            x = F @ x + B * u
+            if abs(x[0]) > 0.5:
+                break
+        demos.append(Demonstration(np.arange(len(X)) * 0.02, np.array(X), np.array(U),
+                                   mentor=f"m{i % 5}", outcome="failure"))
+    return F, B, space, controls, demos
+
+
+def test_the_model_control_balances_what_the_inverse_gp_cannot():
+    """control="model" holds an unstable system at the goal from a crowd in which every
+    demonstration falls (an LQR on the model of the near-upright transitions); the
+    paper's inverse GP on the same library lets it fall."""
+    F, B, space, controls, demos = _inverted_pendulum_crowd()
+    lib = KnowledgeLibrary(space, controls, cell_size=0.05, segment_points=5)
+    lib.add_many(demos)
+    goal = Region(space, {"theta": (-0.02, 0.02), "omega": (-0.1, 0.1)}, name="upright")
+
+    def upright_steps(ctrl, start):
+        ctrl.reset()
+        x = np.array(start, float)
+        for k in range(500):
+            x = F @ x + B * float(ctrl(x, k * 0.02)[0])
+            if abs(x[0]) > 0.5:
+                return k
+        return 500
+
+    starts = [[0.08, 0.0], [-0.06, 0.2], [0.05, -0.3]]   # outside every demo's start
+    model = SkillController(lib, goal, control="model", seed=0)
+    gp = SkillController(lib, goal, hyper=model.hyper, seed=0)
+    assert [upright_steps(model, s) for s in starts] == [500, 500, 500]
+    assert model.decision.mode == "hold" and np.isfinite(model.decision.regulation_cost)
+    assert min(upright_steps(gp, s) for s in starts) < 500
+    with pytest.raises(ValueError, match="control"):
+        SkillController(lib, goal, control="mpc")

@@ -18,6 +18,7 @@ import time
 import numpy as np
 
 from .synthesis import SkillController
+from .synthesis.controller import ROUTED
 
 
 class PartitionEnsemble:
@@ -79,7 +80,7 @@ class PartitionEnsemble:
             d = m.decision
             if d.mode == "hold":
                 costs[j] = 0.0
-            elif d.mode == "route" and np.isfinite(d.route_cost):
+            elif d.mode in ROUTED and np.isfinite(d.route_cost):
                 costs[j] = d.route_cost
         self._k += 1
         routed = np.flatnonzero(np.isfinite(costs))

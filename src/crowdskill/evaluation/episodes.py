@@ -13,6 +13,12 @@ A task whose goal changes per episode also has ``episode_goal(env)``; a policy t
 takes a new goal (``set_goal(goal)``) is given it after each reset.
 Terminated means a terminal state (reached or lost), truncated a time limit; which
 end it was is the task's ``success``, never ``terminated`` itself.
+
+Every episode ends for one :data:`TERMINAL_REASONS`: "solved"; "lost" (a terminal
+state that is not success: the bottle's ball out of the scene, a pendulum fallen);
+"stalled" (the time ran out with the state still: for the last ``STALL_SECONDS`` it
+stayed within ``STALL_RADIUS`` of where it ended, in normalised units); "timeout"
+(the time ran out while it still moved).
 """
 from __future__ import annotations
 
@@ -22,6 +28,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+TERMINAL_REASONS = ("solved", "lost", "stalled", "timeout")
+STALL_SECONDS = 2.0   # of the episode's end
+STALL_RADIUS = 0.02   # normalised: 2 % of each dimension's range
 
 @dataclass
 class Episode:
@@ -38,6 +47,22 @@ class Episode:
     states: np.ndarray | None = None
     controls: np.ndarray | None = None
     frames: list = field(default_factory=list)
+    reason: str = ""
+
+
+def terminal_reason(success, terminated, states, space, dt):
+    """Why an episode ended (:data:`TERMINAL_REASONS`), from its success, whether it
+    terminated and its states (T, D)."""
+    if success:
+        return "solved"
+    if terminated:
+        return "lost"
+    n = max(1, int(round(STALL_SECONDS / dt)))
+    if len(states) >= n:
+        Z = space.encode(np.asarray(states[-n:], np.float64))
+        if np.sqrt(((Z - Z[-1]) ** 2).sum(1)).max() <= STALL_RADIUS:
+            return "stalled"
+    return "timeout"
 
 
 def _mode(policy):
@@ -81,8 +106,9 @@ def run_episode(task, env, policy, start, seed=None, record_every=0, render=None
             break
     S, U = np.array(states), np.array(controls)
     ok = bool(task.success(S, term, trunc, info))
+    why = terminal_reason(ok, term, S, task.space, dt)
     return Episode(ok, len(S), len(S) * dt, spent, ret, bool(term), bool(trunc), modes,
-                   reasons, S, U, frames)
+                   reasons, S, U, frames, why)
 
 
 @dataclass
@@ -96,6 +122,7 @@ class EpisodeSummary:
     control_hz: float
     modes: dict
     fallback_reasons: dict
+    terminal_reasons: dict = field(default_factory=dict)
 
     def to_dict(self):
         return dict(self.__dict__)
@@ -113,7 +140,8 @@ def summarise(episodes):
         mean_return=float(np.mean([e.ret for e in episodes])) if episodes else float("nan"),
         time_to_solve_s=float(np.mean([e.seconds for e in ok])) if ok else None,
         control_hz=float(steps / max(sum(e.policy_seconds for e in episodes), 1e-9)),
-        modes=dict(modes), fallback_reasons=dict(reasons))
+        modes=dict(modes), fallback_reasons=dict(reasons),
+        terminal_reasons={k: sum(e.reason == k for e in episodes) for k in TERMINAL_REASONS})
 
 
 def evaluate(task, policies, starts, seed=0, bar=None, env=None, keep=False):

@@ -18,7 +18,7 @@ import numpy as np
 
 from .. import progress
 from ..envs.bottle import BottleTask
-from ..evaluation import (Provenance, evaluate, parallel, starts_for, summarise,
+from ..evaluation import (Provenance, evaluate, ledger, parallel, starts_for, summarise,
                           write_result)
 from ..evaluation.seeds import DEFAULT_TEST_CROWDS, role_of
 from ..mentors.bottle import beneath_start, crowd_demonstrations, turned_start
@@ -259,6 +259,14 @@ def _practice(task, env, lib, ctrl, params, plan, seed, s_seed, starts, first, l
     return curve
 
 
+def _headline(rec):
+    """A crowd's numbers for the test ledger."""
+    return {"families": {f["name"]: f["successes"] for f in rec["start_families"]},
+            "starts": rec["starts"], "self_practice": rec["self_practice"],
+            "sweep": [r["successes"] for r in rec.get("sweep", [])],
+            "baselines": {k: v["successes"] for k, v in rec["baselines"].items()}}
+
+
 def _crowd_job(seed, plan, out, show):
     """One crowd, in this process or a worker."""
     task = BottleTask(FRAME)
@@ -330,6 +338,7 @@ def run(args):
         crowds.append(rec)
         crowds.sort(key=lambda c: plan["crowd_seeds"].index(c["seed"]))
         write_result(js, _aggregate(crowds, plan), prov)
+        ledger.record(js, "bottle", rec["seed"], _headline(rec), prov)
 
     failed = {}
 

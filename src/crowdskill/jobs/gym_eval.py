@@ -18,7 +18,8 @@ from pathlib import Path
 
 from .. import progress
 from ..envs.gym_tasks import TASKS, TaskDescription
-from ..evaluation import Provenance, TuningSplit, evaluate, parallel, starts_for, write_result
+from ..evaluation import (Provenance, TuningSplit, evaluate, ledger, parallel, starts_for,
+                          write_result)
 from ..evaluation.seeds import role_of
 from . import gym_methods as gm
 from .gym_oracle import upper_bound
@@ -177,6 +178,8 @@ def run(args):
     _print(report, n_starts)
     if args.json:
         write_result(args.json, report, prov)
+        ledger.record(args.json, f"gym:{desc.name}:{desc.crowd_name}", seed,
+                      {k: v["successes"] for k, v in methods.items()}, prov)
         print(f"wrote {args.json}")
     if sweep:
         folder = Path(args.plots or (args.json.parent if args.json else "out"))

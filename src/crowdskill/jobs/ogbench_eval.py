@@ -21,7 +21,7 @@ from .. import progress
 from ..baselines import GoalConditionedBC, GraphSearch
 from ..cells import segment_scale
 from ..envs.ogbench import PUBLISHED, spec, task_for
-from ..evaluation import Provenance, run_episode, summarise, write_result
+from ..evaluation import Provenance, ledger, run_episode, summarise, write_result
 from ..evaluation.seeds import role_of, role_rng
 from ..library import KnowledgeLibrary
 from ..synthesis import PhasedController
@@ -279,6 +279,10 @@ def run(args):
     report = _aggregate(args.dataset, runs, plan)
     js = args.json or Path(args.out) / f"{args.dataset}.json"
     write_result(js, report, prov)
+    if not args.dataset_path:  # a user's own file has no seed of ours
+        for r in runs:
+            ledger.record(js, f"ogbench:{args.dataset}", r["dataset_seed"],
+                          {k: v["success_rate"] for k, v in r["methods"].items()}, prov)
     print(f"wrote {js} and {Path(args.out) / (args.dataset + '.png')}")
     return 0
 

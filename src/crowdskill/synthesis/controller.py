@@ -23,8 +23,12 @@ from ..goals import Region
 from ..routing import NoRoute
 from .recovery import Approach, Reachability, StallWatch
 from .targets import HOLD_PULL, TargetSelector
-from .training import (TrainingRows, fit_hyperparameters, hold_segments, model_input,
-                       nearest_rows, relative_mask, route_segments)
+from .regulator import ModelRegulator
+from .training import (NearbyTransitions, TrainingRows, fit_hyperparameters, hold_segments,
+                       model_input, nearest_rows, relative_mask, route_segments)
+
+CONTROLS = ("gp", "model")
+ROUTED = ("route", "borrowed")   # the modes that follow a route to the goal
 
 
 def _single_thread_blas():
@@ -47,10 +51,13 @@ class Decision:
     off_library: bool = False      # farther than t from every cell
     route_cells: list = field(default_factory=list)
     route_cost: float = float("nan")
-    mode: str = "idle"             # "route", "hold" (at the goal), "approach" (off the
-    #                                library: toward the nearest cell), "fallback" (no route)
+    mode: str = "idle"             # "route", "borrowed" (the plan cell has no route:
+    #                                the nearest cell's that has one), "hold" (at the
+    #                                goal), "approach" (off the library: toward the
+    #                                nearest cell), "fallback" (no route at all)
     reason: str | None = None      # why a fallback: "no route", "goal has no cell"
     variance: float = float("nan")  # GP predictive variance, as a fraction of the prior
+    regulation_cost: float = float("nan")  # control="model", holding: the LQR's cost to go
     replanned: bool = False
     target: np.ndarray | None = None
 
@@ -94,17 +101,30 @@ class SkillController:
         nearest cell (mode "approach", :class:`~.recovery.Approach`); closer, it is
         controlled along the route of the nearest cell (the GP's variance says how far it
         extrapolates). Where a cell has no route, the route of the nearest cell that has
-        one is joined (:class:`~.recovery.Reachability`).
+        one is joined (:class:`~.recovery.Reachability`; mode "borrowed").
+    control : "gp" or "model"
+        "gp": the paper's inverse GP everywhere. "model": a forward model of the
+        dynamics fitted on the archived transitions nearest the state, and an LQR on
+        it, where the controller regulates rather than follows a route: holding at
+        the goal (toward the rest state nearest the holding target) and approaching the
+        library (:class:`~.regulator.ModelRegulator`); along routes the GP.
+    rho : float
+        control="model": the LQR's control weight (R = rho I, controls in units of
+        their range, Q = I on the normalised state).
     """
 
     def __init__(self, library, goal, via=(), replan_period=0.0, lookahead=3, horizon=4,
                  max_points=250, hyper=None, fallback_distance=2.0, relative=(),
-                 min_step=0.0, stall_seconds=None, hold_pull=HOLD_PULL, seed=0):
+                 min_step=0.0, stall_seconds=None, hold_pull=HOLD_PULL, control="gp",
+                 rho=1.0, seed=0):
         if replan_period is None or not replan_period >= 0:
             raise ValueError("replan_period must be >= 0 seconds (open-loop playback is "
                              "crowdskill.baselines.OpenLoopRoute)")
+        if control not in CONTROLS:
+            raise ValueError(f"control must be one of {CONTROLS}, not {control!r}")
         _single_thread_blas()
         self.lib = library
+        self.control = control
         self.goal = goal
         self.via = list(via)
         self.replan_period = float(replan_period)
@@ -126,10 +146,16 @@ class SkillController:
         self.hyper = hyper or fit_hyperparameters(library, lookahead, self.rel, seed=seed)
         self.gp = LocalGP(self.hyper)
         self.rows = TrainingRows(library, lookahead, self.rel)
+        self.regulator = approach_regulator = None
+        if control == "model":  # one for holding, one for approaching: each keeps its fit
+            near, w = NearbyTransitions(library, self.rel), (~self.rel).astype(float)
+            self.regulator = ModelRegulator(near, w, rho)
+            approach_regulator = ModelRegulator(near, w, rho)
         self.select = TargetSelector(library.space, goal, self.rel, min_step,
                                      hold_pull=hold_pull)
         self.reach = Reachability(library, self._target_cells)
-        self.approach = Approach(library, self.hyper, self.rows, self.rel, max_points)
+        self.approach = Approach(library, self.hyper, self.rows, self.rel, max_points,
+                                 approach_regulator)
         self.stall = None if stall_seconds is None else StallWatch(stall_seconds)
         self.replans = 0
         self.resynth_seconds = []
@@ -176,7 +202,8 @@ class SkillController:
         if due or left:
             self.resynthesize(cell, t, z)
             d.replanned = True
-        if self.stall is not None and self._mode == "route" and self.stall.stalled(self.route, t):
+        if (self.stall is not None and self._mode in ROUTED
+                and self.stall.stalled(self.route, t)):
             self._replan_now = True
         d.mode = self._mode
         d.route_cells = list(self.route.cells) if self.route is not None else []
@@ -187,6 +214,10 @@ class SkillController:
                 d.reason = self._fallback_reason
             else:
                 d.mode = "approach"
+        elif self._mode == "hold" and self.regulator is not None:
+            v, d.regulation_cost = self.regulator(np.where(self.rel, 0.0, z))
+            d.target = self.regulator.rest_
+            u = v * self.lib.controls.span
         else:
             target = self.select(z)
             d.target = target
@@ -273,7 +304,7 @@ class SkillController:
         located = cell
         if cell not in self.targets and z is not None:
             cell = self._plan_cell(z, cell, following)
-        start = cell
+        start, borrowed = cell, False
         if cell not in self.targets:
             try:
                 self.route = self._route_from(cell)
@@ -282,9 +313,10 @@ class SkillController:
                 start = self.reach.nearest(cell)
                 if start is not None and start not in self.targets:
                     self.route = self._route_from(start)
+                    borrowed = True
         t1 = clock()
         if self.route is not None:
-            self._mode = "route"
+            self._mode = "borrowed" if borrowed else "route"
             # the located cell too: a plan from a cheaper neighbour stays the plan while
             # the state is still nearest its own cell (else it re-plans every call)
             self._route_cells = set(self.route.cells) | {cell, located}
@@ -307,6 +339,12 @@ class SkillController:
             self.gp.fit(X, U)
             t4 = clock()
             self.select.fit(X, holding=self._mode == "hold")
+            if self._mode == "hold" and self.regulator is not None:
+                # rest where the holding target asks (inside the goal region), not where
+                # the state is: a goal cell may lie short of the region
+                zc = self.lib.index.centres[cell] if z is None else z
+                self.regulator.fit(np.where(self.rel, 0.0, zc),
+                                   np.where(self.rel, 0.0, self.select(zc)))
             t5 = clock()
         self.resynth_seconds.append(t5 - t0)
         self.resynth_phases.append((self._mode, t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4))

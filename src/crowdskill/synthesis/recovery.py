@@ -102,11 +102,16 @@ class Approach:
     """Off the library (farther than the fallback distance from every cell), or with no
     route at all: steer toward the nearest cell's centre with a GP on the segments of
     that cell and its neighbours; with none there, the control of the nearest archived
-    point of the cell; with none, zero."""
+    point of the cell; with none, zero. With a ``regulator``
+    (:class:`~.regulator.ModelRegulator`, ``control="model"``) instead: the control of the
+    nearest archived transition with the LQR's feedback from its state
+    (:meth:`~.regulator.ModelRegulator.follow`; aiming at a rest state instead stopped
+    MountainCar in its valley, 50 of 60 tuning starts against 60)."""
 
-    def __init__(self, lib, hyper, rows, rel, max_points):
+    def __init__(self, lib, hyper, rows, rel, max_points, regulator=None):
         self.lib, self.hyper, self.rows, self.rel = lib, hyper, rows, rel
         self.max_points = int(max_points)
+        self.regulator = regulator
         self.reset()
 
     def reset(self):
@@ -114,6 +119,12 @@ class Approach:
 
     def __call__(self, x, cell, rng):
         lib = self.lib
+        if self.regulator is not None:
+            z = np.where(self.rel, 0.0, lib.space.encode(x))
+            if self._cell != cell:
+                self.regulator.fit(z)
+                self._cell = cell
+            return self.regulator.follow(z) * lib.controls.span
         if self._cell != cell:
             near = [cell] + lib.index.neighbours(cell).tolist()
             segs = [lib.segment(s) for c in near for s in lib.segments_from(c)]

@@ -52,6 +52,24 @@ def pairs(lib, segments, lookahead, rel=None):
     return np.hstack([here, Z[j] - Z[i]]), C[i]
 
 
+def transitions(lib, segments, rel=None):
+    """The forward model's rows from the points of ``segments``: normalised states Z
+    (n, E) and next states (n, E), the ``rel`` columns zeroed in both, and the controls
+    V (n, C) in units of the controls' range; one row per consecutive pair of points of
+    a segment."""
+    E, C = lib.space.encoded_dim, lib.controls.dim
+    if not segments:
+        return np.zeros((0, E)), np.zeros((0, C)), np.zeros((0, E))
+    lens = np.array([len(s.states) for s in segments])
+    Z = lib.space.encode(np.concatenate([s.states for s in segments]))
+    if rel is not None and rel.any():
+        Z[:, rel] = 0.0
+    V = np.concatenate([s.controls for s in segments]) / lib.controls.span
+    last = np.cumsum(lens) - 1
+    i = np.setdiff1d(np.arange(len(Z)), last)
+    return Z[i], V[i], Z[i + 1]
+
+
 class TrainingRows:
     """:func:`pairs` of segments, each segment's rows computed once (re-synthesis refits
     on mostly the same segments every control period); the segments not seen before
@@ -134,3 +152,30 @@ def hold_segments(lib, cell, goal, targets, state=None):
 def model_input(z, target, rel):
     """The GP's input for state ``z`` and ``target`` (both normalised, (E,))."""
     return np.concatenate([np.where(rel, 0.0, z), target - z])
+
+
+class NearbyTransitions:
+    """The forward model's data: the archived transitions nearest a state, from every
+    segment of the library (the dynamics do not depend on where a route goes, unlike the
+    controls the GP learns). Stacked and indexed (a k-d tree) once per version of the
+    library's routing graph."""
+
+    def __init__(self, lib, rel):
+        self.lib, self.rel = lib, rel
+        self._graph = None
+
+    def __call__(self, z, n):
+        """The ``n`` transitions (Z, V, Z_next) whose state is nearest normalised ``z``."""
+        g = self.lib.graph()
+        if g is not self._graph:
+            from scipy.spatial import cKDTree
+            self._graph = g
+            segs = [self.lib.segment(i) for i in self.lib.segment_ids()]
+            self._rows = transitions(self.lib, segs, self.rel)
+            self._tree = cKDTree(self._rows[0]) if len(self._rows[0]) else None
+        if self._tree is None:
+            return self._rows
+        zq = np.where(self.rel, 0.0, z)
+        _, i = self._tree.query(zq, k=min(int(n), len(self._rows[0])))
+        i = np.atleast_1d(i)
+        return tuple(a[i] for a in self._rows)
