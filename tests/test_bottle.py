@@ -216,8 +216,8 @@ def test_eval_writes_the_report_and_the_json_other_tools_read(tmp_path):
         assert {"name", "starts", "successes", "nearest_demo_cells_min",
                 "nearest_demo_cells_median"} <= set(f)
         assert len(f["solved"]) == 1 and f["nearest_demo_cells_min"] > 1.0
-    assert sum(c["modes"].values()) >= 1 and set(c["modes"]) <= {"route", "hold", "approach",
-                                                                  "fallback"}
+    assert sum(c["modes"].values()) >= 1 and set(c["modes"]) <= {
+        "route", "borrowed", "hold", "approach", "fallback"}
     assert set(c["baselines"]) == {"bc", "knn"}
     assert all(set(b["modes"]) == {"direct"} for b in c["baselines"].values())
     assert len(c["self_practice"]) == 2 and c["cells_after_practice"] >= c["cells"]

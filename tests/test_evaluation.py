@@ -84,6 +84,43 @@ def test_grid_search_takes_only_a_tuning_split_and_counts_its_budget():
     assert best == {"kp": 0.0} and "tie" in logged[-1]
 
 
+def test_a_tuning_split_prefers_a_candidate_only_where_its_interval_says_so():
+    from crowdskill.evaluation.tuning import apart, wilson
+    lo, hi = wilson(16, 200)
+    assert 0.045 < lo < 0.08 and 0.11 < hi < 0.13        # about 8 % +- 4
+    assert not apart(10, 20, 5, 20)                       # two crowds x ten starts: noise
+    assert apart(70, 200, 42, 200) and not apart(70, 200, 62, 200)
+    task = BlockTask()
+    sampler = lambda rng: np.array([rng.uniform(0.1, 0.4), 0.0])
+    split = TuningSplit((100, 101), n_starts=3)
+    logged = []
+
+    class Gated(PD):  # solves from the starts below ``limit`` only
+        def __init__(self, limit):
+            super().__init__(8.0)
+            self.limit = limit
+
+        def __call__(self, s, t):
+            return super().__call__(s, t) if self.resets[-1][0] < self.limit else np.zeros(1)
+
+    build = lambda p, ci: Gated(p["limit"])
+    # the second solves more, but six episodes cannot tell them apart: the default stays
+    cands = [{"limit": 0.25}, {"limit": 0.35}]
+    plain, s1, _ = grid_search(task, cands, build, split, sampler, log=logged.append)
+    kept, s2, _ = grid_search(task, cands, build, split, sampler, log=logged.append,
+                              tell_apart=True)
+    assert 0 < s1[0]["successes"] < s1[1]["successes"] < 6 and plain == {"limit": 0.35}
+    assert kept == {"limit": 0.25} and "not told apart" in logged[-1]
+    assert s2[0]["ci95"][0] <= s2[0]["successes"] / 6 <= s2[0]["ci95"][1]
+    # what the interval does tell apart is chosen
+    best, _, _ = grid_search(task, [{"limit": 0.0}, {"limit": 1.0}], build, split, sampler,
+                             log=logged.append, tell_apart=True)
+    assert best == {"limit": 1.0}
+    # forked workers run the same episodes
+    _, s3, _ = grid_search(task, cands, build, split, sampler, log=logged.append, jobs=2)
+    assert [s["successes"] for s in s3] == [s["successes"] for s in s1]
+
+
 def test_a_tie_goes_to_the_coarser_library_and_only_a_tie():
     from crowdskill.evaluation import coarser
     task = BlockTask()
@@ -140,7 +177,8 @@ def test_controller_modes_are_counted(tmp_path):
     goal = Region(lib.space, {"x": (0.77, 0.83), "v": (-0.05, 0.05)})
     ctrl = SkillController(lib, goal)
     ep = run_episode(task, task.make_env(), ctrl, np.array([0.3, 0.0]), seed=0)
-    assert ep.modes["route"] > 0 and set(ep.modes) <= {"route", "hold", "approach", "fallback"}
+    assert ep.modes["route"] > 0 and set(ep.modes) <= {"route", "borrowed", "hold", "approach",
+                                                     "fallback"}
 
 
 def test_a_goal_without_cells_is_said_loudly():

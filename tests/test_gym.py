@@ -104,7 +104,8 @@ def test_user_task_via_task_flag_writes_json_with_provenance_and_modes(user_modu
         assert {"successes", "mean_return", "control_hz", "modes", "fallback_reasons"} <= set(m)
         assert sum(m["modes"].values()) > 0
     assert set(r["methods"]["bc"]["modes"]) == {"direct"}
-    assert set(r["methods"]["crowdskill"]["modes"]) <= {"route", "hold", "approach", "fallback"}
+    assert set(r["methods"]["crowdskill"]["modes"]) <= {"route", "borrowed", "hold",
+                                                          "approach", "fallback"}
     assert r["methods"]["crowdskill"]["successes"] >= 2  # the skill is in every demonstration
     # the same validation budget for every tuned method
     eps = r["validation"]["episodes"]

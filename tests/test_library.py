@@ -159,8 +159,14 @@ def test_the_robots_failures_are_logged_not_routed():
     # the robot's successes are routed like anyone's
     r = lib.add(dataclasses.replace(tried, outcome="success"))
     assert r.new_cells > 0 and r.segments > 0
+    # ... but on a full edge a person's segment outranks the robot's, even its success
+    before = {s.id for s in lib.segments() if s.source != "self-practice"}
     lib.add(dataclasses.replace(shown, source="self-practice", outcome="success"))
-    assert all(s.source == "self-practice" for s in lib.segments())
+    assert before <= {s.id for s in lib.segments()}
+    # and a person's success outranks a person's failure
+    lib.add(dataclasses.replace(shown, outcome="success", mentor="another"))
+    ours = [s for s in lib.segments() if s.source != "self-practice"]
+    assert ours and all(s.outcome == "success" for s in ours)
 
 
 def test_rebuild_from_the_raw_log():
@@ -171,6 +177,55 @@ def test_rebuild_from_the_raw_log():
     assert finer.stats()["demonstrations"] == 10
     assert finer.stats()["cells"] > lib.stats()["cells"]
     np.testing.assert_allclose(finer.demonstration(3).states, lib.demonstration(3).states)
+
+
+def _graph_of(lib):
+    """A library's cells and arcs as sets of states, whatever the ids."""
+    C = {tuple(np.round(c, 9)) for c in lib.cell_states}
+    S = lib.cell_states
+    arcs = {(tuple(np.round(S[a], 9)), tuple(np.round(S[b], 9))) for a, b in lib.edges()}
+    return C, arcs
+
+
+def test_a_cover_library_is_the_same_for_any_order_of_its_demonstrations():
+    demos = block_demos(24, seed=3)
+    order = np.random.default_rng(0).permutation(len(demos))
+    one, other = new_library(allocation="cover"), new_library(allocation="cover")
+    one.add_many(demos)
+    other.add_many([demos[i] for i in order])
+    assert _graph_of(one) == _graph_of(other)
+    assert one.n_cells == other.n_cells and one.stats()["segments"] == other.stats()["segments"]
+    # every boundary joined its nearest cell, which lies within t
+    for s in one.segments():
+        z0 = one.space.encode(s.states[0])
+        d = np.sqrt(((one.index.centres - z0) ** 2).sum(1))
+        assert d[s.src] <= min(d.min() + 1e-6, one.cell_size + 1e-6)
+    # a rebuild in a shuffled order gives it again; the paper's arrival order does not
+    assert _graph_of(one.rebuild(order_seed=5)) == _graph_of(one)
+    a, b = new_library(allocation="arrival"), new_library(allocation="arrival")
+    a.add_many(demos)
+    b.add_many([demos[i] for i in order])
+    assert _graph_of(a) != _graph_of(b)
+    with pytest.raises(ValueError, match="allocation"):
+        new_library(allocation="random")
+
+
+def test_a_cover_library_reopens_with_its_cells_and_routes(tmp_path):
+    demos = block_demos(12, seed=4)
+    lib = new_library(tmp_path / "lib.sqlite", allocation="cover")
+    lib.add_many(demos)
+    a, b = demos[0].states[0], demos[0].states[-1]
+    route = lib.route(a, b)
+    cells, stats = lib.cell_states.copy(), lib.stats()
+    lib.close()
+    again = KnowledgeLibrary.open(tmp_path / "lib.sqlite")
+    assert again.allocation == "cover"
+    np.testing.assert_array_equal(again.cell_states, cells)
+    assert again.stats()["segments"] == stats["segments"]
+    assert again.route(a, b).cells == route.cells
+    again.add(demos[0])                    # one more, online: merged into the cover
+    assert again.n_cells >= len(cells)
+    again.close()
 
 
 def test_delete_demonstration_removes_its_segments():

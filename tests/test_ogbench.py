@@ -306,7 +306,12 @@ def test_gcbc_conditions_on_the_goal_dimensions_only():
     assert full.model_.n_features_in_ == 4 and cube.model_.n_features_in_ == 3
     goal = Region(space, {"cube": (0.4, 0.6)})
     cube.set_goal(goal)
-    np.testing.assert_allclose(cube._g, [[0.5]])
+    # a region's goal is where the episodes were inside it (hindsight goals were reached
+    # states), the box centre where none was
+    S = np.vstack([d.states for d in demos])
+    np.testing.assert_allclose(cube._g, [[S[goal.contains(S)][:, 1].mean()]])
+    cube.set_goal(Region(space, {"cube": (2.0, 3.0)}))
+    np.testing.assert_allclose(cube._g, [[2.5]])
     assert cube([0.2, 0.3]).shape == (1,)
     with pytest.raises(ValueError, match=r"\['cub'\] are not state dimensions"):
         GoalConditionedBC(space, controls, goal_dims=["cub"], **kw).fit(demos)

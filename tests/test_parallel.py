@@ -105,7 +105,7 @@ def test_a_practice_round_on_ray_grows_the_library_the_serial_round_grows(ray_ru
         before = lib.stats()["demonstrations"]
         use(runner)
         try:
-            eps = practice_round(task, lib, SkillController(lib, goal), starts, "block")
+            eps, _ = practice_round(task, lib, SkillController(lib, goal), starts, "block")
         finally:
             use(None)
         segs = [(s.src, s.dst, h(s.states)) for s in lib.segments()]

@@ -11,7 +11,20 @@ yaw). Their hyperparameters are constructor arguments, chosen by
 """
 from __future__ import annotations
 
+import warnings
+from contextlib import contextmanager
+
 import numpy as np
+
+
+@contextmanager
+def _budget():
+    """Training to ``max_iter`` epochs is the stated budget, not a fault: scikit-learn's
+    warning that it stopped there is silenced."""
+    from sklearn.exceptions import ConvergenceWarning
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        yield
 
 
 class Features:
@@ -56,7 +69,8 @@ class BehaviourCloning:
         m = MLPRegressor(hidden_layer_sizes=self.hidden, alpha=self.alpha,
                          early_stopping=len(X) >= 20, max_iter=self.max_iter,
                          random_state=self.seed)
-        self.model_ = m.fit(self.scaler_.transform(X), Y.ravel() if Y.shape[1] == 1 else Y)
+        with _budget():
+            self.model_ = m.fit(self.scaler_.transform(X), Y.ravel() if Y.shape[1] == 1 else Y)
         return self
 
     def reset(self, start=None):
@@ -166,21 +180,30 @@ def goal_state(space, goal):
 
 class GraphSearch:
     """Plain graph search on crowdskill's cells, no GP: Dijkstra from the state's cell to
-    the goal's cells, then the control ``gain * (next cell's centre - state)`` (clipped;
-    in a goal cell, toward the goal's centre). For a velocity-commanded system, whose
-    controls are its state's rates (as many controls as state dimensions)."""
+    the goal's cells, then
+
+    - ``steer="velocity"``, for a velocity-commanded system (its controls are its
+      state's rates: as many controls as state dimensions): the control ``gain * (next
+      cell's centre - state)`` (clipped; in a goal cell, toward the goal's centre);
+    - ``steer="replay"``, for any system: the archived control of the route's point
+      nearest the state (among its first ``horizon`` segments; in a goal cell, of the
+      goal cell's own segments), which is the route played closed loop by nearest
+      neighbour instead of by the GP.
+    """
 
     NOT_APPLICABLE = ("graph search steers the state directly: it needs as many controls "
                       "as state dimensions")
 
-    def __init__(self, library, gain=5.0):
-        if not self.applies(library.space, library.controls):
+    def __init__(self, library, gain=5.0, steer="velocity", horizon=4):
+        if steer not in ("velocity", "replay"):
+            raise ValueError(f"steer must be 'velocity' or 'replay', not {steer!r}")
+        if steer == "velocity" and not self.applies(library.space, library.controls):
             raise ValueError(self.NOT_APPLICABLE)
-        self.lib, self.gain = library, float(gain)
+        self.lib, self.gain, self.steer, self.horizon = library, float(gain), steer, int(horizon)
 
     @staticmethod
     def applies(space, controls):
-        """Whether graph search can run on a task with this state space and controls."""
+        """Whether velocity steering can run on a task with this state space and controls."""
         return controls.dim == space.dim
 
     def set_goal(self, goal):
@@ -188,35 +211,56 @@ class GraphSearch:
         self.targets_ = self.lib.target_cells(goal)
         self._in_goal = set(self.targets_.tolist())
         self._aim_goal = goal_state(self.lib.space, goal)
-        self._next = {}
+        self._route = {}
 
     def reset(self, start=None):
         from .synthesis import Decision
         self.decision = Decision()
 
-    def __call__(self, state, t=0.0):
+    def _route_of(self, cell):
+        """The route's cells and segments from ``cell`` (None: no route), cached."""
         from .routing import NoRoute
+        if cell not in self._route:
+            try:
+                r = self.lib.route_from_cell(cell, self.goal, targets=self.targets_)
+                self._route[cell] = (r.cells, r.segments)
+            except NoRoute:
+                self._route[cell] = None
+        return self._route[cell]
+
+    def _replay(self, x, segment_ids):
+        """The archived control at the point of ``segment_ids`` nearest ``x``."""
+        lib = self.lib
+        segs = [lib.segment(s) for s in segment_ids]
+        if not segs:
+            return np.zeros(lib.controls.dim)
+        Z = lib.space.encode(np.vstack([s.states for s in segs]))
+        U = np.vstack([s.controls for s in segs])
+        return U[int(np.argmin(((Z - lib.space.encode(x)) ** 2).sum(1)))]
+
+    def __call__(self, state, t=0.0):
         from .synthesis import Decision
         x = np.asarray(state, np.float64)
         cell, dist = self.lib.locate(x)
         d = Decision(cell=int(cell), distance=float(dist), off_library=bool(dist > 1.0))
         if cell in self._in_goal:
-            aim, d.mode = self._aim_goal, "hold"
+            d.mode = "hold"
+            if self.steer == "replay":
+                u = self._replay(x, self.lib.segments_from(cell))
+            else:
+                u = self.gain * self.lib.space.difference(self._aim_goal, x)
         else:
-            if cell not in self._next:
-                try:
-                    r = self.lib.route_from_cell(cell, self.goal, targets=self.targets_)
-                    self._next[cell] = r.cells[1]
-                except NoRoute:
-                    self._next[cell] = -1
-            nxt = self._next[cell]
-            if nxt < 0:
+            r = self._route_of(cell)
+            if r is None:
                 d.mode, d.reason = "fallback", "no route"
                 self.decision = d
                 return np.zeros(self.lib.controls.dim)
-            aim, d.mode = self.lib.cell_states[nxt], "route"
+            d.mode = "route"
+            if self.steer == "replay":
+                u = self._replay(x, r[1][:self.horizon])
+            else:
+                u = self.gain * self.lib.space.difference(self.lib.cell_states[r[0][1]], x)
         self.decision = d
-        u = self.gain * self.lib.space.difference(aim, x)
         return np.clip(u, self.lib.controls.low, self.lib.controls.high)
 
 
@@ -254,9 +298,12 @@ class GoalConditionedBC:
         U = np.array([demos[w].controls[k] for w, k in zip(which, i)])
         X = np.hstack([self.features_(S), self._goal_features(G)])
         self.scaler_ = StandardScaler().fit(X)
-        self.model_ = MLPRegressor(hidden_layer_sizes=self.hidden, alpha=self.alpha,
-                                   early_stopping=True, max_iter=self.max_iter,
-                                   random_state=self.seed).fit(self.scaler_.transform(X), U)
+        with _budget():
+            self.model_ = MLPRegressor(hidden_layer_sizes=self.hidden, alpha=self.alpha,
+                                       early_stopping=True, max_iter=self.max_iter,
+                                       random_state=self.seed).fit(self.scaler_.transform(X), U)
+
+        self._states = np.vstack([d.states for d in demos])
         return self
 
     def _goal_features(self, G):
@@ -265,7 +312,16 @@ class GoalConditionedBC:
         return np.atleast_2d(G)[:, [self.space.names.index(n) for n in self.goal_dims]]
 
     def set_goal(self, goal):
-        self._g = self._goal_features(goal_state(self.space, goal))
+        """A state goal as given; a region as the mean of the demonstrations' states
+        inside it (what hindsight goals were: states the episodes reached), or its
+        box centre where none lies inside."""
+        from .goals import Region
+        g = goal_state(self.space, goal)
+        if isinstance(goal, Region):
+            inside = self._states[goal.contains(self._states)]
+            if len(inside):
+                g = inside.mean(0)
+        self._g = self._goal_features(g)
 
     def reset(self, start=None):
         pass

@@ -1,9 +1,17 @@
 """Data-oriented discretization (paper §3): cells allocated along the demonstrations.
 
 Every demonstration is cut into segments of ``segment_points`` data points; the states
-at the segment boundaries are the candidate cells. The first demonstration allocates
-the initial cells; each later one proposes its candidates to the cell index, which
-merges each into an existing cell or makes it a new one.
+at the segment boundaries are the candidate cells, each proposed to the cell index,
+which merges it into an existing cell within the cell size t or makes it a new one.
+
+In which order? The paper's: as the demonstrations arrive (:meth:`CellAllocator.allocate`,
+the first demonstration seeds the cells). Then the cells, and with them the arcs of the
+routing graph, depend on the arrival order: the same 50 bottle demonstrations in
+another order solved 1 or 13 of 20 starts. :meth:`CellAllocator.allocate_many` offers a
+batch's boundaries in an order of their own (:func:`cover_order`: the densest first),
+so a batch gives the same cells whatever order its demonstrations came in, and every
+boundary joins its nearest cell (docs/design.md, "Cells that do not depend on the
+order").
 """
 from __future__ import annotations
 
@@ -61,6 +69,32 @@ class CellAllocator:
         cells, created = self.index.propose_batch(Z, chain=True)
         return bounds, cells, created
 
+    def allocate_many(self, states_list):
+        """Propose the boundary states of several demonstrations ((N_k, D) each) in the
+        order :func:`cover_order` gives, then give each boundary its nearest cell.
+
+        Returns, per demonstration, ``(bounds, cells, new_cells, new_rows)``: boundary
+        indices, each boundary's cell, the ids of the cells its boundaries created and
+        which boundaries (indices into ``bounds``) created them."""
+        bounds = [segment_bounds(len(s), self.segment_points) for s in states_list]
+        if not bounds:
+            return []
+        Z = np.vstack([self.space.encode(np.asarray(s)[b]) for s, b in zip(states_list, bounds)])
+        order = cover_order(Z, self.cell_size)
+        merged, created = np.empty(len(Z), np.int64), np.zeros(len(Z), bool)
+        merged[order], created[order] = self.index.propose_batch(Z[order], chain=False)
+        # a centre made after a boundary merged may lie nearer to it than its own
+        near, d = self.index.locate_batch(Z, hints=merged)
+        d_own = np.sqrt(((self.index.centres[merged] - Z) ** 2).sum(1))
+        cells = np.where(d < d_own, near, merged)
+        out, k = [], 0
+        for b in bounds:
+            sl = slice(k, k + len(b))
+            rows = np.flatnonzero(created[sl])
+            out.append((b, cells[sl], merged[sl][rows], rows))
+            k += len(b)
+        return out
+
     def locate(self, state, hint=-1):
         """The cell of one state: ``(cell, distance in units of t)``."""
         c, d = self.index.locate(self.space.encode(state), hint)
@@ -76,6 +110,17 @@ class CellAllocator:
             order.insert(0, order.pop(first))
         new = [int(self.allocate(demonstrations[i])[2].sum()) for i in order]
         return new, order
+
+
+def cover_order(Z, radius):
+    """The order in which to offer points (n, E) to a merge-within-``radius`` allocation
+    so that the cells depend on the set of points, not on the order they came in: the
+    point with the most others within ``radius`` first (dense places get the centres),
+    ties by the coordinates."""
+    from scipy.spatial import cKDTree
+    Z = np.asarray(Z, np.float64)
+    counts = cKDTree(Z).query_ball_point(Z, radius, return_length=True)
+    return np.lexsort(tuple(Z.T[::-1]) + (-np.asarray(counts),))
 
 
 CELL_SIZE_FACTORS = (1.0, 2 ** 0.5, 2.0, 2 ** 1.5)

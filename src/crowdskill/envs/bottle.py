@@ -90,7 +90,7 @@ def goal_region(frame="world"):
     sp = state_space(frame)
     return Region(sp, {"ball_z": (NECK_TOP + BALL_R + 0.01, 0.5)},
                   predicate=lambda S: np.hypot(S[:, 6], S[:, 7]) < 0.05,
-                  name="ball above the mouth")
+                  name="ball above the mouth", dims=("ball_x", "ball_y", "ball_z"))
 
 
 class BottlePuzzleEnv(gym.Env):

@@ -20,11 +20,12 @@ from .. import progress
 from ..envs.bottle import BottleTask
 from ..evaluation import (Provenance, evaluate, ledger, parallel, starts_for, summarise,
                           write_result)
+from ..evaluation.graph import graph_report
 from ..evaluation.seeds import DEFAULT_TEST_CROWDS, role_of
 from ..mentors.bottle import beneath_start, crowd_demonstrations, turned_start
 from . import bottle_report
-from .bottle_methods import (FRAME, PARAMS, build_library, cell_size, make_baselines,
-                             make_controller, nearest_demo)
+from .bottle_methods import (BASELINES, CONTROLS, FRAME, PARAMS, build_library, cell_size,
+                             make_baselines, make_controller, nearest_demo)
 
 START_FAMILIES = {"beneath": beneath_start, "turned": turned_start}
 SWEEP_FACTORS = (0.8, 0.9, 1.0, 1.1, 1.25)
@@ -67,6 +68,12 @@ def add_arguments(p):
     p.add_argument("--params", type=Path, default=None,
                    help="every method's parameters from this `crowdskill tune bottle` JSON "
                         "(its 'chosen'; default: the built-in PARAMS)")
+    p.add_argument("--control", choices=CONTROLS, default=None,
+                   help="crowdskill's control law: 'model' (an LQR on a local forward model "
+                        "where it regulates: holding at the goal, approaching the library; "
+                        "the GP along routes) or 'gp' (the paper's inverse GP everywhere); "
+                        "default: the tuned parameters' (the other is reported beside as "
+                        "the baseline crowdskill_gp)")
     p.add_argument("--library", default=None, metavar="PATH|NAME",
                    help="evaluate this stored library (a file, or a library name with "
                         "--store), the crowd the service collected, instead of simulated "
@@ -95,10 +102,13 @@ def _plan(args):
     rounds = args.rounds if args.rounds is not None else (
         1 if args.quick else 3 if args.full else 2 if many else 1)
     baselines = () if args.no_baselines else (
-        ("bc", "knn") if args.quick else ("bc", "bc_success_only", "knn", "open_loop", "sobol"))
+        ("bc", "knn") if args.quick else BASELINES)
+    params = _params(args.params)
+    if getattr(args, "control", None):
+        params = {**params, "crowdskill": {**params["crowdskill"], "control": args.control}}
     return {"crowd_seeds": seeds, "start_seed": args.start_seed, "starts": n, "rounds": rounds,
             "baselines": list(baselines), "sweep": bool(args.cell_size_sweep),
-            "params": _params(args.params),
+            "params": params,
             "params_from": str(args.params) if args.params else
             "built-in PARAMS (the tuning output)"}
 
@@ -164,6 +174,7 @@ def evaluate_crowd(task, env, seed, plan, out, show=False, log=print):
         rec["start_families"].append({
             "name": name, "starts": len(starts), "successes": r.successes,
             "solved": r.solved, "modes": r.modes, "fallback_reasons": r.fallback_reasons,
+            "terminal_reasons": r.terminal_reasons,
             "time_to_solve_s": r.time_to_solve_s,
             "nearest_demo_cells_min": float(near.min()),
             "nearest_demo_cells_median": float(np.median(near)),
@@ -171,7 +182,8 @@ def evaluate_crowd(task, env, seed, plan, out, show=False, log=print):
             "nearest_demo_gaps_median": dict(zip(_feature_names(task.space),
                                                  np.round(np.median(gaps, 0), 3).tolist()))})
         log(f"  crowdskill, {name} starts: {r.successes}/{len(starts)} (nearest demonstration "
-            f"state {near.min():.2f}-{np.median(near):.2f} cell sizes, min-median)")
+            f"state {near.min():.2f}-{np.median(near):.2f} cell sizes, min-median; ended "
+            + ", ".join(f"{k} {v}" for k, v in r.terminal_reasons.items()) + ")")
     main = rec["start_families"][0]
     wins = [d for d in demos if d.outcome == "success"]
     rec["nearest_success_cells"] = float(nearest_demo(
@@ -181,8 +193,10 @@ def evaluate_crowd(task, env, seed, plan, out, show=False, log=print):
         solved = [i for i, e in enumerate(episodes["beneath"]) if e.success]
         rec["shown_start"] = solved[0] if solved else 0
         bottle_report.render_episode(out, task, ctrl, fam_starts["beneath"][rec["shown_start"]])
+    rec["graph"] = graph_report(lib, task.goal, [env.to_frame(s) for s in fam_starts["beneath"]])
     rec.update(successes=main["successes"], modes=main["modes"],
                fallback_reasons=main["fallback_reasons"],
+               terminal_reasons=main["terminal_reasons"],
                time_to_solve_s=main["time_to_solve_s"],
                nearest_demo_cells=main["nearest_demo_cells"])
     st = ctrl.stats()
@@ -200,14 +214,15 @@ def evaluate_crowd(task, env, seed, plan, out, show=False, log=print):
         for k, r in res.items():
             rec["baselines"][k] = {"successes": r.successes, "starts": r.starts,
                                    "modes": r.modes, "fallback_reasons": r.fallback_reasons,
+                                   "terminal_reasons": r.terminal_reasons,
                                    "time_to_solve_s": r.time_to_solve_s,
                                    "control_hz": r.control_hz}
         log("  baselines: " + ", ".join(f"{k} {v['successes']}/{v['starts']}"
                                         for k, v in rec["baselines"].items()))
     if plan["sweep"] and seed in plan["crowd_seeds"][:2]:
         rec["sweep"] = _sweep(task, env, demos, params, starts, main["successes"], seed, log)
-    rec["self_practice"] = _practice(task, env, lib, ctrl, params, plan, seed, s_seed, starts,
-                                     main["successes"], log)
+    rec["self_practice"], rec["self_practice_rounds"] = _practice(
+        task, env, lib, ctrl, params, plan, seed, s_seed, starts, main["successes"], log)
     rec["cells_after_practice"] = lib.n_cells
     rec["wall_s"] = round(time.time() - t0, 1)
     lib.close()
@@ -244,19 +259,45 @@ def _sweep(task, env, demos, params, starts, at_one, seed, log):
     return rows
 
 
+VALIDATION_STARTS = 20  # practice's own validation starts: a round that lowers them goes
+
+
 def _practice(task, env, lib, ctrl, params, plan, seed, s_seed, starts, first, log):
     """Rounds of self-practice: the robot's attempts from practice starts join the
-    library (its failures are logged, not routed), then the evaluation starts again."""
+    library (its failures are logged, not routed), then the evaluation starts again. A
+    round that solves fewer of ``VALIDATION_STARTS`` validation starts (the practice
+    stream's, apart from the rounds' own and from the evaluation's) than before it is
+    withdrawn: practice cannot make the library worse on what it can see. Returns the
+    evaluation curve and each round's record."""
     from .self_practice import practice_round
-    curve = [first]
+    curve, rounds = [first], []
+    if not plan["rounds"]:
+        return curve, rounds
+    val = starts_for("practice", s_seed, VALIDATION_STARTS, beneath_start, 1000)
+    score = evaluate(task, {"c": ctrl}, val, env=env)["c"].successes
     for r in range(plan["rounds"]):
         prac = starts_for("practice", s_seed, plan["starts"], beneath_start, r)
-        with progress.bar(total=2 * len(prac), desc=f"practice round {r + 1}", unit="ep") as bar:
-            practice_round(task, lib, ctrl, prac, "bottle", bar=bar, env=env)
-            ctrl = make_controller(lib, task.goal, params, hyper=ctrl.hyper, seed=seed)
+        with progress.bar(total=2 * len(prac) + len(val), desc=f"practice round {r + 1}",
+                          unit="ep") as bar:
+            eps, added = practice_round(task, lib, ctrl, prac, "bottle", bar=bar, env=env)
+            new = make_controller(lib, task.goal, params, hyper=ctrl.hyper, seed=seed)
+            after = evaluate(task, {"c": new}, val, bar=bar, env=env)["c"].successes
+            kept = after >= score
+            if kept:
+                score = after
+            else:
+                for a in added:
+                    lib.delete_demonstration(a.demo_id)
+                new = make_controller(lib, task.goal, params, hyper=ctrl.hyper, seed=seed)
+            ctrl = new
             curve.append(evaluate(task, {"c": ctrl}, starts, bar=bar, env=env)["c"].successes)
-        log(f"  self-practice round {r + 1}: {curve[-1]}/{len(starts)} ({lib.n_cells} cells)")
-    return curve
+        rounds.append({"round": r + 1, "validation": after, "validation_kept": score,
+                       "kept": kept, "attempts": len(prac),
+                       "attempts_solved": sum(e.success for e in eps),
+                       "cells": lib.n_cells})
+        log(f"  self-practice round {r + 1}: {curve[-1]}/{len(starts)} ({lib.n_cells} cells; "
+            f"validation {after}/{len(val)}, {'kept' if kept else 'withdrawn'})")
+    return curve, rounds
 
 
 def _headline(rec):

@@ -9,11 +9,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..baselines import BehaviourCloning, KNNRegression, OpenLoopRoute
+from ..baselines import (BehaviourCloning, GoalConditionedBC, GraphSearch, KNNRegression,
+                         OpenLoopRoute)
 from ..cells import data_scale
 from ..ensemble import PartitionEnsemble
 from ..library import KnowledgeLibrary
 from ..synthesis import SkillController
+from ..synthesis.controller import CONTROLS  # noqa: F401 (the choices of --control)
 from .discretization import sobol_cells, sobol_spacing
 
 FRAME = "tool"           # states seen from the tool: the puzzle is symmetric about the axis
@@ -25,14 +27,20 @@ RELATIVE = ("tool_rz",)  # ... so the yaw itself is no feature, for any method
 PARAMS = {
     "crowdskill": {"cell_size_factor": 1.0, "segment_points": 5, "lookahead": 5,
                    "horizon": 12, "min_step": 0.01, "stall_seconds": 1.0,
-                   "fallback_distance": 4.0, "partitions": 3},
+                   "fallback_distance": 4.0, "partitions": 1, "allocation": "cover",
+                   "control": "model", "rho": 1.0},
     # the median data scale of the tuning crowds: a library that starts empty (the
     # service's) has no data to measure
     "reference_data_scale": 0.02733,
     "bc": {"hidden": [64, 64], "alpha": 1e-4, "max_iter": 200},
     "knn": {"k": 1, "scale": "standard"},
     "sobol": {"cells": 1 << 12, "spacing": 2.0},
+    "gcbc": {"hidden": [256, 256], "alpha": 1e-4, "max_iter": 30},
+    "graph_search": {"horizon": 4, "cell_size_factor": 1.0},
 }
+# goal-conditioned BC's training points (hindsight goals) drawn from the crowd's 50
+# episodes (about 30,000 points): a fixed budget, stated with its result
+GCBC_SAMPLES = 50_000
 
 
 def cell_size(space, demos, params):
@@ -53,19 +61,21 @@ def empty_library_params(params=PARAMS):
 
 
 def build_library(space, controls, demos, params, path=None, preallocated=None):
-    """The knowledge library of ``demos`` with crowdskill's ``params``."""
+    """The knowledge library of ``demos`` with crowdskill's ``params`` (``allocation``:
+    the library's, "cover" unless given)."""
     lib = KnowledgeLibrary(space, controls, cell_size=cell_size(space, demos, params),
                            segment_points=params["segment_points"], path=path,
-                           preallocated=preallocated)
-    for d in demos:
-        lib.add(d)
+                           preallocated=preallocated,
+                           allocation=params.get("allocation", "cover"))
+    lib.add_many(demos)
     return lib
 
 
 def _controller_kw(params):
     return dict(lookahead=params["lookahead"], horizon=params["horizon"], relative=RELATIVE,
                 min_step=params["min_step"], stall_seconds=params["stall_seconds"],
-                fallback_distance=params["fallback_distance"])
+                fallback_distance=params["fallback_distance"],
+                control=params.get("control", "gp"), rho=params.get("rho", 1.0))
 
 
 def make_controller(lib, goal, params, hyper=None, seed=0):
@@ -110,11 +120,18 @@ def sobol_library(space, controls, demos, params, sobol, seed=0):
                          preallocated=centres)
 
 
+BASELINES = ("crowdskill_gp", "bc", "bc_success_only", "knn", "gcbc", "graph_search",
+             "open_loop", "sobol")
+
+
 def make_baselines(space, controls, demos, lib, goal, ctrl, params=PARAMS, seed=0,
-                   which=("bc", "bc_success_only", "knn", "open_loop", "sobol")):
-    """The baselines as policies, fitted on the same demonstrations: BC on all and on
-    the successful demonstrations, k-NN, crowdskill's route played open loop (no
-    re-synthesis), and crowdskill's controller on Sobol cells."""
+                   which=BASELINES):
+    """The baselines as policies, fitted on the same demonstrations: the paper's
+    controller (crowdskill's with the inverse GP everywhere, ``control="gp"``), BC on
+    all and on the successful demonstrations, k-NN, goal-conditioned BC (hindsight
+    goals), plain graph search on crowdskill's cells (the route's archived controls by
+    nearest neighbour), crowdskill's route played open loop (no re-synthesis), and
+    crowdskill's controller on Sobol cells."""
     ours = params["crowdskill"]
     out = {}
     succ = [d for d in demos if d.outcome == "success"]
@@ -125,6 +142,21 @@ def make_baselines(space, controls, demos, lib, goal, ctrl, params=PARAMS, seed=
                                          **params["bc"]).fit(data)
         elif name == "knn":
             out[name] = KNNRegression(space, controls, ignore=RELATIVE, **params["knn"]).fit(demos)
+        elif name == "crowdskill_gp":
+            out[name] = make_controller(lib, goal, {**ours, "control": "gp"}, hyper=ctrl.hyper,
+                                        seed=seed)
+        elif name == "gcbc":
+            out[name] = GoalConditionedBC(space, controls, ignore=RELATIVE, seed=seed,
+                                          goal_dims=goal.dims, samples=GCBC_SAMPLES,
+                                          **_mlp(params["gcbc"])).fit(demos)
+            out[name].set_goal(goal)
+        elif name == "graph_search":
+            g = params["graph_search"]
+            glib = lib if g["cell_size_factor"] == 1.0 else build_library(
+                space, controls, demos, {**ours, "cell_size": lib.cell_size
+                                         * g["cell_size_factor"]})
+            out[name] = GraphSearch(glib, steer="replay", horizon=g["horizon"])
+            out[name].set_goal(goal)
         elif name == "open_loop":
             out[name] = make_open_loop(lib, goal, ours, hyper=ctrl.hyper)
         elif name == "sobol":
@@ -133,6 +165,10 @@ def make_baselines(space, controls, demos, lib, goal, ctrl, params=PARAMS, seed=
         else:
             raise ValueError(f"unknown baseline {name!r}")
     return out
+
+
+def _mlp(p):
+    return {"hidden": tuple(p["hidden"]), "alpha": p["alpha"], "max_iter": p["max_iter"]}
 
 
 def nearest_demo(space, demos, states, cell_size, ignore=RELATIVE):

@@ -1,20 +1,28 @@
 """``crowdskill tune bottle``: every method's parameters for the bottle puzzle, chosen on
 the tuning split with the same budget of validation episodes.
 
-The split: crowds ``TUNING_RECORD["crowds"]`` and validation starts (ball beneath the
-tool) from the tuning stream of ``start_seed``; a test seed is refused
+The split (``TUNING_RECORD``): ten tuning crowds as failing as the paper's (at least 42
+of 50 demonstrations failed: the first ten such crowds from seed 100 on; 108 failed 39),
+twenty validation starts each (ball beneath the tool) from the tuning stream of
+``start_seed``: 200 episodes a candidate, where two crowds x ten starts (the split
+before) could not tell 10 of 20 from 5 (p = 0.19). A test seed is refused
 (:class:`~crowdskill.evaluation.TuningSplit`). Each method gets
 ``CANDIDATES_PER_METHOD`` candidates, each run on every validation start of every
-tuning crowd:
+tuning crowd, and every candidate is reported with its 95 % interval; a candidate
+replaces the default only where the interval tells them apart
+(:func:`crowdskill.evaluation.tuning.apart`; the default is the simpler):
 
 - crowdskill: the cell size by the documented rule (a factor of the crowd's own data
   scale, :func:`crowdskill.cells.suggest_cell_sizes`; four factors with the default
   knobs; a tie goes to the larger, :func:`crowdskill.evaluation.tuning.coarser`), then
-  four single changes of the controller's knobs at the best factor (kept only if
-  strictly better than every factor);
-- BC: width, weight decay and epochs; k-NN: k and feature scaling; Sobol cells: the
-  number of cells and the cell size as a multiple of the centres' own spacing (a tie
-  goes to the fewest cells, then the larger multiple, as for crowdskill).
+  four single changes at the best factor: the paper's inverse GP everywhere
+  (``control`` "gp"), the paper's arrival-order cells with three partitions
+  (``allocation`` "arrival"), a tenth of the LQR's control weight, half the fallback
+  distance; each kept only if told apart from the best factor;
+- BC: width, weight decay and epochs; k-NN: k and feature scaling; goal-conditioned BC:
+  width, weight decay and epochs; plain graph search: the route segments it replays and
+  the cell size; Sobol cells: the number of cells and the cell size as a multiple of the
+  centres' own spacing (a tie goes to the fewest cells, then the larger multiple).
 
 The chosen parameters are written to the JSON; ``bottle_methods.PARAMS`` holds them
 (a test checks that the two agree).
@@ -30,17 +38,21 @@ from .. import progress
 from ..cells import CELL_SIZE_FACTORS, data_scale
 from ..envs.bottle import BottleTask
 from ..evaluation import Provenance, TuningSplit, coarser, grid_search, write_result
+from ..evaluation.tuning import apart
 from ..mentors.bottle import beneath_start, crowd_demonstrations
-from .bottle_methods import (FRAME, PARAMS, build_library, make_baselines,
+from .bottle_methods import (CONTROLS, FRAME, PARAMS, build_library, make_baselines,
                              make_controller)
 
-TUNING_RECORD = {"crowds": [100, 101], "start_seed": 100, "starts_per_crowd": 10,
-                 "candidates_per_method": 8}
+TUNING_RECORD = {"crowds": [100, 101, 102, 103, 104, 105, 106, 107, 109, 110],
+                 "start_seed": 100, "starts_per_crowd": 20, "candidates_per_method": 8,
+                 "min_demo_failures": 42}
 CANDIDATES_PER_METHOD = TUNING_RECORD["candidates_per_method"]
 # crowdskill's knobs before tuning (the cell-size candidates use them; each knob candidate
 # changes one of them): fixed here, so that tuning does not depend on its own last output
 DEFAULT_KNOBS = {"segment_points": 5, "lookahead": 5, "horizon": 12, "min_step": 0.01,
-                 "stall_seconds": 1.0, "fallback_distance": 4.0, "partitions": 3}
+                 "stall_seconds": 1.0, "fallback_distance": 4.0, "partitions": 1,
+                 "allocation": "cover", "control": "model", "rho": 1.0}
+BASELINES_TUNED = ("bc", "knn", "gcbc", "graph_search", "sobol")
 
 
 def register(sub):
@@ -50,27 +62,43 @@ def register(sub):
     p.add_argument("--start-seed", type=int, default=TUNING_RECORD["start_seed"])
     p.add_argument("--starts", type=int, default=TUNING_RECORD["starts_per_crowd"],
                    help="validation starts per tuning crowd")
-    p.add_argument("--methods", nargs="+", default=["crowdskill", "bc", "knn", "sobol"])
+    p.add_argument("--methods", nargs="+", default=["crowdskill", *BASELINES_TUNED])
+    p.add_argument("--control", choices=CONTROLS, default=None,
+                   help="tune crowdskill with this control law only (default: 'model', "
+                        "with 'gp', the paper's, among the candidates)")
+    p.add_argument("--jobs", type=int, default=1,
+                   help="processes the validation episodes run in (the same episodes)")
     p.add_argument("--json", type=Path, default=Path("benchmarks/results/bottle-tuning.json"))
     p.set_defaults(func=run)
 
 
-def candidates(method, ours=None):
+def candidates(method, ours=None, control=None):
     """The candidate parameter sets of ``method`` (the current default first)."""
     if method == "bc":
         return [{"hidden": list(h), "alpha": a, "max_iter": m} for h, a, m in itertools.product(
-            [(64, 64), (256, 256)], [1e-4, 1e-2], [200, 1000])]
+            [(64, 64), (256, 256)], [1e-4, 1e-2], [200, 500])]
     if method == "knn":
         return [{"k": k, "scale": s} for s, k in itertools.product(["standard", "none"],
                                                                    [1, 5, 20, 50])]
+    if method == "gcbc":
+        return [{"hidden": list(h), "alpha": a, "max_iter": m} for h, a, m in itertools.product(
+            [(256, 256), (64, 64)], [1e-4, 1e-2], [30, 10])]
+    if method == "graph_search":
+        return [{"horizon": h, "cell_size_factor": f} for f, h in itertools.product(
+            [1.0, 2.0], [4, 1, 2, 12])]
     if method == "sobol":
         return [{"cells": n, "spacing": f} for f, n in itertools.product(
-            [1.0, 2.0], [1 << 12, 1 << 13, 1 << 14, 1 << 15])]
+            [2.0, 1.0], [1 << 12, 1 << 13, 1 << 14, 1 << 15])]
+    knobs = {**DEFAULT_KNOBS, **({"control": control} if control else {})}
     if method == "crowdskill-cells":
-        return [{**DEFAULT_KNOBS, "cell_size_factor": f} for f in CELL_SIZE_FACTORS]
+        return [{**knobs, "cell_size_factor": f} for f in CELL_SIZE_FACTORS]
     if method == "crowdskill-knobs":
-        return [{**ours, **c} for c in ({"lookahead": 3}, {"min_step": 0.0},
-                                        {"stall_seconds": None}, {"fallback_distance": 2.0})]
+        changes = [{"control": "gp"} if ours["control"] == "model" else {"control": "model"},
+                   {"allocation": "arrival", "partitions": 3}, {"rho": 0.1},
+                   {"fallback_distance": 2.0}]
+        if control:  # one control law only: a shorter lookahead in its place
+            changes[0] = {"lookahead": 3}
+        return [{**ours, **c} for c in changes]
     raise ValueError(f"unknown method {method!r}")
 
 
@@ -83,14 +111,20 @@ def run(args):
     for s in split.crowd_seeds:
         with progress.bar(total=50, desc=f"tuning crowd {s}", unit="demo") as bar:
             crowds.append(crowd_demonstrations(env, 50, seed=s, progress=bar.update))
+    failures = [sum(d.outcome != "success" for d in c) for c in crowds]
+    easy = [s for s, f in zip(split.crowd_seeds, failures)
+            if f < TUNING_RECORD["min_demo_failures"]]
+    if easy:
+        print(f"WARNING tuning crowds {easy} failed fewer than "
+              f"{TUNING_RECORD['min_demo_failures']} of 50 demonstrations: not as failing "
+              "as the paper's")
     libs = {}
 
     def ours(p, ci):  # the knob candidates share their cell size's library
-        key = (ci, p["cell_size_factor"], p["segment_points"])
+        key = (ci, p["cell_size_factor"], p["segment_points"], p["allocation"])
         if key not in libs:
             libs[key] = build_library(task.space, task.controls, crowds[ci], p)
-        lib = libs[key]
-        return make_controller(lib, task.goal, p, seed=split.crowd_seeds[ci])
+        return make_controller(libs[key], task.goal, p, seed=split.crowd_seeds[ci])
 
     def baseline(name):
         def build(p, ci):
@@ -104,28 +138,31 @@ def run(args):
                                   params, seed=split.crowd_seeds[ci], which=(name,))[name]
         return build
 
+    search = dict(split=split, sampler=beneath_start, tell_apart=True, jobs=args.jobs)
     chosen, record = dict(PARAMS), {}
     chosen["reference_data_scale"] = round(float(np.median(
         [data_scale(task.space, [d.states for d in c], DEFAULT_KNOBS["segment_points"])
          for c in crowds])), 5)
     if "crowdskill" in args.methods:
-        best, s1, n1 = grid_search(task, candidates("crowdskill-cells"), ours, split,
-                                   beneath_start, name="crowdskill cell size", prefer=coarser)
-        top = max(s["successes"] for s in s1)
-        alt, s2, n2 = grid_search(task, candidates("crowdskill-knobs", best), ours, split,
-                                  beneath_start, name="crowdskill knobs")
-        if max(s["successes"] for s in s2) > top:  # a tie keeps the default knobs
-            best = alt
+        best, s1, n1 = grid_search(task, candidates("crowdskill-cells", control=args.control),
+                                   ours, name="crowdskill cell size", prefer=coarser, **search)
+        at = next(s for s in s1 if s["params"] == best)
+        alt, s2, n2 = grid_search(task, candidates("crowdskill-knobs", best, args.control),
+                                  ours, name="crowdskill knobs", **search)
+        top = max(s2, key=lambda s: s["successes"])
+        # a knob change must be told apart from the best cell size, and better
+        if top["successes"] > at["successes"] and apart(top["successes"], top["episodes"],
+                                                        at["successes"], at["episodes"]):
+            best = top["params"]
         chosen["crowdskill"] = best
         record["crowdskill"] = {"scores": s1 + s2, "episodes": n1 + n2}
-    for name in ("bc", "knn", "sobol"):
+    for name in BASELINES_TUNED:
         if name in args.methods:
-            best, sc, n = grid_search(task, candidates(name), baseline(name), split,
-                                      beneath_start, name=name, prefer=coarser)
+            best, sc, n = grid_search(task, candidates(name), baseline(name), name=name,
+                                      prefer=coarser, **search)
             chosen[name] = best
             record[name] = {"scores": sc, "episodes": n}
-    crowd_info = [{"seed": s, "demo_failures": sum(d.outcome != "success" for d in c)}
-                  for s, c in zip(split.crowd_seeds, crowds)]
+    crowd_info = [{"seed": s, "demo_failures": f} for s, f in zip(split.crowd_seeds, failures)]
     write_result(args.json, {"split": split.to_dict(), "crowds": crowd_info, "chosen": chosen,
                              "methods": record}, prov)
     print(f"wrote {args.json}")
@@ -134,7 +171,7 @@ def run(args):
 
 def _shared_library(task, crowds, ci, p, cache):
     """The crowdskill library the baselines that share it (open loop, Sobol's GP
-    hyperparameters) are built on: crowdskill's chosen parameters ``p``."""
+    hyperparameters, graph search's cells) are built on: crowdskill's chosen ``p``."""
     key = ("chosen", ci)
     if key not in cache:
         cache[key] = (build_library(task.space, task.controls, crowds[ci], p), p)

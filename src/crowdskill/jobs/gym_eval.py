@@ -50,6 +50,12 @@ def register(sub):
     p.add_argument("--candidates", type=int, default=None,
                    help=f"candidates per method (default {gm.CANDIDATES_PER_METHOD}; --quick: 2)")
     p.add_argument("--methods", nargs="+", default=list(gm.ALL), choices=list(gm.ALL))
+    p.add_argument("--control", choices=("gp", "model"), default=None,
+                   help="crowdskill's control law: 'model' (an LQR on a local forward model "
+                        "where it regulates: holding at the goal, approaching the library; "
+                        "the GP along routes) or 'gp' (the paper's inverse GP everywhere); "
+                        "default: chosen on the tuning split with the other knobs (the "
+                        "paper's is reported beside as crowdskill_gp)")
     p.add_argument("--quick", action="store_true",
                    help="10 starts, 3 tuning starts, 2 candidates per method, no demonstration "
                         "sweep")
@@ -126,7 +132,8 @@ def run(args):
         crowds.append(desc.crowd(s))
         f = sum(d.outcome != "success" for d in crowds[-1])
         print(f"tuning crowd {s}: {len(crowds[-1])} demonstrations, {f} failed")
-    params, validation = gm.tune(desc, split, crowds, n_cand, tuned, notes)
+    params, validation = gm.tune(desc, split, crowds, n_cand, tuned, notes,
+                                 control=args.control)
 
     demos = desc.crowd(seed)
     fails = sum(d.outcome != "success" for d in demos)

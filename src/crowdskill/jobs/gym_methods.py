@@ -27,29 +27,34 @@ from .discretization import sobol_cells, sobol_spacing
 DEFAULTS = {
     "crowdskill": {"cell_size_factor": 1.0, "segment_points": 5, "lookahead": 3, "horizon": 4,
                    "min_step": 0.0, "stall_seconds": None, "fallback_distance": 2.0,
-                   "hold_pull": 1.0},
+                   "hold_pull": 1.0, "control": "model", "rho": 1.0, "allocation": "cover"},
     "bc": {"hidden": [64, 64], "alpha": 1e-3, "max_iter": 400},
     "knn": {"k": 5, "scale": "standard"},
     "sobol": {"cells": 1 << 10, "spacing": 1.0},
 }
 CANDIDATES_PER_METHOD = 8
 TUNED = ("crowdskill", "bc", "knn", "sobol")
-ALL = ("crowdskill", "bc", "bc_success_only", "knn", "replay", "open_loop", "sobol")
+ALL = ("crowdskill", "crowdskill_gp", "bc", "bc_success_only", "knn", "replay", "open_loop",
+       "sobol")
 
 
-def candidates(method, ours=None, n=CANDIDATES_PER_METHOD):
+def candidates(method, ours=None, n=CANDIDATES_PER_METHOD, control=None):
     """The first ``n`` candidate parameter sets of ``method`` (the default first).
     crowdskill is chosen in two stages: "crowdskill-cells" (the cell-size factors of the
     rule), then "crowdskill-knobs" (single changes of the knobs at the best factor),
     together as many candidates as each baseline has."""
     D = DEFAULTS
+    ours_default = {**D["crowdskill"], **({"control": control} if control else {})}
     if method == "crowdskill-cells":
-        out = [{**D["crowdskill"], "cell_size_factor": round(f, 4)} for f in CELL_SIZE_FACTORS]
+        out = [{**ours_default, "cell_size_factor": round(f, 4)} for f in CELL_SIZE_FACTORS]
         return out[:max(1, n // 2)]
     if method == "crowdskill-knobs":
-        base = ours or D["crowdskill"]
-        out = [{**base, **c} for c in ({"lookahead": 5}, {"hold_pull": 0.3},
-                                       {"fallback_distance": 4.0}, {"stall_seconds": 1.0})]
+        base = ours or ours_default
+        # the other control law is a candidate unless one was asked for
+        first = ({"stall_seconds": 1.0} if control else
+                 {"control": "gp" if base["control"] == "model" else "model"})
+        out = [{**base, **c} for c in (first, {"lookahead": 5}, {"fallback_distance": 4.0},
+                                       {"rho": 0.1})]
         return out[:n - max(1, n // 2)]
     if method == "bc":
         out = [D["bc"]] + [{"hidden": list(h), "alpha": a, "max_iter": m} for h, a, m in (
@@ -93,9 +98,9 @@ def build_library(desc, demos, p, preallocated=None, t=None):
     task = desc.task
     lib = KnowledgeLibrary(task.space, task.controls,
                            cell_size=t if t is not None else cell_size(task.space, demos, p),
-                           segment_points=p["segment_points"], preallocated=preallocated)
-    for d in demos:
-        lib.add(d)
+                           segment_points=p["segment_points"], preallocated=preallocated,
+                           allocation=p.get("allocation", "cover"))
+    lib.add_many(demos)
     return lib
 
 
@@ -109,7 +114,8 @@ def make_controller(desc, lib, p, notes=None, where="crowdskill", replan_period=
                             relative=desc.ignore, min_step=p["min_step"],
                             stall_seconds=p["stall_seconds"],
                             fallback_distance=p.get("fallback_distance", 2.0),
-                            hold_pull=p.get("hold_pull", 1.0), seed=seed)
+                            hold_pull=p.get("hold_pull", 1.0), control=p.get("control", "gp"),
+                            rho=p.get("rho", 1.0), seed=seed)
     for w in caught:
         if notes is not None:
             notes.add(where, str(w.message))
@@ -133,13 +139,16 @@ def make_methods(desc, demos, params, seed=0, which=ALL, notes=None, tag=""):
     crowdskill's library (or None)."""
     task, out, lib, ours = desc.task, {}, None, None
     p = params["crowdskill"]
-    if any(w in which for w in ("crowdskill", "open_loop", "sobol")):
+    if any(w in which for w in ("crowdskill", "crowdskill_gp", "open_loop", "sobol")):
         lib = build_library(desc, demos, p)
         ours = make_controller(desc, lib, p, notes, f"crowdskill{tag}", seed=seed)
     succ = [d for d in demos if d.outcome == "success"]
     for name in which:
         if name == "crowdskill":
             out[name] = ours
+        elif name == "crowdskill_gp":  # the paper's controller: the inverse GP everywhere
+            out[name] = make_controller(desc, lib, {**p, "control": "gp"}, notes,
+                                        f"crowdskill_gp{tag}", hyper=ours.hyper, seed=seed)
         elif name == "bc" or (name == "bc_success_only" and succ):
             out[name] = BehaviourCloning(task.space, task.controls, ignore=desc.ignore,
                                          seed=seed, **_bc(params["bc"])).fit(
@@ -167,12 +176,14 @@ def _bc(p):
 
 
 def tune(desc, split, crowds, n_candidates=CANDIDATES_PER_METHOD, methods=TUNED, notes=None,
-         log=print):
+         log=print, control=None):
     """Every method's parameters on the tuning split (``crowds``: the split's crowds'
     demonstrations, in its order). Returns ``(params, record)``; ``record`` holds each
     candidate's validation successes, the episodes per method and the ties."""
     task = desc.task
     params = {k: dict(v) for k, v in DEFAULTS.items()}
+    if control:
+        params["crowdskill"]["control"] = control
     record = {"split": split.to_dict(), "candidates_per_method": n_candidates, "methods": {},
               "episodes": {}, "ties": {}}
     libs = {}
@@ -199,9 +210,10 @@ def tune(desc, split, crowds, n_candidates=CANDIDATES_PER_METHOD, methods=TUNED,
 
     if "crowdskill" in methods:
         best, s1, n1, tied1 = search("crowdskill cell size",
-                                     candidates("crowdskill-cells", n=n_candidates), ours)
+                                     candidates("crowdskill-cells", n=n_candidates,
+                                                control=control), ours)
         s2, n2, tied2 = [], 0, []
-        knobs = candidates("crowdskill-knobs", best, n=n_candidates)
+        knobs = candidates("crowdskill-knobs", best, n=n_candidates, control=control)
         if knobs:
             alt, s2, n2, tied2 = search("crowdskill knobs", knobs, ours)
             if max(s["successes"] for s in s2) > max(s["successes"] for s in s1):

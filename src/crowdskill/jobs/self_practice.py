@@ -25,9 +25,9 @@ def practice_round(task, lib, ctrl, starts, name, seed=0, bar=None, env=None):
     the round began) runs from every start, through :func:`~crowdskill.evaluation.evaluate`
     (so on Ray workers when a runner is in use, the same episodes), then every attempt
     joins ``lib`` in the starts' order (its failures logged, not routed). Returns the
-    episodes. The library does not change under the round's episodes: an attempt added
+    episodes and the attempts' :class:`~crowdskill.library.knowledge.AddResult`. The library does not change under the round's episodes: an attempt added
     in mid-round used to change the ones after it, which no parallel run could repeat."""
     _, kept = evaluate(task, {"practice": ctrl}, starts, seed=seed, bar=bar, env=env, keep=True)
     episodes = kept["practice"]
-    lib.add_many([as_demonstration(e, task, name) for e in episodes])
-    return episodes
+    added = lib.add_many([as_demonstration(e, task, name) for e in episodes])
+    return episodes, added

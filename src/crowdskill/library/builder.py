@@ -150,22 +150,37 @@ class LibraryBuilder:
 def replay(location, path=None):
     """The library that the log at ``location`` describes, rebuilt from scratch in the
     log's order (adds and tombstones, applied or not): what a builder's snapshot must
-    equal once it has caught up. In memory unless ``path``. Returns ``(library, ids)``,
-    ``ids`` mapping each logged demonstration's id to its id in the rebuild."""
+    equal once it has caught up. A library whose cells are a cover (allocation "cover")
+    is the cover of its demonstrations not withdrawn, added together (what
+    :meth:`~.knowledge.KnowledgeLibrary.rebuild` makes). In memory unless ``path``.
+    Returns ``(library, ids)``, ``ids`` mapping each logged demonstration's id to its id
+    in the rebuild (the withdrawn ones of a cover: none)."""
     src = open_store(str(location), writer=False)
     ids = {}
     try:
         lib = KnowledgeLibrary.from_params(src.get("params"), path=path)
-        for _, kind, demo_id, _ in src.log_entries():
-            if kind == "add":
-                d = src.load_demonstration(demo_id, lib.space.dim, lib.controls.dim)
-                d.meta.pop("_id", None)
-                ids[demo_id] = lib.add(d).demo_id
-            else:
-                lib.delete_demonstration(ids[demo_id])
+        entries = src.log_entries()
+        load = lambda i: _logged(src, lib, i)
+        if lib.allocation == "cover":
+            gone = {d for _, kind, d, _ in entries if kind != "add"}
+            live = [d for _, kind, d, _ in entries if kind == "add" and d not in gone]
+            for d, r in zip(live, lib.add_many([load(d) for d in live])):
+                ids[d] = r.demo_id
+        else:
+            for _, kind, demo_id, _ in entries:
+                if kind == "add":
+                    ids[demo_id] = lib.add(load(demo_id)).demo_id
+                else:
+                    lib.delete_demonstration(ids[demo_id])
     finally:
         src.close()
     return lib, ids
+
+
+def _logged(src, lib, demo_id):
+    d = src.load_demonstration(demo_id, lib.space.dim, lib.controls.dim)
+    d.meta.pop("_id", None)
+    return d
 
 
 def differences(a, b, ids=None):

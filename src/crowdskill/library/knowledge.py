@@ -19,13 +19,14 @@ from ..demonstrations import Demonstration, DemonstrationError
 from ..index import ExactIndex
 from ..space import StateSpace
 from .archive import SegmentArchive, Segment, cut_segments
-from .policy import CrowdPolicy
+from .policy import SELF_PRACTICE, CrowdPolicy
 from .router import Router
 from .store import load_index, open_store, redact, store_exists, unpack_points
 from .view import LibraryView
 
 
 _SIZES = ("cell_size", "segment_points", "max_segments_per_edge", "max_segments_per_cell")
+ALLOCATIONS = ("cover", "arrival")
 
 
 @dataclass
@@ -80,11 +81,21 @@ class KnowledgeLibrary(LibraryView):
         Which demonstrations are routed and which segments a full edge keeps
         (:class:`~.policy.CrowdPolicy` by default: the robot's failed practice is logged,
         not routed).
+    allocation : "arrival" or "cover"
+        The order in which segment boundaries are offered to the cells. "arrival": as
+        the demonstrations arrive (the paper's; what a library that grows online, as a
+        service's, does). "cover": :meth:`add_many` (and so :meth:`rebuild`) offers a
+        batch's boundaries densest first
+        (:meth:`~crowdskill.cells.CellAllocator.allocate_many`), so the same
+        demonstrations in any order give the same library (the bottle's and the Gym
+        tasks' libraries); :meth:`add` has only its own arrival to go by, and a rebuild
+        covers everything again. Libraries made before this option open as "arrival".
     """
 
     def __init__(self, space, controls, cell_size=0.05, segment_points=10,
                  max_segments_per_edge=8, max_segments_per_cell=None, path=None,
-                 index_params=None, preallocated=None, policy=None, _store=None):
+                 index_params=None, preallocated=None, policy=None, allocation="arrival",
+                 _store=None):
         if not isinstance(space, StateSpace) or not isinstance(controls, StateSpace):
             raise TypeError("space and controls must be StateSpace objects")
         if controls.periodic.any():
@@ -103,6 +114,9 @@ class KnowledgeLibrary(LibraryView):
         self.preallocated = (None if preallocated is None
                              else np.asarray(preallocated, np.float64).reshape(-1, space.dim))
         self.policy = policy or CrowdPolicy()
+        if allocation not in ALLOCATIONS:
+            raise ValueError(f"allocation must be one of {ALLOCATIONS}, not {allocation!r}")
+        self.allocation = allocation
         self.path = None if path is None else str(path)
         self._router = Router(self)
         if _store is None:
@@ -119,7 +133,7 @@ class KnowledgeLibrary(LibraryView):
         as dicts, and whether the cells were pre-allocated)."""
         return {"space": self.space.to_dict(), "controls": self.controls.to_dict(),
                 **self._sizes(), "index_params": self.index_params,
-                "preallocated": self.preallocated is not None}
+                "preallocated": self.preallocated is not None, "allocation": self.allocation}
 
     def _create(self):
         if self.path is not None and store_exists(self.path):
@@ -156,7 +170,8 @@ class KnowledgeLibrary(LibraryView):
         """A new library with the parameters :meth:`params` wrote (``p``), and ``kw``
         (``path=...``)."""
         return cls(StateSpace.from_dict(p["space"]), StateSpace.from_dict(p["controls"]),
-                   **{k: p.get(k) for k in _SIZES}, index_params=p.get("index_params"), **kw)
+                   **{k: p.get(k) for k in _SIZES}, index_params=p.get("index_params"),
+                   allocation=p.get("allocation", "arrival"), **kw)
 
     @classmethod
     def _from_store(cls, store, path):
@@ -253,7 +268,8 @@ class KnowledgeLibrary(LibraryView):
     def add_many(self, demos, progress=None, chunk=256):
         """Add many demonstrations (a dataset): every one is validated before any is
         added (a malformed one raises, naming its index and field, and nothing changes),
-        then they are added in order, ``chunk`` per transaction. Returns the
+        then they are added in order, ``chunk`` per transaction (with allocation
+        "cover": all in one, their cells allocated together first). Returns the
         :class:`AddResult` of each."""
         checked = []
         for i, d in enumerate(demos):
@@ -262,12 +278,25 @@ class KnowledgeLibrary(LibraryView):
             except DemonstrationError as e:
                 raise DemonstrationError(e.field, f"{e.message} (demonstration {i})",
                                          e.row) from None
+        plans = [None] * len(checked)
+        if self.allocation == "cover" and self.preallocated is None:
+            # the cells of a batch are allocated together, in an order of their own, and
+            # their ids in that order: one transaction keeps the stored ids contiguous
+            chunk = max(len(checked), 1)
+            routed = [i for i, d in enumerate(checked) if self.policy.routes(d)]
+            try:
+                alloc = self._alloc.allocate_many([checked[i].states for i in routed])
+            except BaseException:
+                self._load()
+                raise
+            for i, a in zip(routed, alloc):
+                plans[i] = a
         out = []
         for k in range(0, len(checked), chunk):
-            part = checked[k:k + chunk]
+            part = list(zip(checked[k:k + chunk], plans[k:k + chunk]))
             try:
                 with self._store.transaction():
-                    out.extend(self._add(d, None) for d in part)
+                    out.extend(self._add(d, None, plan) for d, plan in part)
             except BaseException:
                 self._load()
                 raise
@@ -275,41 +304,52 @@ class KnowledgeLibrary(LibraryView):
                 progress(len(part))
         return out
 
-    def _add(self, demo, idempotency_key):
+    def _add(self, demo, idempotency_key, plan=None):
         """One demonstration's pass, inside the caller's transaction: logged and applied
         at once (the embedded library)."""
-        r = self._apply_add(demo, idempotency_key=idempotency_key)
+        r = self._apply_add(demo, idempotency_key=idempotency_key, plan=plan)
         self._store.set_next_segment(self._archive.next_id)
         return r
 
-    def _apply_add(self, demo, logged_id=None, idempotency_key=None):
+    def _apply_add(self, demo, logged_id=None, idempotency_key=None, plan=None):
         """Cells, segments and edges of one demonstration: logged here and applied at
         once (``logged_id`` None, the embedded library), or the entry ``logged_id`` an
-        ingest process logged (the builder)."""
-        if self.policy.routes(demo):
+        ingest process logged (the builder). ``plan``: its cells, allocated with a
+        batch's (:meth:`~crowdskill.cells.CellAllocator.allocate_many`)."""
+        if plan is not None:
+            bounds, cells, new_cells, rows = plan
+            segs = cut_segments(self.space, demo, bounds, cells)
+        elif self.policy.routes(demo):
             bounds, cells, created = self._alloc.allocate(demo.states)
-            new_ids = np.flatnonzero(created)
+            rows = np.flatnonzero(created)
+            new_cells = cells[rows]
             segs = cut_segments(self.space, demo, bounds, cells)
         else:  # logged only
-            bounds = cells = new_ids = np.zeros(0, np.int64)
+            bounds = new_cells = rows = np.zeros(0, np.int64)
             segs = []
         st = self._store
         if logged_id is None:
-            demo_id = st.insert_demonstration(demo, idempotency_key, len(new_ids))
+            demo_id = st.insert_demonstration(demo, idempotency_key, len(new_cells))
             st.append_log("add", demo_id, applied=True)
         else:
             demo_id = logged_id
-            st.set_new_cells(demo_id, len(new_ids))
-        st.insert_cells(cells[new_ids], demo_id, demo.states[bounds[new_ids]])
+            st.set_new_cells(demo_id, len(new_cells))
+        new_states = demo.states[bounds[rows]]
+        st.insert_cells(new_cells, demo_id, new_states)
         kept, dropped, touched = self._archive.admit(segs, demo_id)
         st.insert_segments(demo_id, kept)
         new_seg_ids = {s.id for s in segs}
         st.delete_segments([sid for sid in dropped if sid not in new_seg_ids])
         st.put_edges(self._archive.edge_counters(touched))
-        self._cell_states = np.vstack([self._cell_states, demo.states[bounds[new_ids]]])
+        if len(new_cells):  # at their ids: a batch's cells are not made demonstration by one
+            n = int(new_cells.max()) + 1
+            if n > len(self._cell_states):
+                pad = np.full((n - len(self._cell_states), self.space.dim), np.nan)
+                self._cell_states = np.vstack([self._cell_states, pad])
+            self._cell_states[new_cells] = new_states
         self._n_demos += 1
         self._router.invalidate()
-        return AddResult(demo_id, int(len(new_ids)), len(kept), len(dropped))
+        return AddResult(demo_id, int(len(new_cells)), len(kept), len(dropped))
 
     def apply_pending(self, limit=256):
         """Apply up to ``limit`` of the log's pending entries (those that ingest
@@ -362,14 +402,16 @@ class KnowledgeLibrary(LibraryView):
     def _constructor_params(self):
         return dict(space=self.space, controls=self.controls, **self._sizes(),
                     index_params=self.index_params, preallocated=self.preallocated,
-                    policy=self.policy)
+                    policy=self.policy, allocation=self.allocation)
 
     def rebuild(self, path=None, progress=None, order_seed=None, **changes):
         """A new library from this one's raw log, with parameters changed (e.g.
         ``cell_size=0.03``), at ``path`` (default in memory). The crowd is not asked
-        again: every logged demonstration is re-added, in its original order, or shuffled
-        by ``order_seed`` (cells are allocated in the order data arrive, so another order
-        is another partition of the same data)."""
+        again: every logged demonstration not withdrawn is re-added (together: with
+        allocation "cover", the same library whatever their order), in its original
+        order, or with ``order_seed`` the crowd's in a shuffled order and the robot's
+        practice after them in its own (arrival-order cells: another order is another
+        partition of the same data, and practice does not reshuffle the crowd's)."""
         kw = self._constructor_params()
         unknown = set(changes) - set(kw)
         if unknown:
@@ -377,14 +419,17 @@ class KnowledgeLibrary(LibraryView):
         kw.update(changes)
         new = KnowledgeLibrary(path=path, **kw)
         live = set(self._store.demonstration_ids())  # in the log's order, not by id
-        ids = [d for _, kind, d, _ in self._store.log_entries() if kind == "add" and d in live]
-        if order_seed is not None:
-            ids = [ids[i] for i in np.random.default_rng(order_seed).permutation(len(ids))]
+        ids = live_order = [d for _, kind, d, _ in self._store.log_entries()
+                            if kind == "add" and d in live]
+        if order_seed is not None:  # the crowd's shuffled, the robot's practice after it
+            robot = {d for d in ids if self._store.demonstration(d)[3] == SELF_PRACTICE}
+            crowd = [d for d in ids if d not in robot]
+            ids = [crowd[i] for i in np.random.default_rng(order_seed).permutation(len(crowd))]
+            ids += [d for d in live_order if d in robot]
+        demos = []
         for demo_id in ids:
-            d = self.demonstration(demo_id)
-            d.meta.pop("_id", None)
-            new.add(d)
-            if progress:
-                progress(1)
+            demos.append(self.demonstration(demo_id))
+            demos[-1].meta.pop("_id", None)
+        new.add_many(demos, progress=progress)
         return new
 

@@ -16,15 +16,18 @@ class CrowdPolicy:
     attempts are logged, not routed: they replay what the library already made the robot
     do, and routing through them teaches the failure (docs/design.md, "Library").
 
-    Rank: a successful demonstration's segment first, then a person's rather than the
-    robot's, then the faster, then the newer.
+    Rank: a person's segment before the robot's, then a successful demonstration's,
+    then the faster, then the newer. People first: the robot's successes replay what the
+    library already held, and ranked above the crowd's failed demonstrations they
+    evicted the partial skills other routes stitch (practice rounds that lowered the
+    bottle's score, docs/design.md, "Practice").
     """
 
     def routes(self, demo):
         return not (demo.source == SELF_PRACTICE and demo.outcome == "failure")
 
     def rank(self, s):
-        return (s.outcome == "success", s.source != SELF_PRACTICE, -round(s.duration, 9), s.id)
+        return (s.source != SELF_PRACTICE, s.outcome == "success", -round(s.duration, 9), s.id)
 
     def __repr__(self):
         return "CrowdPolicy()"
