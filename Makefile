@@ -23,7 +23,8 @@ test: $(STAMP)
 	$(BIN)/python -m pytest -q
 
 bench: $(STAMP)
-	$(BIN)/crowdskill bench index --dim 12 --cells 100000 --json benchmarks/results/index-12d-1e5.json
+	PYTHON=$(BIN)/python benchmarks/regenerate.sh crowdskill-data/fast --fast
+	$(BIN)/python benchmarks/summary.py --compare crowdskill-data/fast
 
 clean:
 	rm -rf $(VENV) crowdskill-data

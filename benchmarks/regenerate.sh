@@ -4,7 +4,15 @@
 # pyproject.toml and Makefile).
 #
 #   benchmarks/regenerate.sh OUT [PHASE ...]      PHASE: tune evals timing (default: all)
+#   benchmarks/regenerate.sh OUT --fast           every headline at reduced counts, then
+#                                                 python benchmarks/summary.py --compare OUT
 #
+# - --fast (before resolving an issue that changes src/): the bottle's first test crowd
+#   x 10 starts, each Gym task's test crowd x 10 starts after a two-candidate tuning on
+#   one tuning crowd, the pointmaze rows on their first test dataset x 5 episodes a
+#   task, the timing benchmarks at their small sizes, the index at 1e5 cells; the
+#   tuned parameters are the committed tuning files'. Every evaluation on a test seed
+#   goes in the test ledger like any other. Aimed at 45 minutes of the 2 cores.
 # - Runs this checkout's code and refuses to start when src/, examples/, pyproject.toml
 #   or the Makefile differ from HEAD: every file it writes is stamped with HEAD's commit.
 # - Resumes: a file already in OUT made from clean code at a commit whose src/,
@@ -28,9 +36,10 @@
 #   HEAD's code is kept (the bottle's finished crowds too, by `--resume`).
 set -euo pipefail
 cd "$(dirname "$0")/.."
-OUT=${1:?usage: benchmarks/regenerate.sh OUT [tune|evals|timing ...]}
+OUT=${1:?usage: benchmarks/regenerate.sh OUT [tune|evals|timing ...] | OUT --fast}
 shift || true
 PHASES=${*:-tune evals timing}
+[ "$PHASES" = "--fast" ] && PHASES=fast
 mkdir -p "$OUT"
 OUT=$(cd "$OUT" && pwd)
 DATA=${OGBENCH_DATA:-crowdskill-data/ogbench}
@@ -131,12 +140,50 @@ timing() {
     --json "$OUT/index-1e6-24d.json" --plots "$OUT"
 }
 
+RESULTS=benchmarks/results
+MAZES="pointmaze-medium-stitch-v0 pointmaze-large-stitch-v0 pointmaze-giant-stitch-v0 pointmaze-giant-navigate-v0"
+GYM_FAST="--seed 10000 --starts 10 --tuning-seeds 100 --tuning-starts 3 --candidates 2 --no-sweep"
+
+fast_a() {
+  job bottle eval bottle --crowd-seeds 10000 --starts 10 --rounds 1 --no-baselines \
+    --params "$RESULTS/bottle-tuning.json" --json "$OUT/bottle.json" --out "$OUT/bottle"
+  job gym-InvertedPendulum-v5-noisy eval gym --env InvertedPendulum-v5 --crowd noisy \
+    $GYM_FAST --json "$OUT/gym-InvertedPendulum-v5-noisy.json" --plots "$OUT"
+  job gym-InvertedPendulum-v5-partial eval gym --env InvertedPendulum-v5 --crowd partial \
+    $GYM_FAST --json "$OUT/gym-InvertedPendulum-v5-partial.json" --plots "$OUT"
+  job gym-InvertedDoublePendulum-v5-noisy eval gym --task examples/double_pendulum.py:task \
+    $GYM_FAST --json "$OUT/gym-InvertedDoublePendulum-v5-noisy.json" --plots "$OUT"
+  job gym-MountainCarContinuous-v0-quitting eval gym --task examples/mountain_car.py:task \
+    $GYM_FAST --json "$OUT/gym-MountainCarContinuous-v0-quitting.json" --plots "$OUT"
+}
+
+fast_b() {
+  for d in $MAZES; do
+    job "ogbench-$d" eval ogbench --dataset "$d" --dataset-seeds 10000 --episodes-per-task 5 \
+      --no-baselines --params "$RESULTS/ogbench-tuning.json" --data "$DATA" \
+      --out "$OUT/ogbench" --json "$OUT/ogbench-$d.json"
+  done
+}
+
+fast_timing() {
+  job control bench control --json "$OUT/control.json"
+  job library bench library --quick --json "$OUT/library.json" --plots "$OUT"
+  job rollouts bench rollouts --starts 4 --json "$OUT/rollouts.json"
+  job index-1e5 bench index --dim 12 --cells 100000 --data trajectory \
+    --methods dualgraph hnswlib --json "$OUT/index-1e5.json" --plots "$OUT"
+}
+
 for phase in $PHASES; do
   case $phase in
-    tune|evals|timing) ;;
-    *) echo "unknown phase $phase (tune, evals, timing)" >&2; exit 2 ;;
+    tune|evals|timing|fast) ;;
+    *) echo "unknown phase $phase (tune, evals, timing; or --fast alone)" >&2; exit 2 ;;
   esac
 done
+if [ "$PHASES" = fast ]; then
+  echo "== fast"; queues fast; fast_timing
+  echo "done: compare with python benchmarks/summary.py --compare $OUT"
+  exit 0
+fi
 counted=()  # in their order whatever the command line's: a tuning before its evaluation
 for phase in tune evals; do
   case " $PHASES " in *" $phase "*) counted+=("$phase") ;; esac

@@ -1,6 +1,7 @@
 """Where every result file came from, and its headline numbers, as Markdown.
 
     python benchmarks/summary.py [DIR]        (default benchmarks/results)
+    python benchmarks/summary.py --compare FAST_DIR [FULL_DIR]
 
 Prints one table of provenance (commit, dirty flag, wall time, whether the file's code is
 HEAD's) and one line of headline numbers per file, read from the files themselves, so
@@ -111,8 +112,9 @@ def _runs(d):
 
 
 def of_heads_code(d, here):
-    """Every run in result ``d`` was made at a commit with HEAD's code (``here``)."""
-    return all(here.same_code_as(r.get("commit")) for r in _runs(d))
+    """Every run in result ``d`` was made at a commit with HEAD's code (``here``): the
+    files it imported (its ``code``), or everything when it does not say."""
+    return all(here.same_code_as(r.get("commit"), r.get("code")) for r in _runs(d))
 
 
 def fresh(d, here):
@@ -169,8 +171,73 @@ def seen_table(folder):
     return "\n".join(out)
 
 
+def _counts(name, d):
+    """A result's success counts ``{key: (successes, episodes)}``: what a fast rerun is
+    compared on (the same seeds' keys in both files)."""
+    if name == "bottle":
+        return {f"crowd {c['seed']} {f['name']}": (f["successes"], f["starts"])
+                for c in d["crowds"] for f in c["start_families"]}
+    if name.startswith("gym-"):
+        m = d["methods"]["crowdskill"]
+        return {"crowdskill": (m["successes"], m["starts"])}
+    if name.startswith("ogbench-") and "tuning" not in name:
+        out = {}
+        for r in d.get("runs", []):
+            t = r["methods"]["crowdskill"]["tasks"]
+            out[f"dataset {r['dataset_seed']}"] = (sum(x["successes"] for x in t),
+                                                   sum(x["episodes"] for x in t))
+        return out
+    return {}
+
+
+TIMINGS = {"control": "resynth_p99_ms", "library": "route_p99_ms",
+           "rollouts": "speedup_2_over_1"}
+TIMING_TOLERANCE = 0.25  # a timing has no interval: a move beyond 25 % is flagged
+
+
+def compare(fast, full=ROOT / "benchmarks" / "results"):
+    """Each file of the fast set (``regenerate.sh OUT --fast``) against the full file of
+    the same name: success counts of the same seeds told apart at 95 %
+    (:func:`crowdskill.evaluation.tuning.apart`), timings moved by more than
+    ``TIMING_TOLERANCE``. Returns ``(Markdown text, names of the headlines that moved)``."""
+    from crowdskill.evaluation.tuning import apart, wilson
+    rows = ["| file | headline | full | fast | moved |", "|---|---|---|---|---|"]
+    moved = []
+    for f in sorted(Path(fast).glob("*.json")):
+        g = Path(full) / f.name
+        if not g.exists():
+            rows.append(f"| {f.name} | (no full file) | | | |")
+            continue
+        a, b = json.loads(g.read_text()), json.loads(f.read_text())
+        ca, cb = _counts(f.stem, a), _counts(f.stem, b)
+        for k in sorted(set(ca) & set(cb)):
+            (ka, na), (kb, nb) = ca[k], cb[k]
+            lo, hi = wilson(ka, na)
+            m = apart(ka, na, kb, nb)
+            moved += [f"{f.stem}: {k}"] if m else []
+            rows.append(f"| {f.name} | {k} | {ka}/{na} [{lo:.2f}, {hi:.2f}] | {kb}/{nb} | "
+                        f"{'**yes**' if m else 'no'} |")
+        key = next((v for p, v in TIMINGS.items() if f.stem.startswith(p)), None)
+        if key and a.get(key) and b.get(key) is not None:
+            r = b[key] / a[key]
+            m = abs(r - 1) > TIMING_TOLERANCE
+            moved += [f"{f.stem}: {key}"] if m else []
+            rows.append(f"| {f.name} | {key} | {a[key]:.3g} | {b[key]:.3g} ({r:.2f}x) | "
+                        f"{'**yes**' if m else 'no'} |")
+    return "\n".join(rows), moved
+
+
 def main(argv=None):
     argv = sys.argv[1:] if argv is None else argv
+    if argv[:1] == ["--compare"]:
+        if len(argv) < 2:
+            print("usage: summary.py --compare FAST_DIR [FULL_DIR]", file=sys.stderr)
+            return 2
+        text, moved = compare(*argv[1:3])
+        print(text)
+        print(f"\n{len(moved)} headline(s) moved beyond their interval"
+              + (": " + "; ".join(moved) if moved else ""))
+        return 1 if moved else 0
     folder = argv[0] if argv else ROOT / "benchmarks" / "results"
     text, commits, bad = summarize(folder)
     print(text)

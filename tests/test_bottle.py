@@ -273,7 +273,7 @@ def test_the_recorded_bottle_evaluation_ran_the_tuning_choice_on_test_crowds():
     assert all(s >= 10_000 for s in ev["plan"]["crowd_seeds"])
 
 
-def test_a_failing_crowd_leaves_the_others_written(tmp_path, monkeypatch):
+def test_a_failing_crowd_leaves_the_others_written(tmp_path, monkeypatch, capsys):
     import json
 
     from crowdskill.cli import main
@@ -286,14 +286,16 @@ def test_a_failing_crowd_leaves_the_others_written(tmp_path, monkeypatch):
         return real(seed, plan, out, False)
     monkeypatch.setattr(bottle_eval, "_crowd_job", flaky)
     js = tmp_path / "r.json"
-    with pytest.raises(SystemExit, match="crowds failed: {1: 'RuntimeError: boom'}"):
-        main(["eval", "bottle", "--quick", "--starts", "1", "--no-baselines", "--rounds", "0",
-              "--crowd-seeds", "1", "2", "--out", str(tmp_path), "--json", str(js)])
+    capsys.readouterr()
+    assert main(["eval", "bottle", "--quick", "--starts", "1", "--no-baselines", "--rounds",
+                 "0", "--crowd-seeds", "1", "2", "--out", str(tmp_path), "--json",
+                 str(js)]) == 2
+    assert "crowds failed: {1: 'RuntimeError: boom'}" in capsys.readouterr().err
     assert [c["seed"] for c in json.loads(js.read_text())["crowds"]] == [2]
 
 
 def test_eval_reads_a_stored_library_itself_or_its_log_while_it_is_written(
-        crowd_library, tmp_path):
+        crowd_library, tmp_path, capsys):
     """`eval bottle --library` evaluates the library a crowd built, replayed from its
     log, and leaves the file as it was, also while its writer holds it."""
     import hashlib
@@ -311,7 +313,7 @@ def test_eval_reads_a_stored_library_itself_or_its_log_while_it_is_written(
     assert r["cells"] == lib.n_cells and r["demonstrations"] == len(demos)
     assert [f["name"] for f in r["start_families"]] == ["beneath", "turned"]
     assert all(f["starts"] == 1 and sum(f["modes"].values()) > 0 for f in r["start_families"])
-    assert r["provenance"]["seeds"]["role"] == "test"
+    assert r["provenance"]["seeds"]["role"] == "tuning"  # a look at a library: no test seed
     assert hashlib.sha256(open(path, "rb").read()).hexdigest() == digest
     writer = KnowledgeLibrary.open(path)  # a server holds it now
     try:
@@ -324,8 +326,9 @@ def test_eval_reads_a_stored_library_itself_or_its_log_while_it_is_written(
             f["solved"] for f in r["start_families"]]
     finally:
         writer.close()
-    with pytest.raises(SystemExit, match="not a bottle library"):
-        block = KnowledgeLibrary(env.space.__class__(["x", "v"], [0, -1], [1, 1]),
-                                 env.controls, path=str(tmp_path / "block.sqlite"))
-        block.close()
-        main(["eval", "bottle", "--library", str(tmp_path / "block.sqlite")])
+    block = KnowledgeLibrary(env.space.__class__(["x", "v"], [0, -1], [1, 1]),
+                             env.controls, path=str(tmp_path / "block.sqlite"))
+    block.close()
+    capsys.readouterr()
+    assert main(["eval", "bottle", "--library", str(tmp_path / "block.sqlite")]) == 2
+    assert "not a bottle library" in capsys.readouterr().err

@@ -238,6 +238,37 @@ def test_same_code_as_compares_the_code_not_the_commit():
     assert False in seen  # some older commit has other code
 
 
+def test_a_result_records_the_code_it_imported_and_is_stale_only_when_that_changes():
+    """A result is stale when a file it imported changes, not when the service does."""
+    import json
+
+    from crowdskill.evaluation.provenance import CODE_PATHS
+    import subprocess
+    import sys
+    out = subprocess.run([sys.executable, "-c", (
+        "import json; from crowdskill.evaluation import Provenance; "
+        "import crowdskill.gp; print(json.dumps(Provenance().to_dict()['code']))")],
+        capture_output=True, text=True, check=True).stdout
+    code = json.loads(out)
+    assert {"src/crowdskill/gp.py", "src/crowdskill/evaluation/provenance.py",
+            "pyproject.toml"} <= set(code)
+    assert "src/crowdskill/service/app.py" not in code
+    prov = Provenance()
+    if prov.dirty:
+        pytest.skip("the checkout's code is modified: same_code_as is False by design")
+    git = lambda *a: subprocess.run(["git", *a], capture_output=True, text=True)
+    for c in git("rev-list", "--max-count=30", "HEAD").stdout.split()[1:]:
+        changed = set(git("diff", "--name-only", c, prov.commit, "--",
+                          *CODE_PATHS).stdout.split())
+        if not changed:
+            continue
+        kept = sorted(set(code) - changed)
+        assert prov.same_code_as(c, kept)
+        assert not prov.same_code_as(c, kept + sorted(changed)[:1])
+        return
+    pytest.skip("no code change in the recent history of this clone")
+
+
 def test_the_code_a_result_runs_is_under_the_provenance_code_paths():
     """A result is stale when the code it ran changes: every module the result set runs
     with ``--task PATH:function`` must lie under ``CODE_PATHS``, or a change to it would

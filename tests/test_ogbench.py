@@ -88,7 +88,7 @@ def test_a_stopped_generation_goes_on_to_the_same_files(tmp_path, monkeypatch):
     assert not parts.exists()
 
 
-def test_play_dataset_loads_with_ogbench_and_the_oracle_moves_the_cube(tmp_path):
+def test_play_dataset_loads_with_ogbench_and_the_oracle_moves_the_cube(tmp_path, capsys):
     """cube-single-play by the play recipe: 1,001-step episodes that OGBench's loader
     reads, and in them the plan oracle picks the cube up and puts it elsewhere, task
     after task; `import ogbench` reads them into a library."""
@@ -126,9 +126,10 @@ def test_play_dataset_loads_with_ogbench_and_the_oracle_moves_the_cube(tmp_path)
     assert {k: v["dims"] for k, v in run["phases"].items()} == {"reach": list(REACH),
                                                                  "carry": list(CARRY)}
     assert all(v["cells"] > 1 for v in run["phases"].values())
-    with pytest.raises(SystemExit, match="phases, each with its own cell size"):
-        main(["import", "ogbench", str(tmp_path / f"{name}.npz"), "--cell-size", "0.1",
-              "--library", str(tmp_path / "other.sqlite")])
+    capsys.readouterr()
+    assert main(["import", "ogbench", str(tmp_path / f"{name}.npz"), "--cell-size", "0.1",
+                 "--library", str(tmp_path / "other.sqlite")]) == 2
+    assert "phases, each with its own cell size" in capsys.readouterr().err
 
 
 def test_maze_helpers():

@@ -272,7 +272,8 @@ def test_the_service_and_the_library_commands_on_each_engine(where, tmp_path):
         assert after == before + 1
     args = (["--store", store, "block"] if store else
             [str(data / "libraries" / "block.sqlite")])
-    out = subprocess.run([sys.executable, "-m", "crowdskill.cli", "library", "stats", *args],
+    out = subprocess.run([sys.executable, "-m", "crowdskill.cli", "library", "stats", "--json",
+                          *args],
                          capture_output=True, text=True, check=True).stdout
     assert json.loads(out)["demonstrations"] == after
 

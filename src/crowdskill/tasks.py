@@ -26,6 +26,14 @@ class Task:
     teleop: Callable | None = None
 
 
+class UnknownName(KeyError):
+    """A name a person gave (a task, a dataset) that crowdskill does not know; the
+    message says which names it does know. The command line prints it as one line."""
+
+    def __str__(self):
+        return str(self.args[0]) if self.args else ""
+
+
 _TASKS: dict[str, Task] = {}
 
 
@@ -40,7 +48,7 @@ def get(name) -> Task:
     try:
         return _TASKS[name]
     except KeyError:
-        raise KeyError(f"no task {name!r} (registered: {', '.join(sorted(_TASKS))})") from None
+        raise UnknownName(f"no task {name!r} (registered: {', '.join(sorted(_TASKS))})") from None
 
 
 def names(with_library_defaults=False):

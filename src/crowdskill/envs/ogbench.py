@@ -22,6 +22,7 @@ import numpy as np
 from ..goals import Region
 from ..phases import Phases
 from ..space import StateSpace
+from ..tasks import UnknownName
 
 
 @dataclass(frozen=True)
@@ -66,7 +67,7 @@ def spec(dataset):
     try:
         return DATASETS[dataset]
     except KeyError:
-        raise KeyError(f"no OGBench dataset {dataset!r} here (known: "
+        raise UnknownName(f"no OGBench dataset {dataset!r} here (known: "
                        f"{', '.join(sorted(DATASETS))})") from None
 
 

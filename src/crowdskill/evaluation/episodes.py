@@ -160,6 +160,7 @@ def evaluate(task, policies, starts, seed=0, bar=None, env=None, keep=False):
             if not keep:
                 eps[-1].states = eps[-1].controls = None
             if bar is not None:
+                bar.set_postfix(**{name: f"{sum(e.success for e in eps)}/{len(eps)} solved"})
                 bar.update(1)
         out[name] = summarise(eps)
         kept[name] = eps

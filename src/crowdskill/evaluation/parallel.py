@@ -85,6 +85,8 @@ class RayEpisodes:
                 eps[i] = ray.get(done[0])
                 hand(actor)
                 if bar is not None:
+                    got = [e for e in eps if e is not None]
+                    bar.set_postfix(**{name: f"{sum(e.success for e in got)}/{len(got)} solved"})
                     bar.update(1)
             out[name] = summarise(eps)
             kept[name] = eps

@@ -15,6 +15,8 @@ PACKAGES = ("crowdskill", "numpy", "numba", "scipy", "scikit-learn", "mujoco", "
 # the code that makes a result: a change here makes the result "dirty" (examples/: the
 # Gym example tasks that `eval gym --task examples/...:task` runs)
 CODE_PATHS = ("src", "examples", "pyproject.toml", "Makefile")
+# always part of a run's code: the pinned dependencies
+BUILD_FILES = ("pyproject.toml",)
 
 
 def _git(*args):
@@ -24,6 +26,28 @@ def _git(*args):
                               timeout=10, check=True).stdout.strip()
     except (OSError, subprocess.SubprocessError):
         return None
+
+
+def imported_code():
+    """The files of this checkout's code that the running process has imported (its
+    crowdskill modules, an example task loaded by path), repository-relative, plus
+    ``BUILD_FILES``: the code a result depends on, so that a change elsewhere (the
+    service, say) does not make a bottle result stale. None outside a checkout."""
+    root = Path(__file__).resolve().parents[3]
+    if not (root / ".git").exists():
+        return None
+    found = set(BUILD_FILES)
+    for m in list(sys.modules.values()):
+        f = getattr(m, "__file__", None)
+        if not f:
+            continue
+        try:
+            rel = Path(f).resolve().relative_to(root)
+        except ValueError:
+            continue
+        if rel.parts and rel.parts[0] in CODE_PATHS:
+            found.add(rel.as_posix())
+    return sorted(found)
 
 
 def versions():
@@ -53,8 +77,10 @@ class Provenance:
         self.dirty = True if status is None else bool(status)
         self.versions = versions()
 
-    def same_code_as(self, commit):
-        """True if ``commit``'s files under ``CODE_PATHS`` equal this clean checkout's."""
+    def same_code_as(self, commit, paths=None):
+        """True if ``commit``'s files equal this clean checkout's: those of ``paths``
+        (a result's own ``code``, :func:`imported_code`; a file it imported that is
+        gone counts as changed), or everything under ``CODE_PATHS``."""
         if self.dirty or not commit or self.commit == "unknown":
             return False
         if commit == self.commit:
@@ -62,14 +88,16 @@ class Provenance:
         root = Path(__file__).resolve().parents[3]
         try:
             r = subprocess.run(["git", "-C", str(root), "diff", "--quiet", commit, self.commit,
-                                "--", *CODE_PATHS], capture_output=True, timeout=10)
+                                "--", *(paths or CODE_PATHS)], capture_output=True, timeout=10)
         except (OSError, subprocess.SubprocessError):
             return False
         return r.returncode == 0
 
     def to_dict(self):
+        """What a result file records; ``code``: the files the run imported (when the
+        result is written, so every module it used is loaded)."""
         return {"commit": self.commit, "dirty": self.dirty, "argv": self.argv,
-                "versions": self.versions, "seeds": self.seeds,
+                "versions": self.versions, "seeds": self.seeds, "code": imported_code(),
                 "started": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(self.t0)),
                 "wall_s": round(time.time() - self.t0, 1)}
 

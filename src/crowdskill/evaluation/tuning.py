@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+from .. import progress
 from .episodes import evaluate
 from .seeds import TuningSplit
 
@@ -72,14 +73,23 @@ def grid_search(task, candidates, build, split, sampler, log=print, name="method
         import multiprocessing as mp
         _WORK["job"] = (task, candidates, build, split, sampler)
         try:  # fork: the workers inherit ``build`` (a closure) and its caches
-            with mp.get_context("fork").Pool(jobs) as pool:
-                got = pool.map(_unit, units, chunksize=1)
+            with mp.get_context("fork").Pool(jobs) as pool, progress.bar(
+                    total=len(units), desc=f"tuning {name}", unit="crowd") as bar:
+                got = []
+                for g in pool.imap(_unit, units, chunksize=1):
+                    got.append(g)
+                    bar.set_postfix(solved=f"{sum(got)}")
+                    bar.update(1)
         finally:
             _WORK.pop("job", None)
     else:
         env = task.make_env()
-        got = [evaluate(task, {"v": build(candidates[i], ci)}, split.starts(sampler, ci),
-                        seed=ci, env=env)["v"].successes for i, ci in units]
+        with progress.bar(total=len(units), desc=f"tuning {name}", unit="crowd") as bar:
+            got = []
+            for i, ci in units:
+                got.append(evaluate(task, {"v": build(candidates[i], ci)},
+                                    split.starts(sampler, ci), seed=ci, env=env)["v"].successes)
+                bar.update(1)
     scores = []
     for i, p in enumerate(candidates):
         ok = sum(g for (j, _), g in zip(units, got) if j == i)

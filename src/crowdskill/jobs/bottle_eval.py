@@ -57,7 +57,8 @@ def add_arguments(p):
                         "seeds no tuning has used)")
     p.add_argument("--crowd-seeds", type=int, nargs="+", default=None)
     p.add_argument("--start-seed", type=int, default=None,
-                   help="evaluation starts from this seed (default: each crowd's own seed)")
+                   help="evaluation starts from this seed (default: each crowd's own seed; "
+                        "with --library, 0, a tuning seed)")
     p.add_argument("--cell-size-sweep", action="store_true",
                    help="success at 0.8 ... 1.25 x the cell size, on the first two crowds")
     p.add_argument("--no-baselines", action="store_true")
@@ -152,7 +153,9 @@ def evaluate_crowd(task, env, seed, plan, out, show=False, log=print):
         demos = crowd_demonstrations(env, N_DEMOS, seed=seed, progress=bar.update)
     fails = sum(d.outcome != "success" for d in demos)
     params = {**params, "cell_size": cell_size(task.space, demos, params)}
-    lib = build_library(task.space, task.controls, demos, params)
+    # the shown crowd's library stays behind as a file, for the commands that open one
+    kept = _fresh_file(out / f"crowd-{seed}.sqlite") if show else None
+    lib = build_library(task.space, task.controls, demos, params, path=kept)
     log(f"crowd {seed}: {N_DEMOS} demonstrations, {fails} failed; cell size "
         f"{params['cell_size']:.4f}; library {lib.n_cells} cells")
     s_seed = _start_seed(plan, seed)
@@ -224,9 +227,17 @@ def evaluate_crowd(task, env, seed, plan, out, show=False, log=print):
     rec["self_practice"], rec["self_practice_rounds"] = _practice(
         task, env, lib, ctrl, params, plan, seed, s_seed, starts, main["successes"], log)
     rec["cells_after_practice"] = lib.n_cells
+    rec["library_file"] = str(kept) if kept else None
     rec["wall_s"] = round(time.time() - t0, 1)
     lib.close()
     return rec
+
+
+def _fresh_file(path):
+    """``path`` with no library there (an earlier run's is replaced)."""
+    for p in (path, path.with_name(path.name + "-wal"), path.with_name(path.name + "-shm")):
+        p.unlink(missing_ok=True)
+    return path
 
 
 def _feature_names(space):
@@ -339,7 +350,7 @@ def _resumable(js, plan, prov):
         return []
     old = json.loads(js.read_text())
     op = old.get("provenance", {})
-    if op.get("dirty") or not prov.same_code_as(op.get("commit")):
+    if op.get("dirty") or not prov.same_code_as(op.get("commit"), op.get("code")):
         raise SystemExit(f"--resume: {js} was made at commit {op.get('commit')} "
                          f"(dirty={op.get('dirty')}); this is {prov.commit} (dirty={prov.dirty}) "
                          "and its code differs. Results must come from one clean code: run "

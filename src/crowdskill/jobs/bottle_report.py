@@ -127,4 +127,14 @@ def write(out, rep, task, plan):
         lines += ["![sweep](sweep.png)", ""]
     if (out / "frames.png").exists():
         lines += ["An episode of the first crowd's controller:", "", "![frames](frames.png)", ""]
+    kept = [c["library_file"] for c in rep["crowds"] if c.get("library_file")]
+    if kept:
+        f = kept[0]
+        lines += ["## The library this left behind", "",
+                  f"`{f}`: the first crowd's demonstrations and the robot's practice, one "
+                  "SQLite file. Open it with", "", "```",
+                  f"crowdskill library stats {f}",
+                  f"crowdskill library plot {f} --dims tool_z ball_z",
+                  f"crowdskill eval bottle --library {f} --starts 10",
+                  f"crowdskill library rebuild {f} rebuilt.sqlite --cell-size 0.03", "```", ""]
     (out / "report.md").write_text("\n".join(lines))

@@ -25,6 +25,7 @@ from . import gym_methods as gm
 from .gym_oracle import upper_bound
 
 EVAL_SEED = 10_000         # the default evaluation crowd: a test seed
+QUICK_SEED = 1             # a smoke test's crowd: a tuning seed (not a tuning crowd)
 TUNING_SEEDS = (100,)
 TUNING_STARTS = 10
 BY_DEMOS = (10, 20)
@@ -39,9 +40,10 @@ def register(sub):
                    help="a user's task description (module or path/to/file.py, and a function "
                         "returning a TaskDescription); replaces --env and --crowd")
     p.add_argument("--starts", type=int, default=50, help="evaluation starts")
-    p.add_argument("--seed", type=int, default=EVAL_SEED,
+    p.add_argument("--seed", type=int, default=None,
                    help="the evaluation crowd S, with its starts from the evaluation stream "
-                        f"of S (default {EVAL_SEED}, a test seed)")
+                        f"of S (default {EVAL_SEED}, a test seed; --quick: {QUICK_SEED}, a "
+                        "tuning seed: a smoke test sees no test data)")
     p.add_argument("--tuning-seeds", type=int, nargs="+", default=list(TUNING_SEEDS),
                    help="tuning crowds (tuning seeds 0-9999 only)")
     p.add_argument("--tuning-starts", type=int, default=None,
@@ -89,7 +91,12 @@ def load_task(spec):
     else:
         if "" not in sys.path and str(Path.cwd()) not in sys.path:
             sys.path.insert(0, str(Path.cwd()))
-        mod = importlib.import_module(mod_name)
+        try:
+            mod = importlib.import_module(mod_name)
+        except ModuleNotFoundError as e:
+            if e.name != mod_name.split(".")[0] and e.name != mod_name:
+                raise  # the task's own import failed: its traceback is the user's help
+            raise SystemExit(f"--task: no module {mod_name!r} here or on sys.path") from None
     fn = getattr(mod, fn_name, None)
     if fn is None:
         raise SystemExit(f"--task: {mod_name} has no {fn_name!r}")
@@ -99,6 +106,14 @@ def load_task(spec):
     if not isinstance(desc, TaskDescription):
         raise SystemExit(f"--task: {spec} returned {type(desc).__name__}, not a TaskDescription")
     return desc
+
+
+def evaluation_seed(args):
+    """The evaluation crowd: ``--seed``, else a test seed, or for ``--quick`` (a smoke
+    test) a tuning seed."""
+    if args.seed is not None:
+        return int(args.seed)
+    return QUICK_SEED if args.quick else EVAL_SEED
 
 
 def run(args):
@@ -114,7 +129,7 @@ def run(args):
     n_cand = args.candidates or (2 if quick else gm.CANDIDATES_PER_METHOD)
     split = TuningSplit(args.tuning_seeds, n_starts=args.tuning_starts or (3 if quick else
                                                                            TUNING_STARTS))
-    seed = int(args.seed)
+    seed = evaluation_seed(args)
     if seed in split.crowd_seeds:
         print(f"WARNING evaluation crowd {seed} is a tuning crowd: the result is in-sample")
     prov = Provenance(seeds={

@@ -8,8 +8,9 @@ from .. import progress
 
 
 def register(sub):
-    s = sub.add_parser("stats", help="print a library's statistics as JSON")
+    s = sub.add_parser("stats", help="print a library's statistics (a table; --json: JSON)")
     s.add_argument("path", help="a library file, or a library name with --store")
+    s.add_argument("--json", action="store_true", help="JSON instead of the table")
     _store_arg(s)
     s.set_defaults(func=_stats)
     p = sub.add_parser("plot", help="cells and edges projected onto two dimensions (PNG)")
@@ -26,6 +27,9 @@ def register(sub):
     r.add_argument("--segment-points", type=int)
     r.add_argument("--max-segments-per-edge", type=int)
     r.add_argument("--max-segments-per-cell", type=int)
+    r.add_argument("--allocation", choices=("arrival", "cover"),
+                   help="cells in the demonstrations' order (the paper's) or a cover of them "
+                        "all (the same library for any order)")
     _store_arg(r)
     r.set_defaults(func=_rebuild)
 
@@ -48,8 +52,18 @@ def _open(args):
 
 
 def _stats(args):
+    from ..tables import table
     lib = _open(args)
-    print(json.dumps(lib.stats(), indent=1))
+    st = lib.stats()
+    if args.json:
+        print(json.dumps(st, indent=1))
+        return
+    index = st.pop("index", {})
+    print(table([[k, v] for k, v in st.items()] + [[f"index {k}", v] for k, v in index.items()
+                                                   if not isinstance(v, (dict, list))],
+                ["", args.path]))
+    print(f"allocation {lib.allocation}; states {', '.join(lib.space.names)}; controls "
+          f"{', '.join(lib.controls.names)}")
 
 
 def _plot(args):
@@ -66,7 +80,8 @@ def _rebuild(args):
     changes = {k: v for k, v in (("cell_size", args.cell_size),
                                  ("segment_points", args.segment_points),
                                  ("max_segments_per_edge", args.max_segments_per_edge),
-                                 ("max_segments_per_cell", args.max_segments_per_cell))
+                                 ("max_segments_per_cell", args.max_segments_per_cell),
+                                 ("allocation", args.allocation))
                if v is not None}
     n = lib.stats()["demonstrations"]
     with progress.bar(total=n, desc="rebuilding", unit="demo") as bar:

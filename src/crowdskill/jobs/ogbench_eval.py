@@ -76,8 +76,9 @@ def register(sub):
     p.add_argument("--params", type=Path, default=None,
                    help="every method's parameters from a `crowdskill tune ogbench` JSON")
     p.add_argument("--quick", action="store_true",
-                   help="1,000 training episodes, tasks 3 and 5, 3 episodes each, on one "
-                        f"tuning-seed dataset ({QUICK_SEED})")
+                   help="1,000 training episodes, two tuning tasks of our own drawing (not "
+                        f"the official five), 3 episodes each, on one tuning-seed dataset "
+                        f"({QUICK_SEED}): a smoke test that sees no test data")
     p.add_argument("--data", default="crowdskill-data/ogbench", help="generated datasets")
     p.add_argument("--out", default="crowdskill-data/ogbench", help="figures")
     p.add_argument("--json", type=Path, default=None)
@@ -218,19 +219,24 @@ def evaluate_dataset(task, npz, seed, plan, bar_desc="", plot=None):
                       unit="ep") as bar:
         for name, pol in pols.items():
             tasks, eps_all, shown = [], [], {}
-            for tid in plan["tasks"]:
-                rng = role_rng("evaluation", seed, tid)
+            for k, tid in enumerate(plan["tasks"]):
+                # an official task by its id, or a tuning task of our own drawing (--quick)
+                official = np.isscalar(tid)
+                rng = (role_rng("evaluation", seed, tid) if official
+                       else role_rng("tuning", seed, 1000 + k))
+                label = tid if official else f"tuning-{k}"
                 eps = []
                 for _ in range(n):
                     e = run_episode(task, env, pol, tid, int(rng.integers(2 ** 31)))
-                    if e.success and tid not in shown and name == "crowdskill":
-                        shown[tid] = e.states[::5]  # for the figure: every 5th step
+                    if e.success and label not in shown and name == "crowdskill":
+                        shown[label] = e.states[::5]  # for the figure: every 5th step
                     e.controls = None
                     eps.append(e)
                     bar.update(1)
                 s = summarise(eps)
-                tasks.append({"task_id": tid, "episodes": n, "successes": s.successes,
-                              "modes": s.modes})
+                tasks.append({"task_id": label, "episodes": n, "successes": s.successes,
+                              "modes": s.modes, "terminal_reasons": s.terminal_reasons,
+                              **({} if official else {"task_info": tid})})
                 eps_all += eps
                 if name == "crowdskill":
                     for e in eps:
@@ -256,9 +262,17 @@ def _plan(args):
     return {"dataset": args.dataset, "dataset_seeds": seeds,
             "episodes": 1000 if args.quick else (args.episodes or sp.episodes),
             "episodes_per_task": 3 if args.quick else args.episodes_per_task,
-            "tasks": [3, 5] if args.quick else list(args.tasks),
+            "tasks": _quick_tasks(args.dataset) if args.quick else list(args.tasks),
             "baselines": not args.no_baselines,
             "params": _with_control(params_for(args.dataset, args.params), args.control)}
+
+
+def _quick_tasks(dataset, n=2):
+    """A smoke test's tasks: ``n`` tuning tasks of our own drawing on the tuning-seed
+    dataset (:func:`~.ogbench_tune.tuning_sampler`), never the official five."""
+    from .ogbench_tune import tuning_sampler
+    sample, rng = tuning_sampler(task_or_exit(dataset)), role_rng("tuning", QUICK_SEED, 0)
+    return [{k: np.asarray(v).tolist() for k, v in sample(rng).items()} for _ in range(n)]
 
 
 def _with_control(params, control):

@@ -6,8 +6,12 @@ from __future__ import annotations
 
 from .. import progress
 from ..envs.bottle import BottleTask
-from ..evaluation import Provenance, evaluate, starts_for, write_result
-from ..evaluation.seeds import DEFAULT_TEST_CROWDS, role_of
+from ..evaluation import Provenance, evaluate, ledger, starts_for, write_result
+from ..evaluation.seeds import role_of
+
+# a stored library's default starts: a tuning seed's (a user's look at their library
+# is not a held-out result; --start-seed 10000... for one, recorded in the test ledger)
+LIBRARY_START_SEED = 0
 
 
 def open_read_only(location):
@@ -26,8 +30,8 @@ def open_read_only(location):
 def run_stored(args, families, params):
     """Evaluate the stored library ``args.library`` (with ``args.store``) on
     ``args.starts`` (default 50) starts of every family of ``families`` ({name:
-    sampler}) from the evaluation stream of ``args.start_seed`` (default the first test
-    crowd's seed)."""
+    sampler}) from the evaluation stream of ``args.start_seed`` (default
+    ``LIBRARY_START_SEED``, a tuning seed)."""
     from ..library.store_postgres import location
     where = location(args.store, args.library) if args.store else args.library
     lib = open_read_only(where)
@@ -44,7 +48,7 @@ def _evaluate(lib, where, args, families, params):
     if lib.space.to_dict() != task.space.to_dict():
         raise SystemExit(f"{redact(where)}: not a bottle library (its states are "
                          f"{lib.space.names})")
-    seed = DEFAULT_TEST_CROWDS[0] if args.start_seed is None else args.start_seed
+    seed = LIBRARY_START_SEED if args.start_seed is None else args.start_seed
     n = args.starts or 50
     prov = Provenance(seeds={"evaluation_starts": seed, "role": role_of(seed, "undocumented"),
                              "streams": "numpy default_rng([role tag, seed, family]); tag "
@@ -63,11 +67,14 @@ def _evaluate(lib, where, args, families, params):
             r = evaluate(task, {"crowdskill": ctrl}, starts, bar=bar, env=env)["crowdskill"]
         report["start_families"].append({"name": name, "starts": n, "successes": r.successes,
                                          "solved": r.solved, "modes": r.modes,
-                                         "fallback_reasons": r.fallback_reasons})
+                                         "fallback_reasons": r.fallback_reasons,
+                                         "terminal_reasons": r.terminal_reasons})
         print(f"  {name} starts: {r.successes}/{n}, modes {r.modes}")
     first = report["start_families"][0]
     report.update(starts=n, successes=first["successes"], modes=first["modes"])
     if args.json:
         write_result(args.json, report, prov)
+        ledger.record(args.json, "bottle:library", seed,
+                      {f["name"]: f["successes"] for f in report["start_families"]}, prov)
         print(f"wrote {args.json}")
     return 0

@@ -10,6 +10,7 @@ import secrets
 import sqlite3
 import threading
 import time
+from pathlib import Path
 
 
 def _hash(token):
@@ -29,6 +30,9 @@ class Tokens:
             self.db.execute("CREATE SCHEMA IF NOT EXISTS crowdskill_auth")
             self.db.execute("SET search_path TO crowdskill_auth")
         else:
+            folder = Path(location).parent
+            if location != ":memory:" and not folder.is_dir():
+                raise FileNotFoundError(f"{location}: no folder {folder} for the tokens file")
             self.db = sqlite3.connect(location, isolation_level=None, check_same_thread=False)
             self.db.execute("PRAGMA journal_mode=WAL")
         self.db.execute("CREATE TABLE IF NOT EXISTS tokens (hash TEXT PRIMARY KEY, "

@@ -41,6 +41,17 @@ def _single_thread_blas():
         pass
 
 
+def _no_goal_message(lib, goal):
+    """Why no cell accepts the goal, with how far the nearest archived state is."""
+    msg = "no demonstration reaches the goal region"
+    pts = [s.states for s in lib.segments()]
+    if pts and isinstance(goal, Region):
+        d = goal.distance(np.vstack(pts))
+        msg += (f"; nearest archived state is {d.min():.3g} away (normalised units; "
+                f"{d.min() / lib.cell_size:.1f} cell sizes)")
+    return msg
+
+
 @dataclass
 class Decision:
     """Why the controller acted as it did at the last call."""
@@ -140,7 +151,7 @@ class SkillController:
         self.no_route = None
         self._fallback_reason = None
         if not len(self._target_cells):
-            self.no_route = self._no_goal_message(library, goal)
+            self.no_route = _no_goal_message(library, goal)
             warnings.warn(self.no_route, stacklevel=2)
         self.rel = relative_mask(library.space, relative)
         self.hyper = hyper or fit_hyperparameters(library, lookahead, self.rel, seed=seed)
@@ -159,20 +170,10 @@ class SkillController:
         self.stall = None if stall_seconds is None else StallWatch(stall_seconds)
         self.replans = 0
         self.resynth_seconds = []
+        self.call_seconds = []     # the whole control call: what the control period holds
         # per re-synthesis: (mode, seconds in each of PHASES), to say what a slow one is made of
         self.resynth_phases = []
         self.reset()
-
-    @staticmethod
-    def _no_goal_message(lib, goal):
-        """Why no cell accepts the goal, with how far the nearest archived state is."""
-        msg = "no demonstration reaches the goal region"
-        pts = [s.states for s in lib.segments()]
-        if pts and isinstance(goal, Region):
-            d = goal.distance(np.vstack(pts))
-            msg += (f"; nearest archived state is {d.min():.3g} away (normalised units; "
-                    f"{d.min() / lib.cell_size:.1f} cell sizes)")
-        return msg
 
     # -- control -----------------------------------------------------------------------
     def reset(self, start=None):
@@ -190,6 +191,7 @@ class SkillController:
         self._defer = False
 
     def __call__(self, state, t):
+        t_call = time.perf_counter()
         x = np.asarray(state, np.float64)
         d = Decision()
         cell, dist = self.lib.locate(x, self.cell)
@@ -225,6 +227,7 @@ class SkillController:
             d.variance = float(var)
         self.cell = int(cell)
         self.decision = d
+        self.call_seconds.append(time.perf_counter() - t_call)
         return np.clip(u, self.lib.controls.low, self.lib.controls.high)
 
     def defer(self):
@@ -354,7 +357,10 @@ class SkillController:
         return self.reach.cost_to_go()
 
     def stats(self):
+        """Re-synthesis times and the whole control call's (ms)."""
         r = np.array(self.resynth_seconds) * 1e3
-        return {"replans": self.replans,
-                "resynth_p50_ms": float(np.median(r)) if len(r) else None,
-                "resynth_p99_ms": float(np.percentile(r, 99)) if len(r) else None}
+        c = np.array(self.call_seconds) * 1e3
+        pct = lambda a, q: float(np.percentile(a, q)) if len(a) else None
+        return {"replans": self.replans, "resynth_p50_ms": pct(r, 50),
+                "resynth_p99_ms": pct(r, 99), "control_p50_ms": pct(c, 50),
+                "control_p99_ms": pct(c, 99)}
