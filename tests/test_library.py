@@ -2,7 +2,8 @@ import numpy as np
 import pytest
 
 from crowdskill.demonstrations import Demonstration, DemonstrationError
-from crowdskill.demonstrations.formats import read_hdf5, read_parquet, write_hdf5, write_parquet
+from crowdskill.demonstrations.formats import read_parquet, write_parquet
+from crowdskill.demonstrations.robomimic import read_robomimic, write_robomimic
 from crowdskill.envs.block import BlockEnv
 from crowdskill.goals import Region
 from crowdskill.library import KnowledgeLibrary
@@ -244,7 +245,7 @@ def test_formats_round_trip(tmp_path):
     demos[1].outcome = "success"
     demos[2].meta = {"note": "x"}
     for write, read, name in ((write_parquet, read_parquet, "d.parquet"),
-                              (write_hdf5, read_hdf5, "d.hdf5")):
+                              (write_robomimic, read_robomimic, "d.hdf5")):
         write(demos, tmp_path / name)
         back = read(tmp_path / name)
         assert len(back) == 3

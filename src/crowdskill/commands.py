@@ -53,6 +53,10 @@ def register_all(sub):
     _, datasub = _group(sub, "data", "generate a benchmark's dataset from its published recipe")
     _, impsub = _group(sub, "import", "read a benchmark's dataset file into a knowledge library")
     ogbench_data.register(datasub, impsub)
+    from .jobs import dataset_cmds
+    _, expsub = _group(sub, "export", "write a library's demonstrations in a dataset format "
+                                      "(lerobot, minari, robomimic, ogbench)")
+    dataset_cmds.register(impsub, expsub)
     from .jobs import bottle_tune
     _, tsub = _group(sub, "tune", "choose a task's parameters on its tuning split "
                                   "(the same budget of validation episodes for every method)")

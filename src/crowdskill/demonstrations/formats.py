@@ -1,11 +1,13 @@
-"""Demonstrations in the formats users already have.
+"""The service's upload file: demonstrations in one Parquet file.
 
-- LeRobot-style Parquet: one row per frame with columns ``observation.state`` (list of
-  float), ``action`` (list of float), ``timestamp`` (s), ``episode_index``,
-  ``frame_index``, plus per-episode ``mentor``, ``task``, ``source``, ``outcome``
-  columns (LeRobot keeps the task in a side table; we keep it on each row).
-- robomimic/Minari-style HDF5: ``data/demo_<i>/`` groups with ``actions`` (N, C),
-  ``obs/state`` (N, D), ``timestamps`` (N,), and the metadata as attributes.
+One row per frame with LeRobot's frame columns, ``observation.state`` (list of float),
+``action`` (list of float), ``timestamp`` (s), ``episode_index``, ``frame_index``, plus
+per-episode ``mentor``, ``task``, ``source``, ``outcome`` and ``meta`` (JSON) columns on
+every row: one self-contained file a mentor's client can send in one request
+(``POST /v1/demonstrations``; the service checks its footer before decoding it). It is
+not a LeRobot dataset (a folder with ``meta/``): datasets in the formats users have,
+LeRobot v3.0, Minari and robomimic, are :mod:`.lerobot`, :mod:`.minari_io` and
+:mod:`.robomimic`, and ``crowdskill import`` / ``export``.
 """
 from __future__ import annotations
 
@@ -73,7 +75,7 @@ def parquet_footer(source):
 
 
 def read_parquet(path):
-    """The episodes of a LeRobot-style Parquet file (:func:`write_parquet`'s columns) as
+    """The episodes of an upload Parquet file (:func:`write_parquet`'s columns) as
     demonstrations. Only those columns are read; the per-episode text stays
     dictionary-encoded and only each episode's first row of it is decoded (a small file
     may repeat one long string on every row)."""
@@ -119,39 +121,3 @@ def _numeric(t):
 def _is_list(t):
     import pyarrow as pa
     return pa.types.is_list(t) or pa.types.is_large_list(t) or pa.types.is_fixed_size_list(t)
-
-
-def write_hdf5(demos, path):
-    import h5py
-    with h5py.File(path, "w") as f:
-        g = f.create_group("data")
-        g.attrs["total"] = sum(len(d) for d in demos)
-        for i, d in enumerate(demos):
-            e = g.create_group(f"demo_{i}")
-            e.create_dataset("actions", data=d.controls)
-            e.create_dataset("obs/state", data=d.states)
-            e.create_dataset("timestamps", data=d.t)
-            e.attrs["num_samples"] = len(d)
-            for k in _META:
-                e.attrs[k] = getattr(d, k)
-            e.attrs["meta"] = json.dumps(d.meta)
-
-
-def read_hdf5(path):
-    import h5py
-    out = []
-    with h5py.File(path, "r") as f:
-        if "data" not in f:
-            raise DemonstrationError("data", f"group missing from {path}")
-        keys = sorted(f["data"].keys(), key=lambda k: int(k.split("_")[-1]) if k.split("_")[-1].isdigit() else k)
-        for k in keys:
-            e = f["data"][k]
-            for need in ("actions", "obs/state"):
-                if need not in e:
-                    raise DemonstrationError(need, f"missing from {path}:data/{k}")
-            x = e["obs/state"][()]
-            t = e["timestamps"][()] if "timestamps" in e else np.arange(len(x), dtype=float)
-            kw = {m: str(e.attrs[m]) for m in _META if m in e.attrs}
-            meta = json.loads(e.attrs["meta"]) if "meta" in e.attrs else {}
-            out.append(Demonstration(t, x, e["actions"][()], meta=meta, **kw))
-    return out

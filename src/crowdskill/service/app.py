@@ -118,7 +118,7 @@ def create_app(data_dir, rate_per_minute=RATE_PER_MINUTE, max_body=MAX_BODY,
         return {"name": name}
 
     async def parquet_demo(request: Request, who, h):
-        """A long demonstration as one LeRobot-style Parquet episode (the format of
+        """A long demonstration as one Parquet episode (the upload file of
         ``crowdskill.demonstrations.write_parquet``)."""
         import io
         raw = await raw_body(request)
