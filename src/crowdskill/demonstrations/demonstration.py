@@ -6,6 +6,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 SOURCES = ("human", "self-practice", "scripted", "dataset")
+MAX_META_DEPTH = 32   # metadata is notes, not a tree: deeper would only hurt the parsers
 OUTCOMES = ("success", "failure", "unknown")
 
 
@@ -73,6 +74,8 @@ class Demonstration:
                 raise DemonstrationError(name, "must be a string")
         if not isinstance(self.meta, dict):
             raise DemonstrationError("meta", "must be a JSON object")
+        if _depth(self.meta) > MAX_META_DEPTH:
+            raise DemonstrationError("meta", f"nested deeper than {MAX_META_DEPTH} levels")
         N = len(self)
         if N == 0:
             raise DemonstrationError("t", "a demonstration needs data points; it is empty")
@@ -131,6 +134,8 @@ class Demonstration:
         extra = set(d) - known
         if extra:
             raise DemonstrationError(sorted(extra)[0], "is not a demonstration field")
+        if _depth(d.get("meta")) > MAX_META_DEPTH:  # before anything recurses on it
+            raise DemonstrationError("meta", f"nested deeper than {MAX_META_DEPTH} levels")
         return cls(**d)
 
 
@@ -146,9 +151,25 @@ def _array(name, value, ndim):
     return a
 
 
+def _depth(value):
+    """How deeply lists and dicts nest in ``value`` (no recursion: a hostile one is deep)."""
+    deepest, todo = 0, [(value, 1)]
+    while todo:
+        v, d = todo.pop()
+        if isinstance(v, (list, tuple, dict)):
+            deepest = max(deepest, d)
+            if deepest > MAX_META_DEPTH:
+                return deepest
+            todo.extend((x, d + 1) for x in (v.values() if isinstance(v, dict) else v))
+    return deepest
+
+
 def _reorder(name, arr, given, expected):
     if given is None:
         return arr
+    if not isinstance(given, (list, tuple)) or not all(isinstance(g, str) for g in given):
+        raise DemonstrationError(f"{name[:-1]}_names", f"must be a list of names, not "
+                                                      f"{type(given).__name__}")
     given = list(given)
     unknown = [g for g in given if g not in expected]
     if unknown:

@@ -250,13 +250,15 @@ class KnowledgeLibrary(LibraryView):
     def add(self, demo: Demonstration, idempotency_key=None) -> AddResult:
         """Validate and add one demonstration in one transaction. A rejected or failed
         demonstration changes nothing. With an ``idempotency_key`` already seen, nothing
-        is added and the earlier result is returned (``duplicate=True``)."""
+        is added and the earlier result is returned (``duplicate=True``), if the earlier
+        upload was this one; another under the same key raises
+        :class:`~.store.IdempotencyConflict`."""
+        demo = demo.validated(self.space, self.controls)
         if idempotency_key is not None:
-            prior = self._store.find_idempotent(str(idempotency_key))
+            prior = self._store.find_idempotent(str(idempotency_key), demo)
             if prior is not None:
                 row = self._store.demonstration(prior)
                 return AddResult(prior, row[8], 0, 0, duplicate=True)
-        demo = demo.validated(self.space, self.controls)
         try:
             with self._store.transaction():
                 return self._add(demo, idempotency_key)

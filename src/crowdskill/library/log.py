@@ -86,7 +86,7 @@ class LogQueries:
         key's unique index and finds the first."""
         demo_id = self.insert_demonstration(demo, idempotency_key, 0, on_conflict=True)
         if demo_id is None:
-            return self.find_idempotent(idempotency_key), True
+            return self.find_idempotent(idempotency_key, demo), True
         self.append_log("add", demo_id, applied=False)
         return demo_id, False
 

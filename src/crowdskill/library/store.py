@@ -75,6 +75,11 @@ def _v1_tables(blob, real, serial):
     ]
 
 
+class IdempotencyConflict(ValueError):
+    """An idempotency key already stored with another demonstration: a retry must send
+    the same upload; another upload under the old key would be lost silently."""
+
+
 class LibraryLocked(RuntimeError):
     """Another process has this library open: two writers would hand out the same cell
     ids (a library's cells live in its writer's memory)."""
@@ -291,10 +296,21 @@ class SQLStore(LogQueries):
             "SELECT mentor, idempotency_key, task, source, outcome, meta, data FROM "
             "demonstrations WHERE deleted=0 ORDER BY id").fetchall()]
 
-    def find_idempotent(self, key):
-        row = self._execute("SELECT id FROM demonstrations WHERE idempotency_key=?",
-                            (key,)).fetchone()
-        return None if row is None else row[0]
+    def find_idempotent(self, key, demo=None):
+        """The id stored under idempotency ``key`` (None: none). With ``demo`` (validated),
+        :class:`IdempotencyConflict` unless that id holds the same upload (its points,
+        task, source, outcome and meta)."""
+        row = self._execute("SELECT id, task, source, outcome, meta, data FROM demonstrations "
+                            "WHERE idempotency_key=?", (key,)).fetchone()
+        if row is None:
+            return None
+        if demo is not None and (
+                tuple(row[1:4]) != (demo.task, demo.source, demo.outcome)
+                or json.loads(row[4]) != json.loads(json.dumps(demo.meta))
+                or bytes(row[5]) != pack_points(demo.t, demo.states, demo.controls)):
+            raise IdempotencyConflict(f"Idempotency-Key: demonstration {row[0]} was stored "
+                                      "under this key with other content")
+        return row[0]
 
     # -- writes (inside a transaction) --------------------------------------------------
     def insert_demonstration(self, demo, idempotency_key, new_cells, on_conflict=False):

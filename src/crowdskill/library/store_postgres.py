@@ -26,7 +26,8 @@ from urllib.parse import parse_qsl, urlencode, urlsplit, urlunsplit
 
 from .store import LibraryLocked, SQLStore, redact, schema, snapshot_bytes
 
-NAME = re.compile(r"^[A-Za-z0-9_-]{1,48}$")  # the service's rule too (names are files there)
+# the service's rule too (names are files there); \Z, not $: "$" lets a trailing newline in
+NAME = re.compile(r"\A[A-Za-z0-9_-]{1,48}\Z")
 
 
 def parse(location):

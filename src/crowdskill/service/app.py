@@ -6,6 +6,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import json
+import multiprocessing
 from pathlib import Path
 
 import numpy as np
@@ -16,6 +17,7 @@ from starlette.websockets import WebSocketDisconnect
 from ..demonstrations import Demonstration, DemonstrationError
 from ..demonstrations.formats import PARQUET_NUMBERS, PARQUET_TEXT, parquet_footer
 from ..goals import Region
+from ..library.store import IdempotencyConflict
 from ..routing import NoRoute
 from ..space import StateSpace
 from .auth import RateLimiter, SharedRateLimiter, Tokens
@@ -26,8 +28,30 @@ MAX_BODY = 8 * 2 ** 20
 MAX_POINTS = 20_000
 MAX_KEY = 200
 MAX_TELEOP = 16   # simultaneous teleoperation sessions (each simulates in a thread)
+BODY_SECONDS = 30.0  # a body that sends nothing this long is dropped (408): no idle hold
+MAX_ID = 2 ** 63 - 1  # the stores' integer ids: a larger one names nothing
+JSON_INLINE = 256 * 2 ** 10  # a JSON body past this is parsed in a worker process
 RATE_PER_MINUTE = 600
 PARQUET_TYPES = ("application/vnd.apache.parquet", "application/x-parquet")
+
+
+def json_demo_of(raw):
+    """An upload's JSON body as ``(mentor it names or None, Demonstration)``, or
+    ``("error", status, message)``: run in a process of its own for a large body (the
+    parse and the array conversion hold the GIL, so a thread would stall the loop too)."""
+    try:
+        body = json.loads(raw)
+    except (json.JSONDecodeError, UnicodeDecodeError, RecursionError) as e:
+        return "error", 400, f"body is not JSON: {type(e).__name__}: {str(e)[:200]}"
+    if not isinstance(body, dict):
+        return "error", 422, "demonstration: must be a JSON object"
+    try:
+        return "ok", body.get("mentor"), Demonstration.from_dict(
+            {k: v for k, v in body.items() if k != "mentor"})
+    except DemonstrationError as e:
+        return "rejected", e.field, e.message, e.row
+    except (TypeError, RecursionError) as e:
+        return "error", 422, f"demonstration: {e}"
 
 
 def rejected(e: DemonstrationError):
@@ -59,8 +83,13 @@ def create_app(data_dir, rate_per_minute=RATE_PER_MINUTE, max_body=MAX_BODY,
                 libs.close()
             finally:
                 decoder.close()
+                if "p" in pool:
+                    pool.pop("p").shutdown(cancel_futures=True)
 
-    app = FastAPI(title="crowdskill", version="1", lifespan=lifespan,
+    # the schema and its pages need a token too, like every other request (docs/service.md):
+    # served at /v1/openapi.json below, not by FastAPI's open defaults
+    app = FastAPI(title="crowdskill", version="1", lifespan=lifespan, docs_url=None,
+                  redoc_url=None, openapi_url=None,
                   description="Demonstration upload and skill synthesis for a crowd of mentors.")
     app.state.tokens, app.state.libraries = tokens, libs
 
@@ -72,8 +101,9 @@ def create_app(data_dir, rate_per_minute=RATE_PER_MINUTE, max_body=MAX_BODY,
         return await call_next(request)
 
     def mentor(authorization: str | None = Header(default=None)):
-        token = (authorization or "").removeprefix("Bearer ").strip()
-        who = tokens.lookup(token)
+        scheme, _, token = (authorization or "").strip().partition(" ")
+        # the scheme is case-insensitive (RFC 7235); a bare token is not a Bearer token
+        who = tokens.lookup(token.strip()) if scheme.lower() == "bearer" else None
         if who is None:
             raise HTTPException(401, "missing or unknown API token (Authorization: Bearer ...)")
         if not limiter.allow(token):
@@ -89,7 +119,14 @@ def create_app(data_dir, rate_per_minute=RATE_PER_MINUTE, max_body=MAX_BODY,
         """The body, read as it streams in and refused as soon as it passes ``max_body``
         (a chunked body has no Content-Length to check first)."""
         parts, n = [], 0
-        async for chunk in request.stream():
+        stream = request.stream().__aiter__()
+        while True:
+            try:  # a client that stops sending does not hold the connection for good
+                chunk = await asyncio.wait_for(stream.__anext__(), BODY_SECONDS)
+            except StopAsyncIteration:
+                break
+            except asyncio.TimeoutError:
+                raise HTTPException(408, f"no body for {BODY_SECONDS:g} s") from None
             n += len(chunk)
             if n > max_body:
                 raise HTTPException(413, f"body exceeds {max_body} bytes")
@@ -100,8 +137,22 @@ def create_app(data_dir, rate_per_minute=RATE_PER_MINUTE, max_body=MAX_BODY,
         raw = await raw_body(request)
         try:
             return json.loads(raw)
-        except (json.JSONDecodeError, UnicodeDecodeError) as e:
-            raise HTTPException(400, f"body is not JSON: {e}") from None
+        except (json.JSONDecodeError, UnicodeDecodeError, RecursionError) as e:
+            raise HTTPException(400, f"body is not JSON: {type(e).__name__}: "
+                                     f"{str(e)[:200]}") from None
+
+    pool = {}
+
+    async def parsed_demo(raw):
+        """:func:`json_demo_of` here for a small body, in a worker process for a large
+        one (an 8 MiB body held every client for about 2 s on the event loop)."""
+        if len(raw) <= JSON_INLINE:
+            return json_demo_of(raw)
+        if "p" not in pool:
+            from concurrent.futures import ProcessPoolExecutor
+            pool["p"] = ProcessPoolExecutor(
+                2, mp_context=multiprocessing.get_context("forkserver"))
+        return await asyncio.get_running_loop().run_in_executor(pool["p"], json_demo_of, raw)
 
     @app.post("/v1/libraries", status_code=201)
     async def create_library(request: Request, who=Depends(admin)):
@@ -152,13 +203,16 @@ def create_app(data_dir, rate_per_minute=RATE_PER_MINUTE, max_body=MAX_BODY,
         return demo
 
     async def json_demo(request: Request, who):
-        body = await json_body(request)
-        if not isinstance(body, dict):
-            raise HTTPException(422, "demonstration: must be a JSON object")
-        if body.get("mentor", who[0]) != who[0]:
+        r = await parsed_demo(await raw_body(request))
+        if r[0] == "error":
+            raise HTTPException(r[1], r[2])
+        if r[0] == "rejected":
+            raise DemonstrationError(*r[1:])
+        _, named, demo = r
+        if named not in (None, who[0]):
             raise HTTPException(403, f"mentor: this token belongs to {who[0]!r}")
-        body["mentor"] = who[0]
-        return Demonstration.from_dict(body)
+        demo.mentor = who[0]
+        return demo
 
     @app.post("/v1/demonstrations", status_code=201)
     async def upload(request: Request, library: str, who=Depends(mentor),
@@ -182,15 +236,22 @@ def create_app(data_dir, rate_per_minute=RATE_PER_MINUTE, max_body=MAX_BODY,
             return await h.upload(demo, key)
         except DemonstrationError as e:
             raise rejected(e) from None
+        except IdempotencyConflict as e:
+            raise HTTPException(409, str(e)) from None
+
+    def no_such(demo_id, who):
+        return HTTPException(404, f"no demonstration {demo_id} of {who[0]!r}")
 
     @app.get("/v1/demonstrations/{demo_id}")
     async def demonstration(demo_id: int, library: str, who=Depends(mentor)):
         """One of this mentor's uploads: whether the library has built it yet, and the
         new cells it brought (an upload to a logged library is answered ``queued``)."""
+        if not 0 < demo_id <= MAX_ID:
+            raise no_such(demo_id, who)
         h = await asyncio.to_thread(libs.get, library)
         s = await asyncio.to_thread(h.status, demo_id)
         if s is None or s["mentor"] != who[0]:
-            raise HTTPException(404, f"no demonstration {demo_id} of {who[0]!r}")
+            raise no_such(demo_id, who)
         return {"id": demo_id, **{k: v for k, v in s.items() if k != "mentor"}}
 
     @app.get("/v1/libraries/{name}")
@@ -214,7 +275,7 @@ def create_app(data_dir, rate_per_minute=RATE_PER_MINUTE, max_body=MAX_BODY,
                 raise KeyError(demo_id)
             await h.delete(demo_id)
         except KeyError:  # not this mentor's, or deleted meanwhile by a concurrent request
-            raise HTTPException(404, f"no demonstration {demo_id} of {who[0]!r}") from None
+            raise no_such(demo_id, who) from None
         return {"deleted": demo_id}
 
     @app.post("/v1/libraries/{name}/route")
@@ -225,15 +286,31 @@ def create_app(data_dir, rate_per_minute=RATE_PER_MINUTE, max_body=MAX_BODY,
             try:
                 start = np.asarray(body["start"], np.float64)
                 g = body["goal"]
-                goal = Region(lib.space, g["region"]) if isinstance(g, dict) else np.asarray(g, np.float64)
+                if isinstance(g, dict) and not isinstance(g.get("region"), dict):
+                    raise ValueError("goal: a state, or {\"region\": {name: [low, high]}}")
+                goal = (Region(lib.space, g["region"]) if isinstance(g, dict)
+                        else np.asarray(g, np.float64))
                 via = [np.asarray(v, np.float64) for v in body.get("via", [])]
                 return lib.route(start, goal, via).to_dict()
             except NoRoute as e:
                 raise HTTPException(404, {"leg": e.leg, "message": str(e)}) from None
             except (KeyError, TypeError, ValueError) as e:
                 raise HTTPException(422, f"route request: {e}") from None
+        if not isinstance(body, dict):
+            raise HTTPException(422, "route request: a JSON object")
         h = await asyncio.to_thread(libs.get, name)
         return await asyncio.to_thread(h.read, run)
+
+    @app.get("/v1/health", include_in_schema=False)
+    async def health():
+        """Up or not, for a load balancer or a start-up wait: the one answer without a
+        token, and it says nothing else."""
+        return {"ok": True}
+
+    @app.get("/v1/openapi.json", include_in_schema=False)
+    async def schema(who=Depends(mentor)):
+        """The API's OpenAPI schema, for a mentor's tools (a token, as everywhere)."""
+        return app.openapi()
 
     @app.get("/teleop", response_class=HTMLResponse, include_in_schema=False)
     async def teleop_page():
@@ -260,8 +337,10 @@ def create_app(data_dir, rate_per_minute=RATE_PER_MINUTE, max_body=MAX_BODY,
 
         async def receive():
             try:
-                msg = await asyncio.wait_for(ws.receive_json(), timeout=10)
-            except (json.JSONDecodeError, UnicodeDecodeError, KeyError):  # KeyError: binary
+                text = await asyncio.wait_for(ws.receive_text(), timeout=10)
+                msg = json.loads(text)
+            except (json.JSONDecodeError, UnicodeDecodeError, KeyError,  # KeyError: binary
+                    RecursionError):
                 raise Malformed("messages must be JSON objects (text frames)") from None
             if not isinstance(msg, dict):
                 raise Malformed("messages must be JSON objects")

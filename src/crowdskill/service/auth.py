@@ -67,6 +67,11 @@ class Tokens:
                     self.db.executemany("INSERT INTO tokens VALUES (?,?,?,?)", rows)
         return toks
 
+    def revoke(self, mentor):
+        """Drop every token of ``mentor``; returns how many there were."""
+        with self.lock:
+            return self._q("DELETE FROM tokens WHERE mentor=?", (mentor,)).rowcount
+
     def lookup(self, token):
         """``(mentor, admin)`` of a token, or None."""
         if not token:

@@ -1,4 +1,4 @@
-"""``crowdskill serve``, ``crowdskill build`` and ``crowdskill mentor add``."""
+"""``crowdskill serve``, ``crowdskill build`` and ``crowdskill mentor add|revoke``."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -44,6 +44,11 @@ def register(sub):
     a.add_argument("--store", default=None, metavar="postgresql://...",
                    help="the PostgreSQL server that `serve --store` uses")
     a.set_defaults(func=_add)
+    r = ms.add_parser("revoke", help="withdraw every API token of a mentor (their uploads stay)")
+    r.add_argument("name")
+    r.add_argument("--data", default="crowdskill-data/service")
+    r.add_argument("--store", default=None, metavar="postgresql://...")
+    r.set_defaults(func=_revoke)
 
 
 def builtin_library(root, name, store=None, library=None):
@@ -91,6 +96,14 @@ def _build(args):
     b = LibraryBuilder(where, publish_seconds=args.publish_seconds)
     b.run(once=args.once, log=lambda m: print(m, flush=True))
     print(f"applied {b.applied} log entries", flush=True)
+
+
+def _revoke(args):
+    from .auth import Tokens
+    n = Tokens(args.store or Path(args.data) / "auth.sqlite").revoke(args.name)
+    if not n:
+        raise SystemExit(f"mentor revoke: {args.name!r} has no token")
+    print(f"revoked {n} token(s) of {args.name!r}")
 
 
 def _add(args):
