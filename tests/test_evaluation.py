@@ -269,6 +269,25 @@ def test_a_result_records_the_code_it_imported_and_is_stale_only_when_that_chang
     pytest.skip("no code change in the recent history of this clone")
 
 
+def test_a_jobs_code_is_what_it_imports_not_every_command_the_parser_loaded():
+    """The command line's parser loads every command's module (the service's, the
+    benchmarks'); a bottle tuning's code is what the tuning imports, so a change to the
+    service does not make it stale, while a change to what it runs does."""
+    import json
+    import subprocess
+    import sys
+    out = subprocess.run([sys.executable, "-c", (
+        "import json; from crowdskill.cli import build_parser; build_parser(); "
+        "from crowdskill.evaluation.provenance import imported_code; "
+        "print(json.dumps(imported_code('crowdskill.jobs.bottle_tune')))")],
+        capture_output=True, text=True, check=True).stdout
+    code = set(json.loads(out))
+    assert {"src/crowdskill/jobs/bottle_tune.py", "src/crowdskill/jobs/bottle_methods.py",
+            "src/crowdskill/synthesis/controller.py", "src/crowdskill/envs/bottle.py",
+            "src/crowdskill/evaluation/provenance.py", "pyproject.toml"} <= code
+    assert not {f for f in code if "/service/" in f or "/bench/" in f or "ogbench" in f}
+
+
 def test_the_code_a_result_runs_is_under_the_provenance_code_paths():
     """A result is stale when the code it ran changes: every module the result set runs
     with ``--task PATH:function`` must lie under ``CODE_PATHS``, or a change to it would

@@ -2,6 +2,7 @@
 command line, the seeds by role, package versions and wall time."""
 from __future__ import annotations
 
+import ast
 import json
 import platform
 import subprocess
@@ -28,16 +29,20 @@ def _git(*args):
         return None
 
 
-def imported_code():
-    """The files of this checkout's code that the running process has imported (its
-    crowdskill modules, an example task loaded by path), repository-relative, plus
+def imported_code(entry=None):
+    """The files of this checkout's code that a run imported, repository-relative, plus
     ``BUILD_FILES``: the code a result depends on, so that a change elsewhere (the
-    service, say) does not make a bottle result stale. None outside a checkout."""
+    service, say) does not make a bottle result stale. ``entry``: the module that runs
+    the job; its code is what it imports, transitively (every import statement, at the
+    top or in a function), among the modules this process loaded: not every command's
+    module that the command line's parser loaded. A file loaded by path (an example
+    task) always counts. Without an entry in the package (a script): every module
+    loaded. None outside a checkout."""
     root = Path(__file__).resolve().parents[3]
     if not (root / ".git").exists():
         return None
-    found = set(BUILD_FILES)
-    for m in list(sys.modules.values()):
+    loaded = {}
+    for name, m in list(sys.modules.items()):
         f = getattr(m, "__file__", None)
         if not f:
             continue
@@ -46,8 +51,35 @@ def imported_code():
         except ValueError:
             continue
         if rel.parts and rel.parts[0] in CODE_PATHS:
-            found.add(rel.as_posix())
-    return sorted(found)
+            loaded[name] = rel
+    names = set(loaded)
+    if entry in loaded:
+        names = {n for n, rel in loaded.items() if rel.parts[0] != "src"}
+        todo = [entry]
+        while todo:
+            n = todo.pop()
+            if n in names:
+                continue
+            names.add(n)
+            todo.extend(_imports(n, root / loaded[n], loaded))
+    return sorted(set(BUILD_FILES) | {loaded[n].as_posix() for n in names})
+
+
+def _imports(name, path, loaded):
+    """The loaded modules that module ``name`` (source ``path``) imports, and the packages
+    above it (importing a.b runs a/__init__)."""
+    package = getattr(sys.modules.get(name), "__package__", None) or name.rpartition(".")[0]
+    out = [name.rsplit(".", k)[0] for k in range(1, name.count(".") + 1)]
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            out += [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:
+                up = package.rsplit(".", node.level - 1)[0] if node.level > 1 else package
+                base = f"{up}.{base}" if base else up
+            out += [base, *(f"{base}.{a.name}" for a in node.names)]
+    return [n for n in out if n in loaded]
 
 
 def versions():
@@ -76,6 +108,8 @@ class Provenance:
         status = _git("status", "--porcelain", "--untracked-files=all", "--", *CODE_PATHS)
         self.dirty = True if status is None else bool(status)
         self.versions = versions()
+        # the job's module (the one that starts a Provenance): its imports are its code
+        self.entry = sys._getframe(1).f_globals.get("__name__")
 
     def same_code_as(self, commit, paths=None):
         """True if ``commit``'s files equal this clean checkout's: those of ``paths``
@@ -97,7 +131,7 @@ class Provenance:
         """What a result file records; ``code``: the files the run imported (when the
         result is written, so every module it used is loaded)."""
         return {"commit": self.commit, "dirty": self.dirty, "argv": self.argv,
-                "versions": self.versions, "seeds": self.seeds, "code": imported_code(),
+                "versions": self.versions, "seeds": self.seeds, "code": imported_code(self.entry),
                 "started": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(self.t0)),
                 "wall_s": round(time.time() - self.t0, 1)}
 
