@@ -7,12 +7,14 @@
 #   benchmarks/regenerate.sh OUT --fast           every headline at reduced counts, then
 #                                                 python benchmarks/summary.py --compare OUT
 #
-# - --fast (before resolving an issue that changes src/): the bottle's first test crowd
-#   x 10 starts, each Gym task's test crowd x 10 starts after a two-candidate tuning on
-#   one tuning crowd, the pointmaze rows on their first test dataset x 5 episodes a
-#   task, the timing benchmarks at their small sizes, the index at 1e5 cells; the
-#   tuned parameters are the committed tuning files'. Every evaluation on a test seed
-#   goes in the test ledger like any other. Aimed at 45 minutes of the 2 cores.
+# - --fast (before resolving an issue that changes src/): every headline at reduced
+#   counts on tuning seeds that no tuning split uses (FAST_SEED), so that a check run
+#   at every change never touches a test seed: two bottle crowds x 10 starts, each Gym
+#   task's crowd x 10 starts after a two-candidate tuning on one tuning crowd, the
+#   pointmaze rows on one dataset x 5 episodes a task, the timing benchmarks at their
+#   small sizes, the index at 1e5 cells; the tuned parameters are the committed tuning
+#   files'. `summary.py --compare` pools each file's counts over its seeds and tells
+#   the rate apart from the full (test) file's. Aimed at 45 minutes of the 2 cores.
 # - Runs this checkout's code and refuses to start when src/, examples/, pyproject.toml
 #   or the Makefile differ from HEAD: every file it writes is stamped with HEAD's commit.
 # - Resumes: a file already in OUT made from clean code at a commit whose src/,
@@ -142,10 +144,11 @@ timing() {
 
 RESULTS=benchmarks/results
 MAZES="pointmaze-medium-stitch-v0 pointmaze-large-stitch-v0 pointmaze-giant-stitch-v0 pointmaze-giant-navigate-v0"
-GYM_FAST="--seed 10000 --starts 10 --tuning-seeds 100 --tuning-starts 3 --candidates 2 --no-sweep"
+FAST_SEED=200  # a tuning seed outside every tuning split (bottle 100-110, Gym 100-102, OGBench 100)
+GYM_FAST="--seed $FAST_SEED --starts 10 --tuning-seeds 100 --tuning-starts 3 --candidates 2 --no-sweep"
 
 fast_a() {
-  job bottle eval bottle --crowd-seeds 10000 --starts 10 --rounds 1 --no-baselines \
+  job bottle eval bottle --crowd-seeds $FAST_SEED $((FAST_SEED + 1)) --starts 10 --rounds 1 --no-baselines \
     --params "$RESULTS/bottle-tuning.json" --json "$OUT/bottle.json" --out "$OUT/bottle"
   job gym-InvertedPendulum-v5-noisy eval gym --env InvertedPendulum-v5 --crowd noisy \
     $GYM_FAST --json "$OUT/gym-InvertedPendulum-v5-noisy.json" --plots "$OUT"
@@ -159,7 +162,7 @@ fast_a() {
 
 fast_b() {
   for d in $MAZES; do
-    job "ogbench-$d" eval ogbench --dataset "$d" --dataset-seeds 10000 --episodes-per-task 5 \
+    job "ogbench-$d" eval ogbench --dataset "$d" --dataset-seeds $FAST_SEED --episodes-per-task 5 \
       --no-baselines --params "$RESULTS/ogbench-tuning.json" --data "$DATA" \
       --out "$OUT/ogbench" --json "$OUT/ogbench-$d.json"
   done

@@ -172,21 +172,23 @@ def seen_table(folder):
 
 
 def _counts(name, d):
-    """A result's success counts ``{key: (successes, episodes)}``: what a fast rerun is
-    compared on (the same seeds' keys in both files)."""
+    """A result's success counts ``{key: (successes, episodes)}``, pooled over its seeds
+    (crowds, datasets): what a fast rerun, made on other seeds (tuning seeds outside
+    every split), is compared on. Crowds differ more than episodes do, so a pooled
+    difference is flagged somewhat more often than 5 % of the time."""
     if name == "bottle":
-        return {f"crowd {c['seed']} {f['name']}": (f["successes"], f["starts"])
-                for c in d["crowds"] for f in c["start_families"]}
+        out = {}
+        for c in d["crowds"]:
+            for f in c["start_families"]:
+                k, n = out.get(f"crowdskill, {f['name']}", (0, 0))
+                out[f"crowdskill, {f['name']}"] = (k + f["successes"], n + f["starts"])
+        return out
     if name.startswith("gym-"):
         m = d["methods"]["crowdskill"]
         return {"crowdskill": (m["successes"], m["starts"])}
     if name.startswith("ogbench-") and "tuning" not in name:
-        out = {}
-        for r in d.get("runs", []):
-            t = r["methods"]["crowdskill"]["tasks"]
-            out[f"dataset {r['dataset_seed']}"] = (sum(x["successes"] for x in t),
-                                                   sum(x["episodes"] for x in t))
-        return out
+        t = [x for r in d.get("runs", []) for x in r["methods"]["crowdskill"]["tasks"]]
+        return {"crowdskill": (sum(x["successes"] for x in t), sum(x["episodes"] for x in t))}
     return {}
 
 
@@ -197,7 +199,7 @@ TIMING_TOLERANCE = 0.25  # a timing has no interval: a move beyond 25 % is flagg
 
 def compare(fast, full=ROOT / "benchmarks" / "results"):
     """Each file of the fast set (``regenerate.sh OUT --fast``) against the full file of
-    the same name: success counts of the same seeds told apart at 95 %
+    the same name: pooled success rates told apart at 95 %
     (:func:`crowdskill.evaluation.tuning.apart`), timings moved by more than
     ``TIMING_TOLERANCE``. Returns ``(Markdown text, names of the headlines that moved)``."""
     from crowdskill.evaluation.tuning import apart, wilson

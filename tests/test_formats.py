@@ -175,8 +175,13 @@ def test_import_export_import_keeps_every_state_and_control(fmt, tmp_path, bottl
             assert a.controls.tobytes() == b.controls.tobytes(), (fmt, name)
             assert (a.mentor, a.outcome, a.source) == (b.mentor, b.outcome, b.source)
         assert [d.mentor for d in once] == [d.mentor for d in demos]
-        if fmt != "lerobot":   # float64 throughout; LeRobot's float32 loses the last bits
-            assert all(np.array_equal(a.states, b.states) for a, b in zip(first, once))
+        # the first import against what was written: float64 throughout but LeRobot's
+        # float32 (its last bits) and robomimic's controls scaled into [-1, 1] and back
+        tol = 1e-6 if fmt == "lerobot" else 1e-12
+        for a, b in zip(first, once):
+            for k in ("states", "controls", "t"):
+                x, y = getattr(a, k), getattr(b, k)
+                assert x.shape == y.shape and np.allclose(x, y, rtol=tol, atol=tol), (fmt, k)
 
 
 def _cli(*argv):
@@ -218,12 +223,28 @@ def test_the_command_line_imports_and_exports_and_refuses_bad_files(tmp_path):
     write_robomimic(demos, tmp_path / "bad.hdf5")
     with h5py.File(tmp_path / "bad.hdf5", "a") as f:
         del f["data/demo_3/actions"]
+    shutil.copytree(src, tmp_path / "listinfo")
+    (tmp_path / "listinfo" / "meta" / "info.json").write_text("[1, 2]")
+    write_robomimic(demos, tmp_path / "badmeta.hdf5")
+    with h5py.File(tmp_path / "badmeta.hdf5", "a") as f:
+        f["data/demo_1"].attrs["crowdskill_meta"] = "{not json"
     for fmt, path, why in (("lerobot", tmp_path / "trunc" / "ds", "not a readable Parquet"),
                            ("lerobot", tmp_path / "noinfo" / "ds", "meta/info.json"),
                            ("lerobot", tmp_path / "shape", "disagree with the features"),
-                           ("robomimic", tmp_path / "bad.hdf5", "demo_3: missing")):
+                           ("lerobot", tmp_path / "listinfo", "a JSON dict expected"),
+                           ("robomimic", tmp_path / "bad.hdf5", "demo_3: missing"),
+                           ("robomimic", tmp_path / "badmeta.hdf5", "demo_1: not JSON")):
         r = _cli("import", fmt, path, "--library", lib)
         assert r.returncode == 2 and why in r.stderr, (fmt, path, r.stderr)
+        assert len(r.stderr.strip().splitlines()) == 1, r.stderr   # no traceback
     after = KnowledgeLibrary.open(lib)
     assert after.stats() == stats
     after.close()
+    # a refused dataset leaves no new library behind
+    shutil.copytree(src, tmp_path / "shape2")
+    (tmp_path / "shape2" / "meta" / "info.json").write_text(json.dumps(info))
+    r = _cli("import", "lerobot", tmp_path / "shape2", "--library", tmp_path / "new.sqlite")
+    assert r.returncode == 2
+    r = _cli("import", "lerobot", src, "--library", tmp_path / "new.sqlite", "--task", "bottle")
+    assert r.returncode == 2 and "no library was made" in r.stderr, r.stderr  # 2-D, 12-D
+    assert not list(tmp_path.glob("new.sqlite*"))

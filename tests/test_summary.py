@@ -101,14 +101,15 @@ def test_a_tuning_file_that_kept_another_runs_dataset_is_not_heads(tmp_path):
 
 
 def test_the_fast_set_is_compared_with_the_full_files(tmp_path):
-    """A fast rerun's counts on the same seeds are told apart from the full file's at 95 %
-    or not; a timing is flagged beyond 25 %."""
+    """A fast rerun's rate, on other seeds (tuning seeds outside the splits), pooled over
+    its crowds, is told apart from the full file's at 95 % or not; a timing is flagged
+    beyond 25 %."""
     full, fast = tmp_path / "full", tmp_path / "fast"
     full.mkdir(), fast.mkdir()
-    crowd = lambda k, n: {"crowds": [{"seed": 10000, "start_families": [
-        {"name": "beneath", "successes": k, "starts": n}]}]}
-    _write(full, "bottle.json", "x", **crowd(40, 50))
-    _write(fast, "bottle.json", "y", **crowd(7, 10))           # 80 % and 70 %: the same
+    crowd = lambda s, k, n: {"seed": s, "start_families": [
+        {"name": "beneath", "successes": k, "starts": n}]}
+    _write(full, "bottle.json", "x", crowds=[crowd(10000, 40, 50), crowd(10001, 20, 50)])
+    _write(fast, "bottle.json", "y", crowds=[crowd(200, 7, 10), crowd(201, 5, 10)])  # 60 %
     _write(full, "gym-A-noisy.json", "x", **GYM)
     _write(fast, "gym-A-noisy.json", "y",
            methods={"crowdskill": {"successes": 9, "starts": 10}})  # 7/50 against 9/10
@@ -116,7 +117,7 @@ def test_the_fast_set_is_compared_with_the_full_files(tmp_path):
     _write(fast, "control.json", "y", resynth_p99_ms=4.4)       # 10 %: within
     text, moved = summary.compare(fast, full)
     assert moved == ["gym-A-noisy: crowdskill"]
-    assert "| bottle.json | crowd 10000 beneath | 40/50" in text
+    assert "| bottle.json | crowdskill, beneath | 60/100" in text
     _write(fast, "control.json", "y", resynth_p99_ms=6.0)
     assert summary.compare(fast, full)[1] == ["control: resynth_p99_ms",
                                                "gym-A-noisy: crowdskill"]

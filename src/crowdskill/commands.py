@@ -14,8 +14,8 @@ def _group(sub, name, help_):
 
 
 def register_all(sub):
-    from .bench import (control_cmd, index_cmd, library_cmd, rollouts_cmd, scale_cmd,
-                        service_cmd)
+    from .bench import (control_cmd, formats_cmd, index_cmd, library_cmd, rollouts_cmd,
+                        scale_cmd, service_cmd)
     from .jobs import library_cmds
 
     demo, dsub = _group(sub, "demo", "run an end-to-end job (default: the main job, "
@@ -37,6 +37,7 @@ def register_all(sub):
     service_cmd.register(bsub)
     rollouts_cmd.register(bsub)
     scale_cmd.register(bsub)
+    formats_cmd.register(bsub)
 
     _, lsub = _group(sub, "library", "inspect and rebuild knowledge libraries")
     library_cmds.register(lsub)

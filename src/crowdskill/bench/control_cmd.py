@@ -13,7 +13,7 @@ from ..goals import Region
 from ..gp import LocalGP
 from ..library import KnowledgeLibrary
 from ..synthesis import SkillController, pairs
-from .library_cmd import _crowd_demos, _spaces
+from .library_cmd import crowd_demos, spaces
 from ..evaluation import Provenance, write_result
 
 
@@ -32,13 +32,13 @@ def register(sub):
 
 def build(cells, log=print):
     """A 12-D library with about ``cells`` cells from the benchmark crowd."""
-    space, controls = _spaces(12)
+    space, controls = spaces(12)
     t = 0.12
     for _ in range(8):
         lib = KnowledgeLibrary(space, controls, cell_size=t, segment_points=10)
         seed = 0
         while lib.n_cells < cells and seed < 400:
-            for d in _crowd_demos(12, 10, 1000, 0.012, seed):
+            for d in crowd_demos(12, 10, 1000, 0.012, seed):
                 lib.add(d)
             seed += 1
         if lib.n_cells >= 0.9 * cells or seed >= 400:

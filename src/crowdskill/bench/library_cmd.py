@@ -25,7 +25,7 @@ def register(sub):
     p.set_defaults(func=run)
 
 
-def _crowd_demos(dim, n, points, t_step, seed, cdim=6):
+def crowd_demos(dim, n, points, t_step, seed, cdim=6):
     """1000-point demonstrations of a 12-D crowd (states from the index benchmark's crowd
     generator; controls smooth random signals)."""
     rng = np.random.default_rng(seed)
@@ -38,7 +38,7 @@ def _crowd_demos(dim, n, points, t_step, seed, cdim=6):
     return out
 
 
-def _spaces(dim, cdim=6):
+def spaces(dim, cdim=6):
     return (StateSpace([f"s{i}" for i in range(dim)], np.zeros(dim), np.ones(dim)),
             StateSpace([f"u{i}" for i in range(cdim)], -np.ones(cdim), np.ones(cdim)))
 
@@ -46,20 +46,20 @@ def _spaces(dim, cdim=6):
 def add_latency(target_cells, n_timed=30, dim=12, path=None, log=print):
     """Fill a file library to ~target_cells cells with 1000-point 12-D demonstrations,
     then time adding more (including the SQLite commit)."""
-    space, controls = _spaces(dim)
+    space, controls = spaces(dim)
     step = 0.012
     t = 0.08 * (1e4 / target_cells) ** (1 / 6)
     lib = KnowledgeLibrary(space, controls, cell_size=t, segment_points=10, path=path)
     seed = 0
     with progress.bar(total=target_cells, desc="filling library", unit="cell") as bar:
         while lib.n_cells < target_cells:
-            for d in _crowd_demos(dim, 20, 1000, step, seed):
+            for d in crowd_demos(dim, 20, 1000, step, seed):
                 r = lib.add(d)
                 bar.update(r.new_cells)
             seed += 1
     log(f"  filled: {lib.n_cells} cells, {lib.stats()['segments']} segments (t = {t:.4f})")
     lat = []
-    for d in _crowd_demos(dim, n_timed, 1000, step, 10_000):
+    for d in crowd_demos(dim, n_timed, 1000, step, 10_000):
         t0 = time.perf_counter()
         lib.add(d)
         lat.append((time.perf_counter() - t0) * 1e3)
@@ -70,7 +70,7 @@ def route_latency(target_cells=10_000, target_edges=100_000, n_queries=300, log=
     """A library of ~1e4 cells and ~1e5 edges (noisy 4-D random walks revisiting the
     same region), then locate + Dijkstra + stitching between random cell states."""
     dim = 4
-    space, controls = _spaces(dim, 2)
+    space, controls = spaces(dim, 2)
     rng = np.random.default_rng(0)
     t = 0.35 * (1e4 / target_cells) ** (1 / dim) * 0.25
     lib = KnowledgeLibrary(space, controls, cell_size=t, segment_points=3,
@@ -111,14 +111,14 @@ def route_latency(target_cells=10_000, target_edges=100_000, n_queries=300, log=
 def growth(n1=50, factor=10, log=print):
     """Bytes of the library (cells, segments, edges; the raw log apart) after n1 and
     after factor * n1 demonstrations of the same 12-D crowd, and new cells per demo."""
-    space, controls = _spaces(12)
+    space, controls = spaces(12)
     lib = KnowledgeLibrary(space, controls, cell_size=0.15, segment_points=10,
                            max_segments_per_edge=4)
     new, curve = [], []
     total = n1 * factor
     with progress.bar(total=total, desc="growth", unit="demo") as bar:
         for chunk in range(0, total, 50):
-            for d in _crowd_demos(12, 50, 1000, 0.012, 500 + chunk):
+            for d in crowd_demos(12, 50, 1000, 0.012, 500 + chunk):
                 new.append(lib.add(d).new_cells)
                 bar.update(1)
                 s = lib.stats()

@@ -1,6 +1,8 @@
 """One demonstration and its validation."""
 from __future__ import annotations
 
+import json
+
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -21,6 +23,19 @@ class DemonstrationError(ValueError):
         where = f" (row {row})" if row is not None else ""
         super().__init__(f"{field}{where}: {message}")
 
+
+
+def parsed_json(text, field, where, kind=None):
+    """``text`` parsed as JSON (of type ``kind`` when given), or a DemonstrationError
+    naming ``field`` and ``where``: a dataset's metadata is input like any other."""
+    try:
+        value = json.loads(text)
+    except (TypeError, ValueError) as e:
+        raise DemonstrationError(field, f"{where}: not JSON ({e})") from None
+    if kind is not None and not isinstance(value, kind):
+        raise DemonstrationError(field, f"{where}: a JSON {kind.__name__} expected, "
+                                        f"not {type(value).__name__}")
+    return value
 
 @dataclass
 class Demonstration:
@@ -181,3 +196,16 @@ def _reorder(name, arr, given, expected):
     if arr.shape[1] != len(given):
         raise DemonstrationError(name, f"must have {len(given)} columns, got {arr.shape[1]}")
     return arr[:, [given.index(e) for e in expected]]
+
+
+def validated_all(demos, space, control_space):
+    """Every demonstration of ``demos`` checked (:meth:`Demonstration.validated`) before
+    any is used; the first malformed one raises with its index, field and row."""
+    out = []
+    for i, d in enumerate(demos):
+        try:
+            out.append(d.validated(space, control_space))
+        except DemonstrationError as e:
+            raise DemonstrationError(e.field, f"{e.message} (demonstration {i})",
+                                     e.row) from None
+    return out

@@ -15,7 +15,7 @@ import json
 
 import numpy as np
 
-from .demonstration import Demonstration, DemonstrationError
+from .demonstration import Demonstration, DemonstrationError, parsed_json
 
 _META = ("mentor", "task", "source", "outcome")
 
@@ -106,7 +106,8 @@ def read_parquet(path):
         idx = order[ep[order] == e]
         i0 = int(idx[0])
         kw = {k: tab.column(k)[i0].as_py() for k in _META if k in names}
-        meta = json.loads(tab.column("meta")[i0].as_py()) if "meta" in names else {}
+        meta = (parsed_json(tab.column("meta")[i0].as_py(), "meta", f"episode {e}", dict)
+                if "meta" in names else {})
         meta.setdefault("episode_index", int(e))
         out.append(Demonstration(ts[idx], [state[i] for i in idx], [action[i] for i in idx],
                                  meta=meta, **kw))

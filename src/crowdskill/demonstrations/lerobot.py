@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .demonstration import Demonstration, DemonstrationError
+from .demonstration import Demonstration, DemonstrationError, parsed_json
 
 VERSION = "v3.0"
 CHUNKS_SIZE = 1000           # files a chunk folder holds (LeRobot's default)
@@ -168,10 +168,12 @@ def read_lerobot(root):
     info_path = root / "meta" / "info.json"
     if not info_path.exists():
         raise DemonstrationError("meta/info.json", f"missing from {root}: not a LeRobot dataset")
+    info = parsed_json(info_path.read_text(), "meta/info.json", info_path, dict)
     try:
-        info = json.loads(info_path.read_text())
         feats = info["features"]
         version = info["codebase_version"]
+        if not isinstance(feats, dict):
+            raise ValueError("features is not an object")
     except (ValueError, KeyError) as e:
         raise DemonstrationError("meta/info.json", f"{info_path}: unreadable ({e})") from None
     for k in ("observation.state", "action"):
@@ -199,7 +201,8 @@ def read_lerobot(root):
         task = tasks.get(int(rows["task_index"][0]), "") if "task_index" in rows else ""
         kw = {k: ep[f"crowdskill/{k}"] for k in OURS if ep.get(f"crowdskill/{k}") is not None}
         kw.setdefault("source", "dataset")
-        meta = json.loads(ep["crowdskill/meta"]) if ep.get("crowdskill/meta") else {}
+        meta = (parsed_json(ep["crowdskill/meta"], "crowdskill/meta", where, dict)
+                if ep.get("crowdskill/meta") else {})
         meta.setdefault("episode_index", int(e))
         out.append(Demonstration(np.asarray(rows["timestamp"], np.float64).ravel(), S, U,
                                  task=task, state_names=names("observation.state"),
@@ -270,8 +273,12 @@ def _v21(root):
     files = sorted((root / "data").glob("chunk-*/episode_*.parquet"))
     if not files:
         raise DemonstrationError("data", f"{root}/data: no chunk-*/episode_*.parquet files")
-    read = lambda name: [json.loads(x) for x in (root / "meta" / name).read_text().splitlines()
-                         if x.strip()] if (root / "meta" / name).exists() else []
+    def read(name):
+        path = root / "meta" / name
+        if not path.exists():
+            return []
+        return [parsed_json(x, f"meta/{name}", f"{path} line {k + 1}", dict)
+                for k, x in enumerate(path.read_text().splitlines()) if x.strip()]
     eps = {int(r["episode_index"]): r for r in read("episodes.jsonl")}
     tasks = {int(r["task_index"]): str(r["task"]) for r in read("tasks.jsonl")}
     return _frames(files), eps, tasks

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .demonstration import Demonstration, DemonstrationError
+from .demonstration import Demonstration, DemonstrationError, parsed_json
 
 _ATTRS = ("mentor", "task", "outcome", "source")
 
@@ -115,13 +115,16 @@ def read_minari(root, dataset_id=None):
             raise DemonstrationError("observations", f"{dataset_id} episode {e.id}: "
                                      f"{len(X)} observations for {len(A)} actions")
         opts = m.get("options") or {}
-        last = (np.asarray(json.loads(opts["crowdskill/last_control"]), np.float64)
-                if "crowdskill/last_control" in opts else np.zeros(A.shape[1]))
-        t = (np.asarray(json.loads(opts["crowdskill/t"]), np.float64)
-             if "crowdskill/t" in opts else np.arange(len(X), dtype=np.float64))
+        ours = opts.get("crowdskill") or {}  # Minari nests "crowdskill/x" as a dict
+        where = f"{dataset_id} episode {e.id}"
+        last = (np.asarray(parsed_json(ours["last_control"], "crowdskill/last_control",
+                                       where, list), np.float64)
+                if "last_control" in ours else np.zeros(A.shape[1]))
+        t = (np.asarray(parsed_json(ours["t"], "crowdskill/t", where, list), np.float64)
+             if "t" in ours else np.arange(len(X), dtype=np.float64))
         kw = {k: str(opts[k]) for k in _ATTRS if k in opts}
         kw.setdefault("source", "dataset")
-        meta = json.loads(opts["crowdskill/meta"]) if "crowdskill/meta" in opts else {}
+        meta = parsed_json(ours["meta"], "crowdskill/meta", where, dict) if "meta" in ours else {}
         meta.setdefault("episode", int(e.id))
         out.append(Demonstration(t, X, np.vstack([A, last[None]]), meta=meta, **kw))
     return out

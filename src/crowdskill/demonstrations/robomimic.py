@@ -24,7 +24,7 @@ import json
 
 import numpy as np
 
-from .demonstration import Demonstration, DemonstrationError
+from .demonstration import Demonstration, DemonstrationError, parsed_json
 
 _ATTRS = ("mentor", "task", "outcome", "source")
 
@@ -120,7 +120,8 @@ def read_robomimic(path):
             t = e["timestamps"][()] if "timestamps" in e else np.arange(n, dtype=float)
             kw = {a: _text(e.attrs[a]) for a in _ATTRS if a in e.attrs}
             kw.setdefault("source", "dataset")
-            meta = json.loads(_text(e.attrs["crowdskill_meta"])) if "crowdskill_meta" in e.attrs else {}
+            meta = (parsed_json(_text(e.attrs["crowdskill_meta"]), "crowdskill_meta", where, dict)
+                    if "crowdskill_meta" in e.attrs else {})
             meta.setdefault("demo", k)
             out.append(Demonstration(t, X, U, state_names=names, meta=meta, **kw))
     return out

@@ -120,6 +120,8 @@ def library_for(demos, where, task=None):
         space, controls = spaces_of(demos)
         params = {"segment_points": 5}
     params.setdefault("segment_points", 5)
+    from ..demonstrations import validated_all
+    validated_all(demos, space, controls)  # before a new library's file exists
     if "cell_size" not in params:
         scale = data_scale(space, [d.states for d in demos], params["segment_points"])
         params["cell_size"] = max(scale, 1e-6)
@@ -150,7 +152,11 @@ def _import(args):
         raise SystemExit(f"import {args.format} {args.path}: {e}") from None
     if not demos:
         raise SystemExit(f"import {args.format} {args.path}: no episodes")
-    lib = library_for(demos, _where(args, args.library), args.task)
+    try:
+        lib = library_for(demos, _where(args, args.library), args.task)
+    except DemonstrationError as e:
+        raise SystemExit(f"import {args.format} {args.path}: {e}; no library was "
+                         "made") from None
     try:
         before = lib.n_cells
         res = lib.add_many(demos)

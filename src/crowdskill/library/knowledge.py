@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..cells import CellAllocator
-from ..demonstrations import Demonstration, DemonstrationError
+from ..demonstrations import Demonstration, validated_all
 from ..index import ExactIndex
 from ..space import StateSpace
 from .archive import SegmentArchive, Segment, cut_segments
@@ -273,13 +273,7 @@ class KnowledgeLibrary(LibraryView):
         then they are added in order, ``chunk`` per transaction (with allocation
         "cover": all in one, their cells allocated together first). Returns the
         :class:`AddResult` of each."""
-        checked = []
-        for i, d in enumerate(demos):
-            try:
-                checked.append(d.validated(self.space, self.controls))
-            except DemonstrationError as e:
-                raise DemonstrationError(e.field, f"{e.message} (demonstration {i})",
-                                         e.row) from None
+        checked = validated_all(demos, self.space, self.controls)
         plans = [None] * len(checked)
         if self.allocation == "cover" and self.preallocated is None:
             # the cells of a batch are allocated together, in an order of their own, and
