@@ -120,6 +120,9 @@ def sobol_library(space, controls, demos, params, sobol, seed=0):
                          preallocated=centres)
 
 
+# the paper's configuration, crowdskill's default before model-based control (f68fecf):
+# first-come cells, three partitions, the inverse GP everywhere ("crowdskill_gp")
+PAPER = {"allocation": "arrival", "partitions": 3, "control": "gp"}
 BASELINES = ("crowdskill_gp", "bc", "bc_success_only", "knn", "gcbc", "graph_search",
              "open_loop", "sobol")
 
@@ -127,7 +130,8 @@ BASELINES = ("crowdskill_gp", "bc", "bc_success_only", "knn", "gcbc", "graph_sea
 def make_baselines(space, controls, demos, lib, goal, ctrl, params=PARAMS, seed=0,
                    which=BASELINES):
     """The baselines as policies, fitted on the same demonstrations: the paper's
-    controller (crowdskill's with the inverse GP everywhere, ``control="gp"``), BC on
+    configuration (``PAPER``: first-come cells of the same size, three partitions, the
+    inverse GP everywhere; crowdskill's other knobs), BC on
     all and on the successful demonstrations, k-NN, goal-conditioned BC (hindsight
     goals), plain graph search on crowdskill's cells (the route's archived controls by
     nearest neighbour), crowdskill's route played open loop (no re-synthesis), and
@@ -143,8 +147,9 @@ def make_baselines(space, controls, demos, lib, goal, ctrl, params=PARAMS, seed=
         elif name == "knn":
             out[name] = KNNRegression(space, controls, ignore=RELATIVE, **params["knn"]).fit(demos)
         elif name == "crowdskill_gp":
-            out[name] = make_controller(lib, goal, {**ours, "control": "gp"}, hyper=ctrl.hyper,
-                                        seed=seed)
+            p = {**ours, **PAPER, "cell_size": lib.cell_size}
+            out[name] = make_controller(build_library(space, controls, demos, p), goal, p,
+                                        hyper=ctrl.hyper, seed=seed)
         elif name == "gcbc":
             out[name] = GoalConditionedBC(space, controls, ignore=RELATIVE, seed=seed,
                                           goal_dims=goal.dims, samples=GCBC_SAMPLES,

@@ -17,8 +17,10 @@ replaces the default only where the interval tells them apart
   knobs; a tie goes to the larger, :func:`crowdskill.evaluation.tuning.coarser`), then
   four single changes at the best factor: the paper's inverse GP everywhere
   (``control`` "gp"), the paper's arrival-order cells with three partitions
-  (``allocation`` "arrival"), a tenth of the LQR's control weight, half the fallback
-  distance; each kept only if told apart from the best factor;
+  (``allocation`` "arrival"), both (the paper's configuration and the default before
+  model-based control, ``PAPER``), a tenth of the LQR's control weight; each kept only
+  if told apart from the best factor (which keeps the simpler: one controller, the
+  order-free cells and the model the synthesis issue asks for);
 - BC: width, weight decay and epochs; k-NN: k and feature scaling; goal-conditioned BC:
   width, weight decay and epochs; plain graph search: the route segments it replays and
   the cell size; Sobol cells: the number of cells and the cell size as a multiple of the
@@ -40,8 +42,8 @@ from ..envs.bottle import BottleTask
 from ..evaluation import Provenance, TuningSplit, coarser, grid_search, write_result
 from ..evaluation.tuning import apart
 from ..mentors.bottle import beneath_start, crowd_demonstrations
-from .bottle_methods import (CONTROLS, FRAME, PARAMS, build_library, make_baselines,
-                             make_controller)
+from .bottle_methods import (CONTROLS, FRAME, PAPER, PARAMS, build_library,
+                             make_baselines, make_controller)
 
 TUNING_RECORD = {"crowds": [100, 101, 102, 103, 104, 105, 106, 107, 109, 110],
                  "start_seed": 100, "starts_per_crowd": 20, "candidates_per_method": 8,
@@ -94,10 +96,9 @@ def candidates(method, ours=None, control=None):
         return [{**knobs, "cell_size_factor": f} for f in CELL_SIZE_FACTORS]
     if method == "crowdskill-knobs":
         changes = [{"control": "gp"} if ours["control"] == "model" else {"control": "model"},
-                   {"allocation": "arrival", "partitions": 3}, {"rho": 0.1},
-                   {"fallback_distance": 2.0}]
-        if control:  # one control law only: a shorter lookahead in its place
-            changes[0] = {"lookahead": 3}
+                   {"allocation": "arrival", "partitions": 3}, PAPER, {"rho": 0.1}]
+        if control:  # one control law only: a shorter lookahead, half the fallback
+            changes[0], changes[2] = {"lookahead": 3}, {"fallback_distance": 2.0}
         return [{**ours, **c} for c in changes]
     raise ValueError(f"unknown method {method!r}")
 
