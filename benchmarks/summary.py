@@ -166,8 +166,8 @@ def seen_table(folder):
     out = ["| task | test seed | evaluations | first (commit, file) |", "|---|---|---|---|"]
     for (task, seed), n in sorted(count.items()):
         f = first[(task, seed)]
-        out.append(f"| {task} | {seed} | {n} | {(f.get('commit') or '?')[:7]}, "
-                   f"{f.get('result_file')} |")
+        where = Path(f["result_file"]).name if f.get("result_file") else "no file"
+        out.append(f"| {task} | {seed} | {n} | {(f.get('commit') or '?')[:7]}, {where} |")
     return "\n".join(out)
 
 

@@ -302,3 +302,19 @@ def test_the_code_a_result_runs_is_under_the_provenance_code_paths():
     for path in tasks:
         assert (root / path).is_file(), path
         assert Path(path).parts[0] in CODE_PATHS, f"{path} is not under {CODE_PATHS}"
+
+
+def test_every_test_seed_evaluation_counts_in_the_one_ledger(tmp_path, monkeypatch):
+    """A test seed's first evaluation is the held-out one, whatever file (or none) the
+    result went to; a tuning seed is not recorded."""
+    from crowdskill.evaluation import ledger
+    path = tmp_path / "ledger.jsonl"
+    monkeypatch.setenv("CROWDSKILL_LEDGER", str(path))
+    prov = Provenance(argv=["crowdskill", "eval"])
+    assert ledger.record(None, "bottle", 10000, {"crowdskill": 3}, prov) == 0
+    assert ledger.record(tmp_path / "elsewhere" / "b.json", "bottle", 10000, {}, prov) == 1
+    assert ledger.record(None, "bottle", 10001, {}, prov) == 0
+    assert ledger.record(None, "bottle", 100, {}, prov) is None   # a tuning seed
+    assert ledger.seen(path) == {("bottle", 10000): 2, ("bottle", 10001): 1}
+    assert [e["result_file"] for e in ledger.entries(path)][:2] == [
+        None, str(tmp_path / "elsewhere" / "b.json")]

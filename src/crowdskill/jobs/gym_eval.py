@@ -198,10 +198,10 @@ def run(args):
         sweep[len(demos)] = {k: methods[k]["successes"] for k in keep}
         report["by_demos"] = {str(k): v for k, v in sweep.items()}
     _print(report, n_starts)
+    ledger.record(args.json, f"gym:{desc.name}:{desc.crowd_name}", seed,
+                  {k: v["successes"] for k, v in methods.items()}, prov)
     if args.json:
         write_result(args.json, report, prov)
-        ledger.record(args.json, f"gym:{desc.name}:{desc.crowd_name}", seed,
-                      {k: v["successes"] for k, v in methods.items()}, prov)
         print(f"wrote {args.json}")
     if sweep:
         folder = Path(args.plots or (args.json.parent if args.json else "out"))

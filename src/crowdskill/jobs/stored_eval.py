@@ -72,9 +72,9 @@ def _evaluate(lib, where, args, families, params):
         print(f"  {name} starts: {r.successes}/{n}, modes {r.modes}")
     first = report["start_families"][0]
     report.update(starts=n, successes=first["successes"], modes=first["modes"])
+    ledger.record(args.json, "bottle:library", seed,
+                  {f["name"]: f["successes"] for f in report["start_families"]}, prov)
     if args.json:
         write_result(args.json, report, prov)
-        ledger.record(args.json, "bottle:library", seed,
-                      {f["name"]: f["successes"] for f in report["start_families"]}, prov)
         print(f"wrote {args.json}")
     return 0
