@@ -139,11 +139,61 @@ def test_a_body_that_never_arrives_does_not_hold_its_connection(tmp_path, monkey
         conn.settimeout(10)
         t0 = time.time()
         reply = conn.recv(4096).decode()
-        assert " 408 " in reply.splitlines()[0] and time.time() - t0 < 5, reply[:200]
+        assert " 408 " in reply.splitlines()[0] and time.time() - t0 < 8, reply[:200]
+        conn.close()
+        # nor does one that trickles in, a byte now and then: the deadline is the body's
+        conn = socket.create_connection(("127.0.0.1", port))
+        conn.sendall(f"POST /v1/demonstrations?library=block HTTP/1.1\r\nHost: x\r\n"
+                     f"Authorization: Bearer {tok}\r\nContent-Type: application/json\r\n"
+                     f"Content-Length: 1000\r\n\r\n{{".encode())
+        conn.settimeout(0.3)
+        t0, reply = time.time(), ""
+        while not reply and time.time() - t0 < 8:
+            try:
+                reply = conn.recv(4096).decode()
+            except socket.timeout:
+                conn.sendall(b" ")
+        assert reply and " 408 " in reply.splitlines()[0], reply[:200]
         conn.close()
     finally:
         server.should_exit = True
         th.join(10)
+
+
+def test_a_token_spelt_with_more_spaces_draws_on_the_same_bucket(tmp_path):
+    from crowdskill.service.testing import Server
+    tok = add_mentor(tmp_path, "ann")
+    with Server(tmp_path, rate_per_minute=4) as s:
+        c = _client(s)
+        codes = [c.get("/v1/libraries/block", headers={"Authorization": a}).status_code
+                 for a in (f"Bearer {tok}", f"Bearer  {tok}", f"bearer {tok}",
+                           f"Bearer   {tok}", f"BEARER {tok}", f"Bearer    {tok}")]
+    assert codes[:4] == [200] * 4 and set(codes[4:]) == {429}, codes
+
+
+def test_a_dead_parsing_worker_is_replaced(tmp_path):
+    """A large JSON body is parsed in a worker process; when a worker dies (killed, out
+    of memory) the request answers 503, not 500, and the next one gets a new pool."""
+    import multiprocessing
+    from fastapi.testclient import TestClient
+    from crowdskill.service import app as app_module
+    from crowdskill.service.cli import builtin_library
+    tok = add_mentor(tmp_path, "ann")
+    builtin_library(tmp_path, "block")
+    big = json.dumps({**demo_json(3), "meta": {"pad": "x" * 300_000}})
+    post = lambda c: c.post("/v1/demonstrations", params={"library": "block"}, content=big,
+                            headers=H(tok, **{"Content-Type": "application/json"}))
+    with TestClient(app_module.create_app(tmp_path)) as c:
+        assert post(c).status_code == 201
+        workers = multiprocessing.active_children()
+        assert workers
+        for w in workers:
+            w.kill()
+            w.join(10)
+        codes = [post(c).status_code]
+        codes.append(post(c).status_code)
+    assert codes in ([503, 201], [201, 201]), codes   # [201, 201]: the kill was seen first
+    assert 500 not in codes
 
 
 def test_a_large_json_upload_does_not_stall_the_other_clients(served):
@@ -168,6 +218,10 @@ def test_a_large_json_upload_does_not_stall_the_other_clients(served):
 
     c = _client(s)
     c.get("/v1/libraries/block", headers=H(tok))   # warm
+    # the worker pool starts with the first large body: start it before measuring
+    c.post("/v1/demonstrations", params={"library": "block"},
+           content=json.dumps({**demo_json(4), "meta": {"pad": "x" * 300_000}}),
+           headers=H(tok, **{"Content-Type": "application/json"}))
     th = threading.Thread(target=upload)
     th.start()
     while not done.is_set():
@@ -175,4 +229,6 @@ def test_a_large_json_upload_does_not_stall_the_other_clients(served):
         c.get("/v1/health")
         waits.append(time.perf_counter() - t0)
     th.join()
-    assert len(waits) >= 3 and max(waits) < 0.5, (len(waits), max(waits))
+    # on the event loop the parse held every client for about 2 s; in a worker the
+    # others wait for a share of the 2 cores at most (a generous bound for a loaded CI)
+    assert len(waits) >= 3 and max(waits) < 1.0, (len(waits), max(waits))

@@ -28,7 +28,9 @@ MAX_BODY = 8 * 2 ** 20
 MAX_POINTS = 20_000
 MAX_KEY = 200
 MAX_TELEOP = 16   # simultaneous teleoperation sessions (each simulates in a thread)
-BODY_SECONDS = 30.0  # a body that sends nothing this long is dropped (408): no idle hold
+# a body not complete this long after its request began is dropped (408), however it
+# trickles in: a client cannot hold a connection by sending a byte now and then
+BODY_SECONDS = 60.0
 MAX_ID = 2 ** 63 - 1  # the stores' integer ids: a larger one names nothing
 JSON_INLINE = 256 * 2 ** 10  # a JSON body past this is parsed in a worker process
 RATE_PER_MINUTE = 600
@@ -106,7 +108,8 @@ def create_app(data_dir, rate_per_minute=RATE_PER_MINUTE, max_body=MAX_BODY,
         who = tokens.lookup(token.strip()) if scheme.lower() == "bearer" else None
         if who is None:
             raise HTTPException(401, "missing or unknown API token (Authorization: Bearer ...)")
-        if not limiter.allow(token):
+        # one bucket a mentor, however the token is spelt (spaces) or wherever it comes in
+        if not limiter.allow(who[0]):
             raise HTTPException(429, f"more than {rate_per_minute} requests per minute")
         return who
 
@@ -120,13 +123,17 @@ def create_app(data_dir, rate_per_minute=RATE_PER_MINUTE, max_body=MAX_BODY,
         (a chunked body has no Content-Length to check first)."""
         parts, n = [], 0
         stream = request.stream().__aiter__()
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + BODY_SECONDS
         while True:
-            try:  # a client that stops sending does not hold the connection for good
-                chunk = await asyncio.wait_for(stream.__anext__(), BODY_SECONDS)
+            try:
+                chunk = await asyncio.wait_for(stream.__anext__(),
+                                               max(0.0, deadline - loop.time()))
             except StopAsyncIteration:
                 break
             except asyncio.TimeoutError:
-                raise HTTPException(408, f"no body for {BODY_SECONDS:g} s") from None
+                raise HTTPException(408, f"the body was not complete in {BODY_SECONDS:g} s"
+                                    ) from None
             n += len(chunk)
             if n > max_body:
                 raise HTTPException(413, f"body exceeds {max_body} bytes")
@@ -148,11 +155,18 @@ def create_app(data_dir, rate_per_minute=RATE_PER_MINUTE, max_body=MAX_BODY,
         one (an 8 MiB body held every client for about 2 s on the event loop)."""
         if len(raw) <= JSON_INLINE:
             return json_demo_of(raw)
+        from concurrent.futures import ProcessPoolExecutor
+        from concurrent.futures.process import BrokenProcessPool
         if "p" not in pool:
-            from concurrent.futures import ProcessPoolExecutor
             pool["p"] = ProcessPoolExecutor(
                 2, mp_context=multiprocessing.get_context("forkserver"))
-        return await asyncio.get_running_loop().run_in_executor(pool["p"], json_demo_of, raw)
+        try:
+            return await asyncio.get_running_loop().run_in_executor(pool["p"], json_demo_of,
+                                                                    raw)
+        except BrokenProcessPool:  # a worker died (killed, out of memory): a new pool
+            pool.pop("p").shutdown(wait=False, cancel_futures=True)
+            raise HTTPException(503, "the parsing worker died; send it again",
+                                headers={"Retry-After": "1"}) from None
 
     @app.post("/v1/libraries", status_code=201)
     async def create_library(request: Request, who=Depends(admin)):
@@ -351,10 +365,10 @@ def create_app(data_dir, rate_per_minute=RATE_PER_MINUTE, max_body=MAX_BODY,
         except (Malformed, asyncio.TimeoutError, WebSocketDisconnect):
             return await refuse("send {\"token\": ...} first", 4401)
         # both may be a round trip to the PostgreSQL server: off the event loop
-        who = await asyncio.to_thread(tokens.lookup, str(first.get("token", "")))
+        who = await asyncio.to_thread(tokens.lookup, str(first.get("token", "")).strip())
         if who is None:
             return await refuse("unknown API token", 4401)
-        if not await asyncio.to_thread(limiter.allow, str(first["token"])):
+        if not await asyncio.to_thread(limiter.allow, who[0]):
             return await refuse(f"more than {rate_per_minute} requests per minute", 4429)
         if sessions["active"] >= max_teleop:
             return await refuse(f"{max_teleop} teleoperation sessions run already; try later",
