@@ -229,6 +229,27 @@ def test_a_cover_library_reopens_with_its_cells_and_routes(tmp_path):
     again.close()
 
 
+def test_a_cover_library_made_in_batches_replays_to_itself(tmp_path):
+    """A cover's cells are allocated batch by batch (the crowd's, then a practice
+    round's, then single uploads); a replay of the log (what `eval bottle --library` and
+    a builder's check open) gives the library the file holds, not a cover of all."""
+    from crowdskill.library.builder import differences, replay
+    demos = block_demos(30, seed=6)
+    lib = new_library(tmp_path / "lib.sqlite", allocation="cover")
+    lib.add_many(demos[:18])
+    lib.add_many(demos[18:26])
+    for d in demos[26:]:
+        lib.add(d)
+    lib.delete_demonstration(20)
+    lib.close()
+    again = KnowledgeLibrary.open(tmp_path / "lib.sqlite")
+    ref, ids = replay(tmp_path / "lib.sqlite")
+    assert differences(again, ref, ids) == []
+    # ... where a cover of every demonstration at once is another library
+    assert _graph_of(again.rebuild()) != _graph_of(again)
+    again.close()
+
+
 def test_delete_demonstration_removes_its_segments():
     lib = new_library()
     for d in block_demos(3):

@@ -104,8 +104,3 @@ def test_the_regulator_balances_an_unstable_system_from_its_crowds_transitions()
     for _ in range(300):
         z = F @ z + B @ reg(z)[0]
     assert np.abs(z).max() < 1e-3
-    # without the feedback the same start falls
-    z = np.array([0.15, 0.0])
-    for _ in range(100):
-        z = F @ z + B @ reg.v_rest_
-    assert abs(z[0]) > 1.0

@@ -149,29 +149,24 @@ class LibraryBuilder:
 
 def replay(location, path=None):
     """The library that the log at ``location`` describes, rebuilt from scratch in the
-    log's order (adds and tombstones, applied or not): what a builder's snapshot must
-    equal once it has caught up. A library whose cells are a cover (allocation "cover")
-    is the cover of its demonstrations not withdrawn, added together (what
-    :meth:`~.knowledge.KnowledgeLibrary.rebuild` makes). In memory unless ``path``.
-    Returns ``(library, ids)``, ``ids`` mapping each logged demonstration's id to its id
-    in the rebuild (the withdrawn ones of a cover: none)."""
+    log's order (adds and tombstones, applied or not), transaction by transaction: what
+    the library itself holds, and what a builder's snapshot must equal once it has
+    caught up. (A cover's cells are allocated batch by batch, one ``add_many`` or one
+    upload, so the batches are replayed as they came; a cover of everything at once is
+    :meth:`~.knowledge.KnowledgeLibrary.rebuild`.) In memory unless ``path``. Returns
+    ``(library, ids)``, ``ids`` mapping each logged demonstration's id to its id in the
+    replay."""
     src = open_store(str(location), writer=False)
     ids = {}
     try:
         lib = KnowledgeLibrary.from_params(src.get("params"), path=path)
-        entries = src.log_entries()
-        load = lambda i: _logged(src, lib, i)
-        if lib.allocation == "cover":
-            gone = {d for _, kind, d, _ in entries if kind != "add"}
-            live = [d for _, kind, d, _ in entries if kind == "add" and d not in gone]
-            for d, r in zip(live, lib.add_many([load(d) for d in live])):
+        for txn in src.log_transactions():
+            adds = [d for _, kind, d in txn if kind == "add"]
+            for d, r in zip(adds, lib.add_many([_logged(src, lib, d) for d in adds])):
                 ids[d] = r.demo_id
-        else:
-            for _, kind, demo_id, _ in entries:
-                if kind == "add":
-                    ids[demo_id] = lib.add(load(demo_id)).demo_id
-                else:
-                    lib.delete_demonstration(ids[demo_id])
+            for _, kind, d in txn:
+                if kind != "add":
+                    lib.delete_demonstration(ids[d])
     finally:
         src.close()
     return lib, ids

@@ -311,7 +311,11 @@ class KnowledgeLibrary(LibraryView):
         """Cells, segments and edges of one demonstration: logged here and applied at
         once (``logged_id`` None, the embedded library), or the entry ``logged_id`` an
         ingest process logged (the builder). ``plan``: its cells, allocated with a
-        batch's (:meth:`~crowdskill.cells.CellAllocator.allocate_many`)."""
+        batch's (:meth:`~crowdskill.cells.CellAllocator.allocate_many`); a cover's
+        single demonstration is a batch of one, so that a replay of the log gives it."""
+        if (plan is None and self.allocation == "cover" and self.preallocated is None
+                and self.policy.routes(demo)):
+            plan = self._alloc.allocate_many([demo.states])[0]
         if plan is not None:
             bounds, cells, new_cells, rows = plan
             segs = cut_segments(self.space, demo, bounds, cells)

@@ -71,12 +71,21 @@ class LogQueries:
         """Store ``value`` (JSON) under ``key`` in the library's meta table."""
         raise NotImplementedError
 
+    # the transaction's id for a new entry, where the engine's column has no default
+    # that gives one (SQLite: set when a transaction begins); None: the column's default
+    _txn_xid = None
+
     def append_log(self, kind, demo_id, applied):
         """One entry (inside the caller's transaction); returns its position."""
         if kind not in KINDS:
             raise ValueError(f"log entry kind must be one of {KINDS}")
-        return self._execute("INSERT INTO log (kind, demo_id, applied) VALUES (?,?,?) "
-                             "RETURNING pos", (kind, int(demo_id), int(bool(applied)))
+        if self._txn_xid is None:
+            return self._execute("INSERT INTO log (kind, demo_id, applied) VALUES (?,?,?) "
+                                 "RETURNING pos", (kind, int(demo_id), int(bool(applied)))
+                                 ).fetchone()[0]
+        return self._execute("INSERT INTO log (kind, demo_id, applied, xid) VALUES "
+                             "(?,?,?,?) RETURNING pos", (kind, int(demo_id),
+                                                        int(bool(applied)), self._txn_xid)
                              ).fetchone()[0]
 
     def log_upload(self, demo, idempotency_key):
@@ -109,6 +118,20 @@ class LogQueries:
         """The whole log in its order: ``[(pos, kind, demo_id, applied)]``."""
         return [tuple(r) for r in self._execute(
             "SELECT pos, kind, demo_id, applied FROM log ORDER BY xid, pos").fetchall()]
+
+    def log_transactions(self):
+        """The whole log in its order, grouped by the transaction that wrote it:
+        ``[[(pos, kind, demo_id), ...], ...]``. A library whose cells are a cover
+        allocated each batch's cells together, so a replay adds batch by batch. (SQLite
+        libraries made before the transactions were numbered: one group.)"""
+        out, last = [], object()
+        for pos, kind, demo_id, xid in self._execute(
+                "SELECT pos, kind, demo_id, xid FROM log ORDER BY xid, pos").fetchall():
+            if xid != last:
+                out.append([])
+                last = xid
+            out[-1].append((pos, kind, demo_id))
+        return out
 
     def log_status(self, demo_id):
         """``{"mentor", "built", "deleted", "new_cells"}`` of a logged demonstration, or

@@ -390,6 +390,13 @@ class SQLiteStore(SQLStore):
 
     def _begin(self):
         self.db.execute("BEGIN IMMEDIATE")
+        # writers are serialised: the next position numbers this transaction's entries
+        # (unique, increasing in commit order), as PostgreSQL's transaction id does there
+        try:
+            self._txn_xid = self.db.execute("SELECT COALESCE(MAX(pos), 0) + 1 FROM log"
+                                            ).fetchone()[0]
+        except sqlite3.OperationalError:  # the schema is being made: no log yet
+            self._txn_xid = None
 
     def _tables(self):
         try:
