@@ -1,1 +1,11 @@
 """The jobs behind ``crowdskill demo ...``: end-to-end runs that write reports and figures."""
+
+
+def add_control_argument(p, default):
+    """``--control`` on an evaluation's parser (``default``: what it falls back to)."""
+    from ..synthesis.controller import CONTROLS
+    p.add_argument("--control", choices=CONTROLS, default=None,
+                   help="crowdskill's control law: 'model' (an LQR on a local forward model "
+                        "where it regulates: holding at the goal, approaching the library; "
+                        "the GP along routes) or 'gp' (the paper's inverse GP everywhere); "
+                        f"default: {default}")

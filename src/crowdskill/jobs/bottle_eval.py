@@ -23,8 +23,8 @@ from ..evaluation import (Provenance, evaluate, ledger, parallel, starts_for, su
 from ..evaluation.graph import graph_report
 from ..evaluation.seeds import DEFAULT_TEST_CROWDS, role_of
 from ..mentors.bottle import beneath_start, crowd_demonstrations, turned_start
-from . import bottle_report
-from .bottle_methods import (BASELINES, CONTROLS, FRAME, PARAMS, build_library, cell_size,
+from . import add_control_argument, bottle_report
+from .bottle_methods import (BASELINES, FRAME, PARAMS, build_library, cell_size,
                              make_baselines, make_controller, nearest_demo)
 
 START_FAMILIES = {"beneath": beneath_start, "turned": turned_start}
@@ -69,12 +69,8 @@ def add_arguments(p):
     p.add_argument("--params", type=Path, default=None,
                    help="every method's parameters from this `crowdskill tune bottle` JSON "
                         "(its 'chosen'; default: the built-in PARAMS)")
-    p.add_argument("--control", choices=CONTROLS, default=None,
-                   help="crowdskill's control law: 'model' (an LQR on a local forward model "
-                        "where it regulates: holding at the goal, approaching the library; "
-                        "the GP along routes) or 'gp' (the paper's inverse GP everywhere); "
-                        "default: the tuned parameters' (the other is reported beside as "
-                        "the baseline crowdskill_gp)")
+    add_control_argument(p, "the tuned parameters' (the paper's configuration is reported "
+                            "beside as the baseline crowdskill_gp)")
     p.add_argument("--library", default=None, metavar="PATH|NAME",
                    help="evaluate this stored library (a file, or a library name with "
                         "--store), the crowd the service collected, instead of simulated "

@@ -15,7 +15,6 @@ from ..cells import data_scale
 from ..ensemble import PartitionEnsemble
 from ..library import KnowledgeLibrary
 from ..synthesis import SkillController
-from ..synthesis.controller import CONTROLS  # noqa: F401 (the choices of --control)
 from .discretization import sobol_cells, sobol_spacing
 
 FRAME = "tool"           # states seen from the tool: the puzzle is symmetric about the axis

@@ -42,8 +42,9 @@ from ..envs.bottle import BottleTask
 from ..evaluation import Provenance, TuningSplit, coarser, grid_search, write_result
 from ..evaluation.tuning import apart
 from ..mentors.bottle import beneath_start, crowd_demonstrations
-from .bottle_methods import (CONTROLS, FRAME, PAPER, PARAMS, build_library,
-                             make_baselines, make_controller)
+from ..synthesis.controller import CONTROLS
+from .bottle_methods import (FRAME, PAPER, PARAMS, build_library, make_baselines,
+                             make_controller)
 
 TUNING_RECORD = {"crowds": [100, 101, 102, 103, 104, 105, 106, 107, 109, 110],
                  "start_seed": 100, "starts_per_crowd": 20, "candidates_per_method": 8,

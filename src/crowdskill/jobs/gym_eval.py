@@ -21,6 +21,7 @@ from ..envs.gym_tasks import TASKS, TaskDescription
 from ..evaluation import (Provenance, TuningSplit, evaluate, ledger, parallel, starts_for,
                           write_result)
 from ..evaluation.seeds import role_of
+from . import add_control_argument
 from . import gym_methods as gm
 from .gym_oracle import upper_bound
 
@@ -52,12 +53,7 @@ def register(sub):
     p.add_argument("--candidates", type=int, default=None,
                    help=f"candidates per method (default {gm.CANDIDATES_PER_METHOD}; --quick: 2)")
     p.add_argument("--methods", nargs="+", default=list(gm.ALL), choices=list(gm.ALL))
-    p.add_argument("--control", choices=("gp", "model"), default=None,
-                   help="crowdskill's control law: 'model' (an LQR on a local forward model "
-                        "where it regulates: holding at the goal, approaching the library; "
-                        "the GP along routes) or 'gp' (the paper's inverse GP everywhere); "
-                        "default: chosen on the tuning split with the other knobs (the "
-                        "paper's is reported beside as crowdskill_gp)")
+    add_control_argument(p, "chosen on the tuning split with the other knobs")
     p.add_argument("--quick", action="store_true",
                    help="10 starts, 3 tuning starts, 2 candidates per method, no demonstration "
                         "sweep")
