@@ -838,3 +838,19 @@ def test_reads_do_not_wait_behind_the_queue_of_writes():
     i = log.index(("read", "the library"))
     assert i < len(log) - 2  # answered before the queue drained
     assert log[i - 1][0] == "write end"  # between two writes, not inside one
+
+
+def test_the_task_registry_names_its_teleoperation_sessions_without_the_service():
+    """tasks.py and service/teleop.py imported each other; the registry now names a
+    task's session and the service builds it."""
+    import subprocess
+    import sys
+    out = subprocess.run([sys.executable, "-c", (
+        "import sys; from crowdskill import tasks; t = tasks.get('bottle'); "
+        "t.spaces(); print(t.teleop, any(m.startswith('crowdskill.service') "
+        "for m in sys.modules))")], capture_output=True, text=True, check=True).stdout.split()
+    assert out == ["crowdskill.service.teleop:BottleSession", "False"], out
+    from crowdskill import tasks
+    from crowdskill.service.teleop import BlockSession, session_for
+    space = tasks.get("block").spaces()[0]
+    assert isinstance(session_for(space, np.random.default_rng(0)), BlockSession)

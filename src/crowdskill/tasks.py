@@ -17,13 +17,15 @@ from typing import Callable
 class Task:
     """``spaces() -> (states, controls)``; ``goal() -> state or Region`` (None: set per
     episode); ``library_defaults() -> dict`` of :class:`~crowdskill.library.KnowledgeLibrary`
-    parameters (None: chosen from the data, :mod:`crowdskill.cells`); ``teleop(rng) ->
-    session`` (:mod:`crowdskill.service.teleop`)."""
+    parameters (None: chosen from the data, :mod:`crowdskill.cells`); ``teleop``: the
+    name (``"module:Class"``) of the teleoperation session the service builds with
+    ``Class(rng)`` (:func:`crowdskill.service.teleop.session_for`), named, not imported,
+    so that the registry does not depend on the service."""
     name: str
     spaces: Callable
     goal: Callable | None = None
     library_defaults: Callable | None = None
-    teleop: Callable | None = None
+    teleop: str | None = None
 
 
 class UnknownName(KeyError):
@@ -72,11 +74,6 @@ def _block_spaces():
     return env.state_space(), env.control_space()
 
 
-def _block_session(rng):
-    from .service.teleop import BlockSession
-    return BlockSession(rng)
-
-
 def _bottle_spaces():
     from .envs.bottle import control_space, state_space
     from .jobs.bottle_methods import FRAME
@@ -94,11 +91,6 @@ def _bottle_defaults():
     return empty_library_params()
 
 
-def _bottle_session(rng):
-    from .service.teleop import BottleSession
-    return BottleSession(rng)
-
-
 def _gym(env_id):
     def spaces():
         from .envs.gym_tasks import TASKS
@@ -112,7 +104,8 @@ def _gym(env_id):
 
 
 register(Task("block", _block_spaces, None, lambda: {"cell_size": 0.05, "segment_points": 5},
-              _block_session))
-register(Task("bottle", _bottle_spaces, _bottle_goal, _bottle_defaults, _bottle_session))
+              "crowdskill.service.teleop:BlockSession"))
+register(Task("bottle", _bottle_spaces, _bottle_goal, _bottle_defaults,
+              "crowdskill.service.teleop:BottleSession"))
 for _id in ("Pendulum-v1", "InvertedPendulum-v5"):
     register(_gym(_id))

@@ -80,10 +80,15 @@ class BottleSession:
 
 def session_for(space, rng):
     """The teleoperation session of the registered task whose state space is this
-    library's (:func:`crowdskill.tasks.for_space`), or None."""
+    library's (:func:`crowdskill.tasks.for_space`; its ``teleop`` names the class), or
+    None."""
+    import importlib
     from ..tasks import for_space
     task = for_space(space)
-    return None if task is None or task.teleop is None else task.teleop(rng)
+    if task is None or task.teleop is None:
+        return None
+    module, _, name = task.teleop.partition(":")
+    return getattr(importlib.import_module(module), name)(rng)
 
 
 def record(session, space, mentor, ts, xs, us, reached):
