@@ -5,6 +5,7 @@ import os
 import shutil
 
 import httpx
+import numpy as np
 import pytest
 
 from crowdskill.service.testing import Server, add_mentor
@@ -83,20 +84,49 @@ def test_drive_the_block_to_the_goal_in_a_browser(tmp_path):
         assert r["new_cells"] > 0
 
 
+def _pixels(page):
+    """The 3-D view's pixels (RGBA, as the page drew them)."""
+    import numpy as np
+    data = page.eval_on_selector("#view3d", "c => Array.from(c.getContext('webgl2') ? "
+                                 "(() => { const g = c.getContext('webgl2'); const a = new "
+                                 "Uint8Array(c.width * c.height * 4); g.readPixels(0, 0, "
+                                 "c.width, c.height, g.RGBA, g.UNSIGNED_BYTE, a); return a; })()"
+                                 " : [])")
+    return np.array(data, np.uint8).reshape(-1, 4)
+
+
 def test_teleoperate_the_bottle_in_a_browser(tmp_path):
-    """The bottle puzzle on the server, the tool lowered toward the neck with the keys;
-    stopping with Esc saves the (failed) episode as the mentor's demonstration."""
+    """The bottle puzzle on the server in a 3-D view of the simulation's own geometry
+    (drawn: not one colour; it changes as the tool moves), every request to the service
+    itself, the tool lowered toward the neck with the keys; stopping with Esc saves the
+    (failed) episode as the mentor's demonstration."""
     from playwright.sync_api import sync_playwright
     token = add_mentor(tmp_path, "bottle-mentor")
     with Server(tmp_path, libraries=("bottle",)) as srv, sync_playwright() as p:
-        browser, page = _open_teleop(p, srv, token, "bottle")
+        requests = []
+        browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=[
+            "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+            "--disable-background-networking", "--disable-component-update", "--disable-sync"])
+        page = browser.new_page()
+        page.on("request", lambda r: requests.append(r.url))
+        page.on("websocket", lambda w: requests.append(w.url))
+        page.goto(srv.url + "/teleop")
+        page.fill("#token", token)
+        page.fill("#library", "bottle")
+        page.click("#start")
         page.wait_for_function("document.getElementById('state').dataset.kind === 'bottle'",
                                timeout=20000)
+        page.wait_for_function("document.getElementById('view3d').dataset.ready === '1'",
+                               timeout=20000)
+        page.wait_for_timeout(300)
+        before = _pixels(page)
         z0 = page.eval_on_selector("#state", "e => JSON.parse(e.dataset.corner)[2]")
         page.keyboard.down("s")
         page.wait_for_timeout(1500)
         page.keyboard.up("s")
         z1 = page.eval_on_selector("#state", "e => JSON.parse(e.dataset.corner)[2]")
+        after = _pixels(page)
+        page.screenshot(path=str(tmp_path / "teleop-3d.png"))
         page.keyboard.down("Escape")
         page.wait_for_function("document.getElementById('status').textContent.startsWith('ended')",
                                timeout=30000)
@@ -104,6 +134,11 @@ def test_teleoperate_the_bottle_in_a_browser(tmp_path):
         browser.close()
         assert z1 < z0 - 0.02, (z0, z1)  # the tool went down
         assert hz >= 30, hz
+        assert len(before) > 10_000 and len(np.unique(before, axis=0)) > 20  # a scene
+        assert (np.abs(after.astype(int) - before).sum(1) > 30).sum() > 200  # it moved
+        host = srv.url.split("//")[1]
+        assert requests and all(u.split("//")[1].startswith(host) for u in requests), requests
+        assert any(u.endswith("/static/vendor/three/three.module.js") for u in requests)
         r = _own_demonstrations(srv, token, "bottle")
         demos = r["demonstrations"]
         assert len(demos) == 1 and demos[0]["mentor"] == "bottle-mentor"

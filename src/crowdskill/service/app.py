@@ -330,6 +330,12 @@ def create_app(data_dir, rate_per_minute=RATE_PER_MINUTE, max_body=MAX_BODY,
     async def teleop_page():
         return (Path(__file__).with_name("static") / "teleop.html").read_text()
 
+    # the page's scripts (its 3-D view and the three.js it vendors): the page loads
+    # nothing from anywhere but this service, and like the page they need no token
+    from starlette.staticfiles import StaticFiles
+    app.mount("/static", StaticFiles(directory=Path(__file__).with_name("static")),
+              name="static")
+
     sessions = {"active": 0}
 
     @app.websocket("/v1/teleop/{name}")

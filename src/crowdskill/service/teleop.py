@@ -28,6 +28,10 @@ class BlockSession:
     def state(self):
         return self.env.state.copy()
 
+    def scene(self):
+        """Nothing to build: the page draws the block on its own."""
+        return None
+
     def frame(self):
         x = self.env.state
         return {"kind": "block", "x": float(x[0]), "v": float(x[1]), "goal": self.goal}
@@ -59,13 +63,27 @@ class BottleSession:
     def state(self):
         return self.env.observe()
 
+    def scene(self):
+        """The simulation's own geometry for the page's 3-D view (sent once), and the
+        goal: the ball's height above the neck (:func:`~crowdskill.envs.bottle.goal_region`)."""
+        from ..envs import mujoco_scene
+        from ..envs.bottle import goal_region
+        self._scene = mujoco_scene.scene(self.env.model)
+        lo, hi = goal_region("world").bounds["ball_z"]
+        return {**self._scene, "goal": {"ball_z": [float(lo), float(min(hi, 1.0))]}}
+
     def frame(self):
+        from ..envs import mujoco_scene
         from ..mentors.bottle import tool_axes
         s = self.env.get_state()
         foot, _, rod = tool_axes(s[3:6])
         r = lambda a: [round(float(v), 5) for v in a]
-        return {"kind": "bottle", "corner": r(s[:3]), "rod": r(rod), "foot": r(foot),
-                "ball": r(s[6:9])}
+        out = {"kind": "bottle", "corner": r(s[:3]), "rod": r(rod), "foot": r(foot),
+               "ball": r(s[6:9])}
+        if getattr(self, "_scene", None):
+            out["poses"] = mujoco_scene.poses(self.env.model, self.env.data,
+                                              self._scene["bodies"])
+        return out
 
     def step(self, command):
         from ..envs.bottle import control_to_tool
@@ -131,7 +149,10 @@ async def run_session(ws, h, name, who, receive, refuse):
         for k in range(sess.max_steps):
             await asyncio.sleep(max(0.0, t0 + k * sess.dt - loop.time()))
             x = sess.state()
-            await ws.send_json({"t": k * sess.dt, **sess.frame()})
+            # the first frame carries what the page builds its view from, if anything
+            scene = sess.scene() if k == 0 else None
+            await ws.send_json({"t": k * sess.dt, **sess.frame(),
+                                **({"scene": scene} if scene else {})})
             msg = await receive()
             cmd = msg.get("command", [msg.get("force", 0.0)])
             try:

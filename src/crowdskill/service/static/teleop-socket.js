@@ -1,0 +1,23 @@
+// The teleoperation socket, in a worker of its own: every frame is answered at once with
+// the page's latest command, so that drawing (a 3-D view rendered in software, a busy
+// page) never slows the control loop. The page posts {start: {url, token}} and, whenever
+// the keys or a gamepad change, {command: [...]} or {stop: true}; frames and the final
+// answer come back to it as they arrive.
+let ws = null, command = [0, 0, 0, 0, 0, 0], stop = false;
+onmessage = ev => {
+  const m = ev.data;
+  if (m.command) command = m.command;
+  if (m.stop) stop = true;
+  if (m.start) {
+    if (ws) ws.close();
+    stop = false;
+    ws = new WebSocket(m.start.url);
+    ws.onopen = () => ws.send(JSON.stringify({token: m.start.token}));  // never in the URL
+    ws.onmessage = e => {
+      const f = JSON.parse(e.data);
+      if (!f.error && !f.done) ws.send(JSON.stringify(stop ? {stop: true} : {command}));
+      postMessage(f);
+    };
+    ws.onclose = e => postMessage({closed: e.reason || String(e.code)});
+  }
+};
