@@ -854,3 +854,30 @@ def test_the_task_registry_names_its_teleoperation_sessions_without_the_service(
     from crowdskill.service.teleop import BlockSession, session_for
     space = tasks.get("block").spaces()[0]
     assert isinstance(session_for(space, np.random.default_rng(0)), BlockSession)
+
+
+def test_after_an_episode_the_page_hears_whether_the_library_now_routes_from_its_start(
+        teleop_app):
+    """The mentor's feedback: new cells, and whether the library finds a way to the goal
+    from where the episode began: not after a few frames of standing still, yes after
+    the block was driven to the mark."""
+    client, tok = teleop_app
+
+    def episode(drive):
+        with client.websocket_connect("/v1/teleop/block") as ws:
+            ws.send_json({"token": tok})
+            for k in range(3000):
+                f = ws.receive_json()
+                if f.get("done"):
+                    return f
+                if drive is None and k >= 3:
+                    ws.send_json({"stop": True})
+                    continue
+                err = f["goal"] - f["x"]
+                ws.send_json({"command": [float(np.clip(4.0 * err - 2.0 * f["v"], -1, 1))]}
+                             if drive else {"command": [0.0]})
+    idle = episode(None)
+    assert idle["routes_from_start"] is False and idle["outcome"] == "failure"
+    done = episode(True)
+    assert done["outcome"] == "success", done
+    assert done["routes_from_start"] is True and done["new_cells"] > 0

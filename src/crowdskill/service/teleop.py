@@ -44,6 +44,13 @@ class BlockSession:
     def meta(self):
         return {"goal": self.goal}
 
+    def goal_state(self, space):
+        """Where the library should route this episode's start to: the mark, at rest
+        (within the env's success tolerance)."""
+        from ..goals import Region
+        (x, v), (tx, tv) = space.names[:2], self.env.goal_tolerance
+        return Region(space, {x: (self.goal - tx, self.goal + tx), v: (-tv, tv)})
+
 
 class BottleSession:
     """The bottle puzzle: the mentor pushes and turns the L-shaped tool (world-frame
@@ -71,6 +78,11 @@ class BottleSession:
         self._scene = mujoco_scene.scene(self.env.model)
         lo, hi = goal_region("world").bounds["ball_z"]
         return {**self._scene, "goal": {"ball_z": [float(lo), float(min(hi, 1.0))]}}
+
+    def goal_state(self, space):
+        """The task's goal region in the library's states (the ball above the neck)."""
+        from ..tasks import for_space
+        return for_space(space).goal()
 
     def frame(self):
         from ..envs import mujoco_scene
@@ -192,10 +204,24 @@ async def run_session(ws, h, name, who, receive, refuse):
         await asyncio.sleep(0.1)
     rows = await asyncio.to_thread(h.mine, who[0])
     total = sum(d["new_cells"] for d in rows)
+    # what the mentor taught: does the library now route from where this episode began?
+    # (None while the demonstration waits for the library's builder)
+    routes = None if new is None else await asyncio.to_thread(
+        h.read, lambda lib: _routes(lib, xs[0], sess.goal_state(space)))
     try:
         await ws.send_json({"done": True, "demo_id": r["id"], "new_cells": new,
                             "queued": new is None, "total_new_cells": total,
+                            "routes_from_start": routes,
                             "frames_per_s": hz, "outcome": "success" if reached else "failure"})
         await ws.close()
     except (WebSocketDisconnect, RuntimeError):
         pass
+
+
+def _routes(lib, start, goal):
+    from ..routing import NoRoute
+    try:
+        lib.route(np.asarray(start, np.float64), goal)
+        return True
+    except NoRoute:
+        return False
