@@ -26,8 +26,8 @@ RELATIVE = ("tool_rz",)  # ... so the yaw itself is no feature, for any method
 PARAMS = {
     "crowdskill": {"cell_size_factor": 1.0, "segment_points": 5, "lookahead": 5,
                    "horizon": 12, "min_step": 0.01, "stall_seconds": 1.0,
-                   "fallback_distance": 4.0, "partitions": 1, "allocation": "cover",
-                   "control": "model", "rho": 1.0},
+                   "fallback_distance": 4.0, "partitions": 3, "allocation": "arrival",
+                   "control": "gp", "rho": 1.0},
     # the median data scale of the tuning crowds: a library that starts empty (the
     # service's) has no data to measure
     "reference_data_scale": 0.02733,
