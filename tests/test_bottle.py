@@ -239,6 +239,28 @@ def test_tuning_the_bottle_refuses_a_test_seed(tmp_path):
     assert not (tmp_path / "t.json").exists()
 
 
+def test_a_tuning_cut_off_part_way_goes_on_where_it_stopped(tmp_path, capsys):
+    """The file is written after every method; --resume keeps the methods it holds (same
+    split, same clean code) and runs only the others."""
+    import json
+
+    from crowdskill.cli import main
+    from crowdskill.evaluation import Provenance
+    out = tmp_path / "t.json"
+    base = ["tune", "bottle", "--crowd-seeds", "100", "--starts", "1", "--json", str(out)]
+    assert main(base + ["--methods", "knn"]) == 0
+    first = json.loads(out.read_text())
+    assert first["complete"] and set(first["methods"]) == {"knn"}
+    if Provenance().dirty:
+        pytest.skip("the checkout's code is modified: a resumed run keeps nothing by design")
+    capsys.readouterr()
+    assert main(base + ["--methods", "knn", "graph_search", "--resume"]) == 0
+    assert "knn: kept from" in capsys.readouterr().out
+    again = json.loads(out.read_text())
+    assert again["complete"] and set(again["methods"]) == {"knn", "graph_search"}
+    assert again["methods"]["knn"] == first["methods"]["knn"]
+
+
 def _recorded(name):
     import json
     from pathlib import Path
@@ -257,6 +279,7 @@ def test_crowdskill_bottle_parameters_are_the_tuning_output():
     r = _recorded("bottle-tuning.json")
     if r is None:
         pytest.skip("no tuning result recorded")
+    assert r.get("complete", True), "the recorded tuning stopped part way: --resume it"
     assert r["chosen"] == json.loads(json.dumps(PARAMS))
     assert r["split"] == TuningSplit(TUNING_RECORD["crowds"], TUNING_RECORD["start_seed"],
                                      TUNING_RECORD["starts_per_crowd"]).to_dict()

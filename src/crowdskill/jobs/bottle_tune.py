@@ -72,6 +72,10 @@ def register(sub):
     p.add_argument("--jobs", type=int, default=1,
                    help="processes the validation episodes run in (the same episodes)")
     p.add_argument("--json", type=Path, default=Path("benchmarks/results/bottle-tuning.json"))
+    p.add_argument("--resume", action="store_true",
+                   help="keep the methods already in --json from this code and split (the "
+                        "file is written after every method, so a run cut off part way "
+                        "goes on where it stopped)")
     p.set_defaults(func=run)
 
 
@@ -145,7 +149,19 @@ def run(args):
     chosen["reference_data_scale"] = round(float(np.median(
         [data_scale(task.space, [d.states for d in c], DEFAULT_KNOBS["segment_points"])
          for c in crowds])), 5)
-    if "crowdskill" in args.methods:
+    crowd_info = [{"seed": s, "demo_failures": f} for s, f in zip(split.crowd_seeds, failures)]
+    if args.resume:
+        for name, (best, rec) in _kept(args.json, split, prov).items():
+            chosen[name], record[name] = best, rec
+            print(f"{name}: kept from {args.json}")
+
+    def save():  # after every method: a run cut off part way keeps what it finished
+        done = all(m in record for m in args.methods)
+        write_result(args.json, {"split": split.to_dict(), "crowds": crowd_info,
+                                 "chosen": chosen, "methods": record, "complete": done},
+                     prov)
+
+    if "crowdskill" in args.methods and "crowdskill" not in record:
         best, s1, n1 = grid_search(task, candidates("crowdskill-cells", control=args.control),
                                    ours, name="crowdskill cell size", prefer=coarser, **search)
         at = next(s for s in s1 if s["params"] == best)
@@ -158,17 +174,33 @@ def run(args):
             best = top["params"]
         chosen["crowdskill"] = best
         record["crowdskill"] = {"scores": s1 + s2, "episodes": n1 + n2}
+        save()
     for name in BASELINES_TUNED:
-        if name in args.methods:
+        if name in args.methods and name not in record:
             best, sc, n = grid_search(task, candidates(name), baseline(name), name=name,
                                       prefer=coarser, **search)
             chosen[name] = best
             record[name] = {"scores": sc, "episodes": n}
-    crowd_info = [{"seed": s, "demo_failures": f} for s, f in zip(split.crowd_seeds, failures)]
-    write_result(args.json, {"split": split.to_dict(), "crowds": crowd_info, "chosen": chosen,
-                             "methods": record}, prov)
+            save()
+    save()
     print(f"wrote {args.json}")
     return 0
+
+
+def _kept(path, split, prov):
+    """``{method: (chosen, record)}`` of the tuning file at ``path`` that a resumed run
+    keeps: all of them if the file was made on this split from this code (its commit's
+    files it imported are this checkout's, clean), none otherwise."""
+    import json
+    if not Path(path).exists():
+        return {}
+    old = json.loads(Path(path).read_text())
+    made = old.get("provenance", {})
+    if (old.get("split") != split.to_dict() or made.get("dirty") is not False
+            or not prov.same_code_as(made.get("commit"), made.get("code"))):
+        print(f"{path}: another split or other code; nothing kept")
+        return {}
+    return {m: (old["chosen"][m], rec) for m, rec in old.get("methods", {}).items()}
 
 
 def _shared_library(task, crowds, ci, p, cache):
