@@ -254,11 +254,12 @@ def test_a_tuning_cut_off_part_way_goes_on_where_it_stopped(tmp_path, capsys):
     if Provenance().dirty:
         pytest.skip("the checkout's code is modified: a resumed run keeps nothing by design")
     capsys.readouterr()
-    assert main(base + ["--methods", "knn", "graph_search", "--resume"]) == 0
-    assert "knn: kept from" in capsys.readouterr().out
+    assert main(base + ["--methods", "knn", "--resume"]) == 0
+    said = capsys.readouterr().out
+    assert "knn: kept from" in said and "knn:" not in said.replace("knn: kept from", "")
     again = json.loads(out.read_text())
-    assert again["complete"] and set(again["methods"]) == {"knn", "graph_search"}
-    assert again["methods"]["knn"] == first["methods"]["knn"]
+    assert again["complete"] and again["methods"] == first["methods"]
+    assert again["chosen"] == first["chosen"]
 
 
 def _recorded(name):
