@@ -881,3 +881,39 @@ def test_after_an_episode_the_page_hears_whether_the_library_now_routes_from_its
     done = episode(True)
     assert done["outcome"] == "success", done
     assert done["routes_from_start"] is True and done["new_cells"] > 0
+
+
+def test_a_mentor_can_pause_undo_and_slow_down(teleop_app, tmp_path):
+    """Assisted controls (issue 40 item 2): a pause freezes the simulation (frames go on,
+    marked paused, nothing recorded); an undo of the last seconds puts the state back
+    exactly where it was then and cuts the episode there; a speed scale shrinks the
+    control; the stored demonstration is what remained."""
+    client, tok = teleop_app
+    with client.websocket_connect("/v1/teleop/block") as ws:
+        ws.send_json({"token": tok})
+        seen = []
+        for _ in range(30):                                  # push for 30 frames
+            seen.append(ws.receive_json())
+            ws.send_json({"command": [1.0]})
+        f = ws.receive_json()
+        for _ in range(10):                                  # paused: nothing moves
+            ws.send_json({"pause": True, "command": [1.0]})
+            g = ws.receive_json()
+            assert g["paused"] and (g["x"], g["v"], g["t"]) == (f["x"], f["v"], f["t"])
+        ws.send_json({"undo": 0.2})                # 10 frames of 0.02 s back, still paused
+        g = ws.receive_json()
+        assert g["paused"]
+        assert (g["x"], g["v"], g["t"]) == (seen[20]["x"], seen[20]["v"], seen[20]["t"])
+        ws.send_json({"command": [1.0], "speed": 0.25})      # a quarter of the force
+        ws.receive_json()
+        ws.send_json({"stop": True})
+        done = ws.receive_json()
+        while not done.get("done"):
+            done = ws.receive_json()
+    from crowdskill.library.store import open_store
+    store = open_store(str(tmp_path / "libraries" / "block.sqlite"), writer=False)
+    d = store.load_demonstration(done["demo_id"], 2, 1)
+    store.close()
+    forces = list(d.controls[:, 0])
+    assert len(forces) == 20 + 2 + 1     # 20 kept, the slow push, the stop, the last point
+    assert forces[0] == forces[19] and forces[20] == pytest.approx(0.25 * forces[0])

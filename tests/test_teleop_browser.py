@@ -119,6 +119,13 @@ def test_teleoperate_the_bottle_in_a_browser(tmp_path):
         page.wait_for_function("document.getElementById('view3d').dataset.ready === '1'",
                                timeout=20000)
         page.wait_for_timeout(300)
+        page.keyboard.press("p")                       # paused: the clock stands still
+        page.wait_for_function("document.getElementById('status').textContent === 'paused'",
+                               timeout=10000)
+        t_a = page.text_content("#state")
+        page.wait_for_timeout(400)
+        t_b = page.text_content("#state")
+        page.keyboard.press("p")
         before = _pixels(page)
         z0 = page.eval_on_selector("#state", "e => JSON.parse(e.dataset.corner)[2]")
         page.keyboard.down("s")
@@ -132,6 +139,7 @@ def test_teleoperate_the_bottle_in_a_browser(tmp_path):
                                timeout=30000)
         hz = float(page.get_attribute("#taught", "data-hz"))
         browser.close()
+        assert t_a == t_b, (t_a, t_b)
         assert z1 < z0 - 0.02, (z0, z1)  # the tool went down
         assert hz >= 30, hz
         assert len(before) > 10_000 and len(np.unique(before, axis=0)) > 20  # a scene

@@ -9,7 +9,34 @@ import numpy as np
 from ..demonstrations import Demonstration
 
 
-class BlockSession:
+class Session:
+    """What the sessions share: ``step(command)`` for the page's command (each axis
+    -1..1), and ``rewind(frames)``, the mentor's undo, which replays the episode's
+    commands from its start up to the cut (the simulation is deterministic, so nothing
+    of the simulator's own state is copied or reached into)."""
+
+    def _begin(self, options, seed):
+        # the same seed again on a rewind: what the reset draws (the block's friction)
+        # is drawn again alike
+        self._options, self._seed, self._commands = options, seed, []
+        self.env.reset(seed=seed, options=options)
+        self.dt, self.max_steps = self.env.dt, self.env.max_steps
+
+    def step(self, command):
+        out = self._step(command)
+        self._commands.append(list(command))
+        return out
+
+    def rewind(self, frames):
+        """Undo the last ``frames`` steps; returns how many steps remain."""
+        keep = self._commands[:max(0, len(self._commands) - int(round(frames)))]
+        self._begin(self._options, self._seed)
+        for c in keep:
+            self.step(c)
+        return len(keep)
+
+
+class BlockSession(Session):
     """The block (paper Fig. 2): push it to the green mark and stop there."""
 
     task = "block: reach and stop"
@@ -22,8 +49,7 @@ class BlockSession:
         while abs(goal - start) < 0.3:
             goal = rng.uniform(0.1, 0.9)
         self.goal = float(goal)
-        self.env.reset(options={"state": [start, 0.0], "goal": [goal, 0.0]})
-        self.dt, self.max_steps = self.env.dt, self.env.max_steps
+        self._begin({"state": [start, 0.0], "goal": [goal, 0.0]}, int(rng.integers(2 ** 31)))
 
     def state(self):
         return self.env.state.copy()
@@ -36,7 +62,7 @@ class BlockSession:
         x = self.env.state
         return {"kind": "block", "x": float(x[0]), "v": float(x[1]), "goal": self.goal}
 
-    def step(self, command):
+    def _step(self, command):
         u = np.array([float(np.clip(command[0], -1, 1)) * self.env.max_force])
         _, _, term, trunc, info = self.env.step(u)
         return u, bool(term), bool(trunc), bool(info.get("success", False))
@@ -52,7 +78,7 @@ class BlockSession:
         return Region(space, {x: (self.goal - tx, self.goal + tx), v: (-tv, tv)})
 
 
-class BottleSession:
+class BottleSession(Session):
     """The bottle puzzle: the mentor pushes and turns the L-shaped tool (world-frame
     wrench from the keys); the demonstration is kept in the tool frame the library uses."""
 
@@ -64,8 +90,7 @@ class BottleSession:
         from ..envs.bottle import BottlePuzzleEnv
         from ..mentors.bottle import demo_start
         self.env = BottlePuzzleEnv(frame="tool")
-        self.env.reset(options={"state": demo_start(rng)})
-        self.dt, self.max_steps = self.env.dt, self.env.max_steps
+        self._begin({"state": demo_start(rng)}, int(rng.integers(2 ** 31)))
 
     def state(self):
         return self.env.observe()
@@ -97,7 +122,7 @@ class BottleSession:
                                               self._scene["bodies"])
         return out
 
-    def step(self, command):
+    def _step(self, command):
         from ..envs.bottle import control_to_tool
         c = np.clip(np.asarray(command, np.float64)[:6], -1, 1)
         u = control_to_tool(c * self.share * self.env.controls.high, self.env.get_state()[5])
@@ -154,26 +179,31 @@ async def run_session(ws, h, name, who, receive, refuse):
         return await refuse(f"no teleoperation for library {name!r}: no registered "
                             "task with teleoperation has its states", 4422)
     ts, xs, us = [], [], []
-    reached = False
+    reached = paused = False
     loop = asyncio.get_running_loop()
     t0 = loop.time()
+    tick = 0  # frames sent; k: steps simulated (a pause sends frames without steps)
     try:
-        for k in range(sess.max_steps):
-            await asyncio.sleep(max(0.0, t0 + k * sess.dt - loop.time()))
-            x = sess.state()
+        # a session ends at the episode's time limit, or (paused, undone) after frames
+        # worth four times it: a paused page does not hold a session for good
+        while len(ts) < sess.max_steps and tick < 4 * sess.max_steps:
+            await asyncio.sleep(max(0.0, t0 + tick * sess.dt - loop.time()))
+            tick += 1
+            k, x = len(ts), sess.state()
             # the first frame carries what the page builds its view from, if anything
-            scene = sess.scene() if k == 0 else None
+            scene = sess.scene() if tick == 1 else None
             await ws.send_json({"t": k * sess.dt, **sess.frame(),
-                                **({"scene": scene} if scene else {})})
+                                **({"scene": scene} if scene else {}),
+                                **({"paused": True} if paused else {})})
             msg = await receive()
-            cmd = msg.get("command", [msg.get("force", 0.0)])
-            try:
-                cmd = [float(c) for c in (cmd if isinstance(cmd, list) else [cmd])]
-            except (TypeError, ValueError):
-                raise Malformed("command: a list of numbers") from None
-            cmd = cmd[:sess.axes] + [0.0] * max(0, sess.axes - len(cmd))
-            if not all(np.isfinite(cmd)):
-                raise Malformed("command: numbers must be finite")
+            if "undo" in msg:  # back by this many seconds: the episode is cut there
+                cut = await asyncio.to_thread(sess.rewind, _seconds(msg["undo"]) / sess.dt)
+                del ts[cut:], xs[cut:], us[cut:]
+                continue
+            paused = bool(msg.get("pause", False))
+            if paused:  # the simulation holds still; frames go on, nothing is recorded
+                continue
+            cmd = _command(msg, sess.axes)
             u, term, trunc, success = await asyncio.to_thread(sess.step, cmd)
             ts.append(k * sess.dt)
             xs.append(x)
@@ -189,7 +219,7 @@ async def run_session(ws, h, name, who, receive, refuse):
         pass
     if len(ts) < 2:
         return
-    hz = len(ts) / max(loop.time() - t0, 1e-9)
+    hz = tick / max(loop.time() - t0, 1e-9)
     demo = record(sess, space, who[0], ts, xs, us, reached)
     try:
         r = await h.upload(demo, None)
@@ -225,3 +255,32 @@ def _routes(lib, start, goal):
         return True
     except NoRoute:
         return False
+
+
+# a mentor's speed scale: down to a tenth of the keys' usual share, for fine work
+SPEEDS = (0.1, 1.0)
+
+
+def _seconds(v):
+    try:
+        v = float(v)
+    except (TypeError, ValueError):
+        raise Malformed("undo: a number of seconds") from None
+    if not np.isfinite(v) or v < 0:
+        raise Malformed("undo: a number of seconds, 0 or more")
+    return v
+
+
+def _command(msg, axes):
+    """The page's command (``axes`` numbers, -1..1 each), scaled by its ``speed``."""
+    cmd = msg.get("command", [msg.get("force", 0.0)])
+    try:
+        cmd = [float(c) for c in (cmd if isinstance(cmd, list) else [cmd])]
+        speed = float(msg.get("speed", 1.0))
+    except (TypeError, ValueError):
+        raise Malformed("command: a list of numbers (speed: a number)") from None
+    cmd = cmd[:axes] + [0.0] * max(0, axes - len(cmd))
+    if not all(np.isfinite(cmd)) or not np.isfinite(speed):
+        raise Malformed("command: numbers must be finite")
+    speed = float(np.clip(speed, *SPEEDS))
+    return [c * speed for c in cmd]

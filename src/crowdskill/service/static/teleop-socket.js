@@ -1,13 +1,17 @@
 // The teleoperation socket, in a worker of its own: every frame is answered at once with
 // the page's latest command, so that drawing (a 3-D view rendered in software, a busy
 // page) never slows the control loop. The page posts {start: {url, token}} and, whenever
-// the keys or a gamepad change, {command: [...]} or {stop: true}; frames and the final
+// the keys or a gamepad change, {command: [...]} or {stop: true}; {pause: bool},
+// {speed: 0.1..1} and {undo: seconds} for the assisted controls; frames and the final
 // answer come back to it as they arrive.
-let ws = null, command = [0, 0, 0, 0, 0, 0], stop = false;
+let ws = null, command = [0, 0, 0, 0, 0, 0], stop = false, pause = false, speed = 1, undo = 0;
 onmessage = ev => {
   const m = ev.data;
   if (m.command) command = m.command;
   if (m.stop) stop = true;
+  if (m.pause !== undefined) pause = m.pause;   // held until the page lifts it
+  if (m.speed !== undefined) speed = m.speed;
+  if (m.undo) undo = m.undo;                    // seconds, sent once
   if (m.start) {
     if (ws) ws.close();
     stop = false;
@@ -15,7 +19,11 @@ onmessage = ev => {
     ws.onopen = () => ws.send(JSON.stringify({token: m.start.token}));  // never in the URL
     ws.onmessage = e => {
       const f = JSON.parse(e.data);
-      if (!f.error && !f.done) ws.send(JSON.stringify(stop ? {stop: true} : {command}));
+      if (!f.error && !f.done) {
+        const reply = stop ? {stop: true} : undo ? {undo, pause} : {command, speed, pause};
+        undo = 0;
+        ws.send(JSON.stringify(reply));
+      }
       postMessage(f);
     };
     ws.onclose = e => postMessage({closed: e.reason || String(e.code)});
