@@ -90,6 +90,7 @@ class BottleSession(Session):
         from ..envs.bottle import BottlePuzzleEnv
         from ..mentors.bottle import demo_start
         self.env = BottlePuzzleEnv(frame="tool")
+        self._scene = None  # the geometry the page was sent (scene()): its bodies' poses
         self._begin({"state": demo_start(rng)}, int(rng.integers(2 ** 31)))
 
     def state(self):
@@ -117,7 +118,7 @@ class BottleSession(Session):
         r = lambda a: [round(float(v), 5) for v in a]
         out = {"kind": "bottle", "corner": r(s[:3]), "rod": r(rod), "foot": r(foot),
                "ball": r(s[6:9])}
-        if getattr(self, "_scene", None):
+        if self._scene:
             out["poses"] = mujoco_scene.poses(self.env.model, self.env.data,
                                               self._scene["bodies"])
         return out
