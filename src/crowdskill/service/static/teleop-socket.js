@@ -14,7 +14,8 @@ onmessage = ev => {
   if (m.undo) undo = m.undo;                    // seconds, sent once
   if (m.start) {
     if (ws) ws.close();
-    stop = false;
+    stop = pause = false;
+    undo = 0;
     ws = new WebSocket(m.start.url);
     ws.onopen = () => ws.send(JSON.stringify({token: m.start.token}));  // never in the URL
     ws.onmessage = e => {
