@@ -33,7 +33,6 @@ def register(sub):
 
 def run(args):
     from ..jobs import dataset_cmds
-    from ..library import KnowledgeLibrary
     prov = Provenance()
     n = max(1, args.frames // 1000)
     # 12-D states along smooth trajectories at 100 Hz, the bottle's dimensions
@@ -54,15 +53,14 @@ def run(args):
             lib.add_many(back)
             lib.close()
             t3 = time.perf_counter()
+            cells = lib.n_cells
             assert len(back) == len(demos)
             err = {k: max(float(np.abs(getattr(a, k) - getattr(b, k)).max())
                           for a, b in zip(demos, back)) for k in ("states", "controls", "t")}
-            cells = KnowledgeLibrary.open(str(tmp / f"{fmt}.sqlite"))
             rows.append({"format": fmt, "frames": frames, "write_s": t1 - t0,
                          "read_s": t2 - t1, "add_s": t3 - t2, "import_s": t3 - t1,
-                         "frames_per_s": frames / (t3 - t1), "cells": cells.n_cells,
+                         "frames_per_s": frames / (t3 - t1), "cells": cells,
                          "round_trip_error": err})
-            cells.close()
             print(f"{fmt}: import {rows[-1]['import_s']:.1f} s", flush=True)
         ref.close()
     print(table([[r["format"], r["frames"], r["write_s"], r["read_s"], r["add_s"],
