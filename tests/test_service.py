@@ -231,6 +231,20 @@ def test_service_benchmark_counts_an_upload_stored_twice(tmp_path):
     assert count_duplicates([("ann", "k", "a"), ("bob", "k", "b"), ("bob", None, "c")]) == 0
 
 
+def test_the_service_benchmark_times_teleoperation_while_8_mib_uploads_are_stored(tmp_path):
+    """``bench service``'s teleoperation phase: every session's frames are timed, and the
+    large uploads it reports were stored (an upload the service refused would stop it)."""
+    from crowdskill.bench.service_cmd import teleoperate
+    toks = [add_mentor(tmp_path, f"m{i}") for i in range(2)]
+    with Server(tmp_path, libraries=("block", "bottle")) as srv:
+        r = teleoperate(srv, toks, n_sessions=2, seconds=1.5, uploads=1)
+        n = len(httpx.get(srv.url + "/v1/libraries/block/demonstrations",
+                          headers={"Authorization": f"Bearer {toks[0]}"}).json()["demonstrations"])
+    assert r["sessions"] == 2 and r["large_uploads"] >= 1 and n >= 1
+    assert 0 < r["frame_p50_ms"] <= r["frame_p99_ms"] <= r["frame_max_ms"]
+    assert r["frames_per_s_min"] > 0
+
+
 def test_idempotency_keys_are_mentor_key_pairs(server):
     """Mentor "x:y" with key "k" and mentor "x" with key "y:k" are two uploads (a key
     built as "mentor:key" made the second a duplicate of the first, silently dropped)."""
@@ -663,11 +677,11 @@ def test_teleoperation_sessions_are_capped_rate_limited_and_simulated_off_the_lo
     import asyncio
     from fastapi.testclient import TestClient
     from starlette.websockets import WebSocketDisconnect
-    from crowdskill.service import teleop
+    from crowdskill.service import teleop_socket
     from crowdskill.service.app import create_app
     _block_library(tmp_path).close()
     tok, other = add_mentor(tmp_path, "ann"), add_mentor(tmp_path, "bob")
-    made, session_for = [], teleop.session_for
+    made, session_for = [], teleop_socket.session_for
 
     def on_a_thread(*a):
         try:
@@ -677,7 +691,7 @@ def test_teleoperation_sessions_are_capped_rate_limited_and_simulated_off_the_lo
             made.append("thread")
         return session_for(*a)
 
-    monkeypatch.setattr(teleop, "session_for", on_a_thread)
+    monkeypatch.setattr(teleop_socket, "session_for", on_a_thread)
 
     def refused(ws, says):
         assert says in ws.receive_json()["error"]
@@ -917,3 +931,86 @@ def test_a_mentor_can_pause_undo_and_slow_down(teleop_app, tmp_path):
     forces = list(d.controls[:, 0])
     assert len(forces) == 20 + 2 + 1     # 20 kept, the slow push, the stop, the last point
     assert forces[0] == forces[19] and forces[20] == pytest.approx(0.25 * forces[0])
+
+
+@pytest.fixture
+def bottle_app(tmp_path):
+    from fastapi.testclient import TestClient
+    from crowdskill.service.app import create_app
+    from crowdskill.service.cli import builtin_library
+    builtin_library(tmp_path, "bottle", None)
+    tok = add_mentor(tmp_path, "ann")
+    with TestClient(create_app(tmp_path)) as client:
+        yield client, tok
+
+
+def test_the_bottle_tool_follows_a_handle_that_keys_and_drags_move(bottle_app):
+    """The bottle's keys move a handle and the tool follows it: held down, the handle and
+    then the tool go down; released, the tool settles at the handle; a target (a drag)
+    puts the handle there and the tool goes after it."""
+    client, tok = bottle_app
+    with client.websocket_connect("/v1/teleop/bottle") as ws:
+        ws.send_json({"token": tok})
+        first = ws.receive_json()
+        assert "scene" in first and len(first["state"]) == 12
+        for _ in range(25):
+            ws.send_json({"command": [0, 0, -1, 0, 0, 0]})
+            f = ws.receive_json()
+        assert f["handle"][2] < first["handle"][2] - 0.03
+        for _ in range(40):
+            ws.send_json({"command": [0.0] * 6})
+            f = ws.receive_json()
+        assert f["corner"][2] < first["corner"][2] - 0.03
+        assert np.abs(np.subtract(f["corner"], f["handle"][:3])).max() < 0.005, f
+        goal = np.add(f["handle"], [0.03, 0, 0, 0, 0, 0]).tolist()
+        ws.send_json({"command": [0.0] * 6, "target": goal})
+        g = ws.receive_json()
+        assert g["handle"] == pytest.approx(goal, abs=1e-4)
+        for _ in range(40):
+            ws.send_json({"command": [0.0] * 6})
+            g = ws.receive_json()
+        assert g["corner"][0] > f["corner"][0] + 0.02
+        ws.send_json({"stop": True})
+
+
+@pytest.mark.parametrize("library, target", [("bottle", [0.0, 0.0]), ("bottle", "up"),
+                                             ("bottle", [0, 0, 0.1, 0, 0, float("nan")]),
+                                             ("block", [0.5])])
+def test_a_target_that_is_no_pose_of_the_task_handle_is_refused(tmp_path, library, target):
+    from fastapi.testclient import TestClient
+    from starlette.websockets import WebSocketDisconnect
+    from crowdskill.service.app import create_app
+    from crowdskill.service.cli import builtin_library
+    builtin_library(tmp_path, library, None)
+    tok = add_mentor(tmp_path, "ann")
+    with TestClient(create_app(tmp_path)) as client, \
+            client.websocket_connect(f"/v1/teleop/{library}") as ws:
+        ws.send_json({"token": tok})
+        ws.receive_json()
+        ws.send_text(json.dumps({"target": target}).replace("NaN", "1e999"))
+        assert "target" in ws.receive_json()["error"]
+        with pytest.raises(WebSocketDisconnect) as e:
+            ws.receive_json()
+        assert e.value.code == 4400
+
+
+def test_slow_motion_sends_the_frames_slower(teleop_app):
+    """At a time scale of a quarter, frames come at a quarter of the rate; the
+    simulated time per frame stays one control period."""
+    import time
+    client, tok = teleop_app
+
+    def frames(scale, n=15):
+        ws.send_json({"command": [0.0], "time_scale": scale})
+        f0, t0 = ws.receive_json(), time.perf_counter()
+        for _ in range(n):
+            ws.send_json({"command": [0.0], "time_scale": scale})
+            f = ws.receive_json()
+        return (time.perf_counter() - t0) / n, (f["t"] - f0["t"]) / n
+
+    with client.websocket_connect("/v1/teleop/block") as ws:
+        ws.send_json({"token": tok})
+        ws.receive_json()
+        (real, dt), (slow, dt_slow) = frames(1.0), frames(0.25)
+        ws.send_json({"stop": True})
+    assert dt == pytest.approx(dt_slow) and slow > 2.5 * real, (real, slow)

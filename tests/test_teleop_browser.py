@@ -22,8 +22,9 @@ def _chromium():
         pytest.skip("Debian's chromium is not installed")
 
 
-def _open_teleop(p, srv, token, library):
-    """Debian's Chromium on the teleoperation page, logged in, the episode started."""
+def _open_teleop(p, srv, token, library, time_scale=None):
+    """Debian's Chromium on the teleoperation page, logged in (in slow motion at
+    ``time_scale`` if given), the episode started."""
     browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=[
         "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
         "--disable-background-networking", "--disable-component-update", "--disable-sync"])
@@ -31,6 +32,8 @@ def _open_teleop(p, srv, token, library):
     page.goto(srv.url + "/teleop")
     page.fill("#token", token)
     page.fill("#library", library)
+    if time_scale is not None:
+        page.fill("#time", str(time_scale))
     page.click("#start")
     return browser, page
 
@@ -134,12 +137,36 @@ def test_teleoperate_the_bottle_in_a_browser(tmp_path):
         z1 = page.eval_on_selector("#state", "e => JSON.parse(e.dataset.corner)[2]")
         after = _pixels(page)
         page.screenshot(path=str(tmp_path / "teleop-3d.png"))
+        # a Shift-drag across the view pulls the handle along the view's plane, and the tool
+        # follows it (the camera looks at the bottle from -x, -y: right on screen is +x, +y)
+        handle = lambda: np.array(page.eval_on_selector("#state", "e => JSON.parse(e.dataset.handle)"))
+        corner = lambda: np.array(page.eval_on_selector("#state", "e => JSON.parse(e.dataset.corner)"))
+        h0, c0 = handle(), corner()
+        box = page.locator("#view3d").bounding_box()
+        x, y = box["x"] + box["width"] / 2, box["y"] + box["height"] / 2
+        page.keyboard.down("Shift")
+        page.mouse.move(x, y)
+        page.mouse.down()
+        for i in range(1, 11):
+            page.mouse.move(x + 8 * i, y, steps=2)
+            page.wait_for_timeout(40)
+        page.mouse.up()
+        page.keyboard.up("Shift")
+        page.wait_for_timeout(600)
+        h1, c1 = handle(), corner()
+        xr = page.get_attribute("#xr", "data-offered")
+        headset_hidden = page.is_hidden("#headset")
         page.keyboard.down("Escape")
         page.wait_for_function("document.getElementById('status').textContent.startsWith('ended')",
                                timeout=30000)
         hz = float(page.get_attribute("#taught", "data-hz"))
         browser.close()
         assert t_a == t_b, (t_a, t_b)
+        moved = (h1 - h0)[:3]
+        assert np.linalg.norm(moved) > 0.01 and moved[0] + moved[1] > 0.01, (h0, h1)
+        assert (c1 - c0)[:2] @ moved[:2] > 0, (c0, c1)  # the tool follows the handle
+        # headless Chromium offers no headset: the page says so and keeps the 3-D view
+        assert xr == "false" and headset_hidden
         assert z1 < z0 - 0.02, (z0, z1)  # the tool went down
         assert hz >= 30, hz
         assert len(before) > 10_000 and len(np.unique(before, axis=0)) > 20  # a scene
@@ -152,3 +179,86 @@ def test_teleoperate_the_bottle_in_a_browser(tmp_path):
         assert len(demos) == 1 and demos[0]["mentor"] == "bottle-mentor"
         assert demos[0]["source"] == "human" and demos[0]["outcome"] == "failure"
         assert r["new_cells"] > 0
+
+
+# the page's keys of the bottle's six handle axes, (plus, minus)
+BOTTLE_KEYS = [("ArrowRight", "ArrowLeft"), ("ArrowUp", "ArrowDown"), ("w", "s"),
+               ("l", "j"), ("i", "k"), ("q", "e")]
+
+
+def _expert_episode(page, tmp_path):
+    """One episode of the scripted expert at the page: on each new frame it reads the
+    page's read-out of the state and holds, per axis, the key that moves the handle
+    toward its own set point (or none), as a mentor at the keyboard would; returns the
+    page's final status and the frame lag seen (frames between two reads)."""
+    import json
+
+    from crowdskill.mentors.bottle import BottleExpert
+    from crowdskill.service.teleop import BottleSession
+    from crowdskill.space import wrap_angle
+    rate, dt = BottleSession.RATE, 0.02
+    expert, held, last_t, prev, gaps = BottleExpert(), [None] * 6, None, np.zeros(6), []
+    read = ("() => { const e = document.getElementById('state'); return [e.dataset.t, "
+            "e.dataset.state, e.dataset.handle, document.getElementById('status').textContent]; }")
+    while True:
+        t, state, handle, status = page.evaluate(read)
+        if status.startswith(("reached", "ended", "error", "closed")):
+            break
+        if not t or not state or (last_t is not None and float(t) <= last_t):
+            page.wait_for_timeout(2)
+            continue
+        steps = 1 if last_t is None else max(1, round((float(t) - last_t) / dt))
+        gaps.append(steps)
+        last_t = float(t)
+        phase = expert.phase
+        expert(np.array(json.loads(state)), steps * dt)
+        if os.environ.get("DEBUG_EXPERT") and expert.phase != phase:
+            print(f"t={last_t:.2f} {phase} -> {expert.phase}", flush=True)
+        # where the handle is when the keys pressed now act: as shown, plus what the keys
+        # held since add first (the page answers each frame with the keys held then)
+        ahead = np.array(json.loads(handle)) + prev * rate * dt
+        err = expert.setpoint - ahead
+        err[5] = wrap_angle(err[5])
+        prev = np.clip(np.round(err / (rate * dt)), -1, 1)
+        for axis, c in enumerate(prev):
+            want = None if c == 0 else BOTTLE_KEYS[axis][0 if c > 0 else 1]
+            if want != held[axis]:
+                if held[axis]:
+                    page.keyboard.up(held[axis])
+                if want:
+                    page.keyboard.down(want)
+                held[axis] = want
+    for k in held:
+        if k:
+            page.keyboard.up(k)
+    page.wait_for_function("/^(reached|ended|error|closed)/.test("
+                           "document.getElementById('status').textContent)", timeout=30000)
+    return page.text_content("#status"), gaps
+
+
+def test_a_scripted_mentor_solves_the_bottle_through_the_page(tmp_path):
+    """The scripted expert (:class:`~crowdskill.mentors.bottle.BottleExpert`) as a mentor
+    at the page, by key presses alone, in the page's slow motion (a quarter of real time,
+    so that a test machine's key events keep up with the frames): the ball comes out,
+    and the library stores the demonstration as the mentor's success. A start the
+    expert fails is another episode (three at most): the start is the service's draw."""
+    from playwright.sync_api import sync_playwright
+    token = add_mentor(tmp_path, "expert-at-the-page")
+    with Server(tmp_path, libraries=("bottle",)) as srv, sync_playwright() as p:
+        browser, page = _open_teleop(p, srv, token, "bottle", time_scale=0.25)
+        statuses = []
+        for attempt in range(3):
+            if attempt:
+                page.click("#start")
+            page.wait_for_function("document.getElementById('view3d').dataset.ready === '1' && "
+                                   "document.getElementById('status').textContent === 'driving'",
+                                   timeout=20000)
+            status, gaps = _expert_episode(page, tmp_path)
+            statuses.append((status, float(np.mean(np.array(gaps) > 1))))
+            if status.startswith("reached"):
+                break
+        browser.close()
+        assert statuses[-1][0].startswith("reached"), statuses
+        demos = _own_demonstrations(srv, token, "bottle")["demonstrations"]
+        assert len(demos) == len(statuses)
+        assert demos[-1]["outcome"] == "success" and demos[-1]["mentor"] == "expert-at-the-page"

@@ -348,7 +348,7 @@ def create_app(data_dir, rate_per_minute=RATE_PER_MINUTE, max_body=MAX_BODY,
         in the library as this mentor's demonstration. A malformed message is answered
         (``{"error"}``) and the socket closed (4400); at most ``max_teleop`` sessions
         run at once (4429)."""
-        from .teleop import Malformed, run_session
+        from .teleop_socket import Malformed, run_session
         await ws.accept()
 
         async def refuse(message, code):

@@ -1,7 +1,11 @@
 // The teleoperation page's 3-D view: the simulation's own geometry (the scene the first
 // frame carries: MuJoCo's geoms, z up, metres), the moving bodies posed every frame, a
 // camera the mentor orbits (drag) and zooms (wheel), drop lines from the tool's foot and
-// the ball to the floor (depth is what a flat view hides), and the goal height drawn.
+// the ball to the floor (depth is what a flat view hides), the goal height drawn, and the
+// handle the tool is pulled to (an orange ball: drag it, or drag anywhere with Shift, to
+// move it in the view's plane). In a headset (WebXR, where the browser offers one) the
+// scene stands on a table before the mentor, and a controller, its trigger held, moves
+// the handle as the hand moves.
 import * as THREE from "three";
 import { OrbitControls } from "/static/vendor/three/OrbitControls.js";
 
@@ -46,7 +50,10 @@ export class BottleView {
     const sun = new THREE.DirectionalLight(0xffffff, 1.2);
     sun.position.set(0.3, -0.3, 0.8);
     this.scene.add(sun);
+    this.world = new THREE.Group();  // the simulation's frame (z up, metres)
+    this.scene.add(this.world);
     this.bodies = {};
+    this.pose = null;  // the handle's pose in the latest frame
   }
 
   build(scene) {
@@ -59,9 +66,9 @@ export class BottleView {
       const mesh = new THREE.Mesh(geo, mat);
       mesh.position.set(...g.pos);
       mesh.quaternion.copy(quat(g.quat));
-      if (g.body === "world") this.scene.add(mesh);
+      if (g.body === "world") this.world.add(mesh);
       else {
-        if (!this.bodies[g.body]) { this.bodies[g.body] = new THREE.Group(); this.scene.add(this.bodies[g.body]); }
+        if (!this.bodies[g.body]) { this.bodies[g.body] = new THREE.Group(); this.world.add(this.bodies[g.body]); }
         this.bodies[g.body].add(mesh);
       }
     }
@@ -71,16 +78,105 @@ export class BottleView {
                                   new THREE.MeshBasicMaterial({ color: 0x22aa22, transparent: true, opacity: 0.35,
                                                                 side: THREE.DoubleSide, depthWrite: false }));
       ring.position.z = z;
-      this.scene.add(ring);
+      this.world.add(ring);
     }
     this.drops = { foot: dropLine(0xcc4433), ball: dropLine(0x22aa22) };
-    for (const d of Object.values(this.drops)) this.scene.add(d.line, d.mark);
+    for (const d of Object.values(this.drops)) this.world.add(d.line, d.mark);
+    this.handle = new THREE.Mesh(new THREE.SphereGeometry(0.006, 16, 12),
+                                 new THREE.MeshBasicMaterial({ color: 0xff9900, transparent: true, opacity: 0.85 }));
+    this.spring = new THREE.Line(new THREE.BufferGeometry().setFromPoints([new THREE.Vector3(), new THREE.Vector3()]),
+                                 new THREE.LineBasicMaterial({ color: 0xff9900 }));
+    this.world.add(this.handle, this.spring);
+  }
+
+  // a drag on the handle (or anywhere with Shift) moves it in the plane through it that
+  // faces the camera, and onTarget gets each new pose; any other drag orbits the camera
+  enableDrag(onTarget) {
+    const ray = new THREE.Raycaster(), ndc = new THREE.Vector2(), plane = new THREE.Plane();
+    const hit = new THREE.Vector3();
+    let dragging = false;
+    const aim = e => {
+      const r = this.canvas.getBoundingClientRect();
+      ndc.set(((e.clientX - r.left) / r.width) * 2 - 1, -((e.clientY - r.top) / r.height) * 2 + 1);
+      ray.setFromCamera(ndc, this.camera);
+    };
+    // capture: ahead of the orbit controls' own listener on this canvas
+    this.canvas.addEventListener("pointerdown", e => {
+      if (!this.pose || !this.handle) return;
+      aim(e);
+      if (!e.shiftKey && ray.ray.distanceToPoint(this.handle.position) > 0.012) return;
+      dragging = true;
+      this.controls.enabled = false;
+      this.canvas.setPointerCapture(e.pointerId);
+      plane.setFromNormalAndCoplanarPoint(this.camera.getWorldDirection(new THREE.Vector3()),
+                                          this.handle.position);
+    }, { capture: true });
+    this.canvas.addEventListener("pointermove", e => {
+      if (!dragging) return;
+      aim(e);
+      if (ray.ray.intersectPlane(plane, hit)) onTarget([hit.x, hit.y, hit.z, ...this.pose.slice(3)]);
+    });
+    const end = () => { dragging = false; this.controls.enabled = true; };
+    this.canvas.addEventListener("pointerup", end);
+    this.canvas.addEventListener("pointercancel", end);
+  }
+
+  // whether this browser offers an immersive headset session (false where it has none)
+  static async headset() {
+    try { return Boolean(navigator.xr && await navigator.xr.isSessionSupported("immersive-vr")); }
+    catch { return false; }
+  }
+
+  // a pose in the simulation's frame, of an object in the headset's space
+  local(obj) {
+    const m = this.world.matrixWorld.clone().invert().multiply(obj.matrixWorld);
+    const p = new THREE.Vector3(), q = new THREE.Quaternion();
+    m.decompose(p, q, new THREE.Vector3());
+    return { p, q };
+  }
+
+  // the headset: the scene twice its size on a table before the mentor; while the
+  // trigger is held the handle follows the controller's motion since it was pressed
+  // (position and turn; the tool's angles are three.js's XYZ Euler angles)
+  async enterHeadset(onTarget) {
+    const session = await navigator.xr.requestSession("immersive-vr", { optionalFeatures: ["local-floor"] });
+    this.world.rotation.x = -Math.PI / 2;
+    this.world.scale.setScalar(2);
+    this.world.position.set(0, 0.8, -0.5);
+    this.world.updateMatrixWorld(true);
+    this.renderer.xr.enabled = true;
+    this.renderer.xr.setReferenceSpaceType("local-floor");
+    await this.renderer.xr.setSession(session);
+    const ctrl = this.renderer.xr.getController(0);
+    this.scene.add(ctrl);
+    let grip = null;
+    ctrl.addEventListener("selectstart", () => { if (this.pose) grip = { at: this.local(ctrl), pose: this.pose.slice() }; });
+    ctrl.addEventListener("selectend", () => { grip = null; });
+    this.renderer.setAnimationLoop(() => {
+      if (grip) {
+        const now = this.local(ctrl);
+        const p = now.p.clone().sub(grip.at.p).add(new THREE.Vector3(...grip.pose.slice(0, 3)));
+        const turn = now.q.clone().multiply(grip.at.q.clone().invert());
+        const q = turn.multiply(new THREE.Quaternion().setFromEuler(new THREE.Euler(...grip.pose.slice(3), "XYZ")));
+        const a = new THREE.Euler().setFromQuaternion(q, "XYZ");
+        onTarget([p.x, p.y, p.z, a.x, a.y, a.z]);
+      }
+      if (this.latest) { this.render(this.latest); this.latest = null; }
+      else this.renderer.render(this.scene, this.camera);
+    });
+    session.addEventListener("end", () => {
+      this.renderer.setAnimationLoop(null);
+      this.renderer.xr.enabled = false;
+      this.world.rotation.x = 0; this.world.scale.setScalar(1); this.world.position.set(0, 0, 0);
+    });
   }
 
   // the frame to draw next: the socket's handler only stores it, and the browser draws
   // at its own pace, so that rendering never holds the control loop up
   update(m) {
-    if (!this.latest) requestAnimationFrame(() => { this.render(this.latest); this.latest = null; });
+    if (m.handle) this.pose = m.handle;
+    if (!this.latest && !this.renderer.xr.isPresenting)
+      requestAnimationFrame(() => { this.render(this.latest); this.latest = null; });
     this.latest = m;
   }
 
@@ -96,6 +192,10 @@ export class BottleView {
       d.line.geometry.setFromPoints([new THREE.Vector3(at[0], at[1], at[2]), new THREE.Vector3(at[0], at[1], 0.0005)]);
       d.line.computeLineDistances();
       d.mark.position.set(at[0], at[1], 0.0008);
+    }
+    if (m.handle) {
+      this.handle.position.set(m.handle[0], m.handle[1], m.handle[2]);
+      this.spring.geometry.setFromPoints([this.handle.position, new THREE.Vector3(...m.corner)]);
     }
     this.renderer.render(this.scene, this.camera);
   }

@@ -1,0 +1,172 @@
+"""The teleoperation socket's protocol (``/v1/teleop/NAME``): one frame out per control
+period (slowed by the mentor's time scale), the mentor's answer in, the episode into the
+library as a demonstration, and what it taught back to the page. The sessions it drives
+are :mod:`.teleop`'s."""
+from __future__ import annotations
+
+import numpy as np
+
+from .teleop import record, session_for
+
+
+class Malformed(ValueError):
+    """A WebSocket message the protocol does not allow."""
+
+
+async def run_session(ws, h, name, who, receive, refuse):
+    """One teleoperation episode over the socket ``ws`` on library ``h`` (a
+    :mod:`.libraries` handle), for mentor ``who`` (see the service's
+    ``/v1/teleop/NAME``): frames out in real time (or slower: the message's
+    ``time_scale``, simulated seconds per second, 0.1..1), commands in (``receive``), the
+    episode into the library; ``refuse(message, code)`` answers and closes."""
+    import asyncio
+
+    from starlette.websockets import WebSocketDisconnect
+
+    from .writer import Busy
+    space = h.space  # fixed for a library's life: no need to queue behind writes
+    sess = await asyncio.to_thread(session_for, space, np.random.default_rng())
+    if sess is None:
+        return await refuse(f"no teleoperation for library {name!r}: no registered "
+                            "task with teleoperation has its states", 4422)
+    ts, xs, us = [], [], []
+    reached = paused = False
+    loop = asyncio.get_running_loop()
+    t0 = due = loop.time()
+    scale = 1.0  # the mentor's slow motion
+    tick = 0  # frames sent; k: steps simulated (a pause sends frames without steps)
+    try:
+        # a session ends at the episode's time limit, or (paused, undone) after frames
+        # worth four times it: a paused page does not hold a session for good
+        while len(ts) < sess.max_steps and tick < 4 * sess.max_steps:
+            await asyncio.sleep(max(0.0, due - loop.time()))
+            tick += 1
+            k, x = len(ts), sess.state()
+            # the first frame carries what the page builds its view from, if anything
+            scene = sess.scene() if tick == 1 else None
+            await ws.send_json({"t": k * sess.dt, **sess.frame(),
+                                **({"scene": scene} if scene else {}),
+                                **({"paused": True} if paused else {})})
+            msg = await receive()
+            scale = _time_scale(msg, scale)
+            due += sess.dt / scale
+            if "undo" in msg:  # back by this many seconds: the episode is cut there
+                cut = await asyncio.to_thread(sess.rewind, _seconds(msg["undo"]) / sess.dt)
+                del ts[cut:], xs[cut:], us[cut:]
+                continue
+            paused = bool(msg.get("pause", False))
+            if paused:  # the simulation holds still; frames go on, nothing is recorded
+                continue
+            cmd = _command(msg, sess.axes)
+            target = _target(msg, sess.target_axes)
+            u, term, trunc, success = await asyncio.to_thread(sess.step, cmd, target)
+            ts.append(k * sess.dt)
+            xs.append(x)
+            us.append(u)
+            if term:  # a terminal state: reached, or lost (info["success"] says which)
+                reached = success
+                break
+            if trunc or msg.get("stop"):
+                break
+    except Malformed as e:
+        return await refuse(str(e), 4400)
+    except (WebSocketDisconnect, asyncio.TimeoutError):
+        pass
+    if len(ts) < 2:
+        return
+    hz = tick / max(loop.time() - t0, 1e-9)
+    demo = record(sess, space, who[0], ts, xs, us, reached)
+    try:
+        r = await h.upload(demo, None)
+    except Busy as e:
+        return await refuse(f"{e.detail}: this episode was not stored", 4503)
+    new = r.get("new_cells")
+    for _ in range(30 if new is None else 0):  # queued: give the builder a moment
+        s = await asyncio.to_thread(h.status, r["id"])
+        if s["built"]:
+            new = s["new_cells"]
+            break
+        await asyncio.sleep(0.1)
+    rows = await asyncio.to_thread(h.mine, who[0])
+    total = sum(d["new_cells"] for d in rows)
+    # what the mentor taught: does the library now route from where this episode began?
+    # (None while the demonstration waits for the library's builder)
+    routes = None if new is None else await asyncio.to_thread(
+        h.read, lambda lib: _routes(lib, xs[0], sess.goal_state(space)))
+    try:
+        await ws.send_json({"done": True, "demo_id": r["id"], "new_cells": new,
+                            "queued": new is None, "total_new_cells": total,
+                            "routes_from_start": routes,
+                            "frames_per_s": hz, "outcome": "success" if reached else "failure"})
+        await ws.close()
+    except (WebSocketDisconnect, RuntimeError):
+        pass
+
+
+def _routes(lib, start, goal):
+    from ..routing import NoRoute
+    try:
+        lib.route(np.asarray(start, np.float64), goal)
+        return True
+    except NoRoute:
+        return False
+
+
+# a mentor's speed scale: down to a tenth of the keys' usual speed, for fine work
+SPEEDS = (0.1, 1.0)
+# slow motion: down to a tenth of real time
+TIME_SCALES = (0.1, 1.0)
+
+
+def _seconds(v):
+    try:
+        v = float(v)
+    except (TypeError, ValueError):
+        raise Malformed("undo: a number of seconds") from None
+    if not np.isfinite(v) or v < 0:
+        raise Malformed("undo: a number of seconds, 0 or more")
+    return v
+
+
+def _time_scale(msg, now):
+    """The message's slow motion (simulated seconds per second), else the one in use."""
+    if "time_scale" not in msg:
+        return now
+    try:
+        v = float(msg["time_scale"])
+    except (TypeError, ValueError):
+        raise Malformed("time_scale: a number, 0.1..1") from None
+    if not np.isfinite(v):
+        raise Malformed("time_scale: a number, 0.1..1")
+    return float(np.clip(v, *TIME_SCALES))
+
+
+def _target(msg, axes):
+    """The pose the handle is put at (a pointer drag, a headset's controller), or None."""
+    t = msg.get("target")
+    if t is None:
+        return None
+    if not axes:
+        raise Malformed("target: this task has no handle to put anywhere")
+    try:
+        t = [float(v) for v in t] if isinstance(t, list) else None
+    except (TypeError, ValueError):
+        t = None
+    if t is None or len(t) != axes or not all(np.isfinite(t)):
+        raise Malformed(f"target: a list of {axes} finite numbers (the handle's pose)")
+    return t
+
+
+def _command(msg, axes):
+    """The page's command (``axes`` numbers, -1..1 each), scaled by its ``speed``."""
+    cmd = msg.get("command", [msg.get("force", 0.0)])
+    try:
+        cmd = [float(c) for c in (cmd if isinstance(cmd, list) else [cmd])]
+        speed = float(msg.get("speed", 1.0))
+    except (TypeError, ValueError):
+        raise Malformed("command: a list of numbers (speed: a number)") from None
+    cmd = cmd[:axes] + [0.0] * max(0, axes - len(cmd))
+    if not all(np.isfinite(cmd)) or not np.isfinite(speed):
+        raise Malformed("command: numbers must be finite")
+    speed = float(np.clip(speed, *SPEEDS))
+    return [c * speed for c in cmd]
