@@ -186,7 +186,7 @@ BOTTLE_KEYS = [("ArrowRight", "ArrowLeft"), ("ArrowUp", "ArrowDown"), ("w", "s")
                ("l", "j"), ("i", "k"), ("q", "e")]
 
 
-def _expert_episode(page, tmp_path):
+def _expert_episode(page):
     """One episode of the scripted expert at the page: on each new frame it reads the
     page's read-out of the state and holds, per axis, the key that moves the handle
     toward its own set point (or none), as a mentor at the keyboard would; returns the
@@ -210,10 +210,7 @@ def _expert_episode(page, tmp_path):
         steps = 1 if last_t is None else max(1, round((float(t) - last_t) / dt))
         gaps.append(steps)
         last_t = float(t)
-        phase = expert.phase
         expert(np.array(json.loads(state)), steps * dt)
-        if os.environ.get("DEBUG_EXPERT") and expert.phase != phase:
-            print(f"t={last_t:.2f} {phase} -> {expert.phase}", flush=True)
         # where the handle is when the keys pressed now act: as shown, plus what the keys
         # held since add first (the page answers each frame with the keys held then)
         ahead = np.array(json.loads(handle)) + prev * rate * dt
@@ -253,7 +250,7 @@ def test_a_scripted_mentor_solves_the_bottle_through_the_page(tmp_path):
             page.wait_for_function("document.getElementById('view3d').dataset.ready === '1' && "
                                    "document.getElementById('status').textContent === 'driving'",
                                    timeout=20000)
-            status, gaps = _expert_episode(page, tmp_path)
+            status, gaps = _expert_episode(page)
             statuses.append((status, float(np.mean(np.array(gaps) > 1))))
             if status.startswith("reached"):
                 break
