@@ -1,3 +1,4 @@
+import contextlib
 import json
 import threading
 import time
@@ -237,12 +238,12 @@ def test_the_service_benchmark_times_teleoperation_while_8_mib_uploads_are_store
     from crowdskill.bench.service_cmd import teleoperate
     toks = [add_mentor(tmp_path, f"m{i}") for i in range(2)]
     with Server(tmp_path, libraries=("block", "bottle")) as srv:
-        r = teleoperate(srv, toks, n_sessions=2, seconds=1.5, uploads=1)
+        r = teleoperate(srv, toks, n_sessions=2, seconds=3, uploads=1)
         n = len(httpx.get(srv.url + "/v1/libraries/block/demonstrations",
                           headers={"Authorization": f"Bearer {toks[0]}"}).json()["demonstrations"])
-    assert r["sessions"] == 2 and r["large_uploads"] >= 1 and n >= 1
-    assert 0 < r["frame_p50_ms"] <= r["frame_p99_ms"] <= r["frame_max_ms"]
-    assert r["frames_per_s_min"] > 0
+    # the uploads counted are those stored while the sessions ran, and each session ran
+    assert r["sessions"] == 2 and 1 <= r["large_uploads"] <= n
+    assert r["frames"] >= 2 * 20 and r["frames_per_s_min"] > 5
 
 
 def test_idempotency_keys_are_mentor_key_pairs(server):
@@ -933,15 +934,22 @@ def test_a_mentor_can_pause_undo_and_slow_down(teleop_app, tmp_path):
     assert forces[0] == forces[19] and forces[20] == pytest.approx(0.25 * forces[0])
 
 
-@pytest.fixture
-def bottle_app(tmp_path):
+@contextlib.contextmanager
+def _served_task(tmp_path, task):
+    """An app (a TestClient) with the built-in library of ``task`` and a mentor's token."""
     from fastapi.testclient import TestClient
     from crowdskill.service.app import create_app
     from crowdskill.service.cli import builtin_library
-    builtin_library(tmp_path, "bottle", None)
+    builtin_library(tmp_path, task, None)
     tok = add_mentor(tmp_path, "ann")
     with TestClient(create_app(tmp_path)) as client:
         yield client, tok
+
+
+@pytest.fixture
+def bottle_app(tmp_path):
+    with _served_task(tmp_path, "bottle") as served:
+        yield served
 
 
 def test_the_bottle_tool_follows_a_handle_that_keys_and_drags_move(bottle_app):
@@ -952,7 +960,7 @@ def test_the_bottle_tool_follows_a_handle_that_keys_and_drags_move(bottle_app):
     with client.websocket_connect("/v1/teleop/bottle") as ws:
         ws.send_json({"token": tok})
         first = ws.receive_json()
-        assert "scene" in first and len(first["state"]) == 12
+        assert "scene" in first and len(first["handle"]) == 6
         for _ in range(25):
             ws.send_json({"command": [0, 0, -1, 0, 0, 0]})
             f = ws.receive_json()
@@ -965,10 +973,12 @@ def test_the_bottle_tool_follows_a_handle_that_keys_and_drags_move(bottle_app):
         goal = np.add(f["handle"], [0.03, 0, 0, 0, 0, 0]).tolist()
         ws.send_json({"command": [0.0] * 6, "target": goal})
         g = ws.receive_json()
-        assert g["handle"] == pytest.approx(goal, abs=1e-4)
+        # not jumped to (a flick of the wrist would be a full-force blow) but gone to
+        assert f["handle"][0] < g["handle"][0] < goal[0] - 0.01
         for _ in range(40):
             ws.send_json({"command": [0.0] * 6})
             g = ws.receive_json()
+        assert g["handle"] == pytest.approx(goal, abs=1e-4)
         assert g["corner"][0] > f["corner"][0] + 0.02
         ws.send_json({"stop": True})
 
@@ -977,13 +987,8 @@ def test_the_bottle_tool_follows_a_handle_that_keys_and_drags_move(bottle_app):
                                              ("bottle", [0, 0, 0.1, 0, 0, float("nan")]),
                                              ("block", [0.5])])
 def test_a_target_that_is_no_pose_of_the_task_handle_is_refused(tmp_path, library, target):
-    from fastapi.testclient import TestClient
     from starlette.websockets import WebSocketDisconnect
-    from crowdskill.service.app import create_app
-    from crowdskill.service.cli import builtin_library
-    builtin_library(tmp_path, library, None)
-    tok = add_mentor(tmp_path, "ann")
-    with TestClient(create_app(tmp_path)) as client, \
+    with _served_task(tmp_path, library) as (client, tok), \
             client.websocket_connect(f"/v1/teleop/{library}") as ws:
         ws.send_json({"token": tok})
         ws.receive_json()

@@ -138,7 +138,7 @@ def test_teleoperate_the_bottle_in_a_browser(tmp_path):
         after = _pixels(page)
         page.screenshot(path=str(tmp_path / "teleop-3d.png"))
         # a Shift-drag across the view pulls the handle along the view's plane, and the tool
-        # follows it (the camera looks at the bottle from -x, -y: right on screen is +x, +y)
+        # follows it (the camera looks at the bottle from +x, -y: right on screen is +x, +y)
         handle = lambda: np.array(page.eval_on_selector("#state", "e => JSON.parse(e.dataset.handle)"))
         corner = lambda: np.array(page.eval_on_selector("#state", "e => JSON.parse(e.dataset.corner)"))
         h0, c0 = handle(), corner()
@@ -186,34 +186,55 @@ BOTTLE_KEYS = [("ArrowRight", "ArrowLeft"), ("ArrowUp", "ArrowDown"), ("w", "s")
                ("l", "j"), ("i", "k"), ("q", "e")]
 
 
-def _expert_episode(page):
-    """One episode of the scripted expert at the page: on each new frame it reads the
-    page's read-out of the state and holds, per axis, the key that moves the handle
-    toward its own set point (or none), as a mentor at the keyboard would; returns the
-    page's final status and the frame lag seen (frames between two reads)."""
+def _seen_state(corner, foot, rod, ball, ball_before, seconds):
+    """The 12-D world state as the page shows it: the tool's corner, its angles from the
+    foot and rod axes drawn (R = Rx Ry Rz: columns foot, rod x foot, rod), the ball, and
+    the ball's velocity from the last two frames seen."""
+    foot, rod = np.asarray(foot), np.asarray(rod)
+    lateral = np.cross(rod, foot)
+    angles = [np.arctan2(-rod[1], rod[2]), np.arcsin(np.clip(rod[0], -1, 1)),
+              np.arctan2(-lateral[0], foot[0])]
+    v = np.zeros(3) if ball_before is None else (np.subtract(ball, ball_before) / seconds)
+    return np.concatenate([corner, angles, ball, v])
+
+
+def _expert_episode(page, deadline_s=240):
+    """One episode of the scripted expert at the page: on each new frame it reads what
+    the page shows (the tool's corner and axes, the ball, the handle) and holds, per
+    axis, the key that moves the handle toward its own set point (or none), as a mentor
+    at the keyboard would; returns the page's final status and the frames between two
+    reads (1: it kept up with every frame)."""
     import json
+    import time
 
     from crowdskill.mentors.bottle import BottleExpert
     from crowdskill.service.teleop import BottleSession
     from crowdskill.space import wrap_angle
     rate, dt = BottleSession.RATE, 0.02
-    expert, held, last_t, prev, gaps = BottleExpert(), [None] * 6, None, np.zeros(6), []
-    read = ("() => { const e = document.getElementById('state'); return [e.dataset.t, "
-            "e.dataset.state, e.dataset.handle, document.getElementById('status').textContent]; }")
-    while True:
-        t, state, handle, status = page.evaluate(read)
+    expert, held, prev, gaps = BottleExpert(), [None] * 6, np.zeros(6), []
+    last_t = ball_before = None
+    read = ("() => { const e = document.getElementById('state').dataset; return [e.t, "
+            "[e.corner, e.foot, e.rod, e.ball, e.handle], "
+            "document.getElementById('status').textContent]; }")
+    end = time.monotonic() + deadline_s
+    while time.monotonic() < end:
+        t, shown, status = page.evaluate(read)
         if status.startswith(("reached", "ended", "error", "closed")):
             break
-        if not t or not state or (last_t is not None and float(t) <= last_t):
-            page.wait_for_timeout(2)
+        if not t or (last_t is not None and float(t) <= last_t):
+            page.wait_for_timeout(3)
             continue
+        corner, foot, rod, ball, handle = (np.array(json.loads(v)) for v in shown)
         steps = 1 if last_t is None else max(1, round((float(t) - last_t) / dt))
         gaps.append(steps)
         last_t = float(t)
-        expert(np.array(json.loads(state)), steps * dt)
-        # where the handle is when the keys pressed now act: as shown, plus what the keys
-        # held since add first (the page answers each frame with the keys held then)
-        ahead = np.array(json.loads(handle)) + prev * rate * dt
+        expert(_seen_state(corner, foot, rod, ball, ball_before, steps * dt), steps * dt)
+        ball_before = ball
+        # the expert's control is KP (set point - tool), the page's spring KP (handle -
+        # tool): the keys bring the handle to the expert's set point. Where the handle is
+        # when the keys pressed now act: as shown, plus what the keys held since add first
+        # (the page answers each frame with the keys held then)
+        ahead = handle + prev * rate * dt
         err = expert.setpoint - ahead
         err[5] = wrap_angle(err[5])
         prev = np.clip(np.round(err / (rate * dt)), -1, 1)
@@ -228,6 +249,8 @@ def _expert_episode(page):
     for k in held:
         if k:
             page.keyboard.up(k)
+    if time.monotonic() >= end:
+        page.keyboard.press("Escape")
     page.wait_for_function("/^(reached|ended|error|closed)/.test("
                            "document.getElementById('status').textContent)", timeout=30000)
     return page.text_content("#status"), gaps
@@ -237,8 +260,10 @@ def test_a_scripted_mentor_solves_the_bottle_through_the_page(tmp_path):
     """The scripted expert (:class:`~crowdskill.mentors.bottle.BottleExpert`) as a mentor
     at the page, by key presses alone, in the page's slow motion (a quarter of real time,
     so that a test machine's key events keep up with the frames): the ball comes out,
-    and the library stores the demonstration as the mentor's success. A start the
-    expert fails is another episode (three at most): the start is the service's draw."""
+    and the library stores the demonstration as the mentor's success. The expert sees
+    what the page shows (no velocities: the ball's from two frames). A start the expert
+    fails is another episode (three at most): the start is the service's draw, and the
+    expert, as every mentor, fails some starts."""
     from playwright.sync_api import sync_playwright
     token = add_mentor(tmp_path, "expert-at-the-page")
     with Server(tmp_path, libraries=("bottle",)) as srv, sync_playwright() as p:
@@ -256,6 +281,7 @@ def test_a_scripted_mentor_solves_the_bottle_through_the_page(tmp_path):
                 break
         browser.close()
         assert statuses[-1][0].startswith("reached"), statuses
+        assert statuses[-1][1] < 0.5, statuses  # it drove at the page's rate, mostly
         demos = _own_demonstrations(srv, token, "bottle")["demonstrations"]
         assert len(demos) == len(statuses)
         assert demos[-1]["outcome"] == "success" and demos[-1]["mentor"] == "expert-at-the-page"

@@ -119,9 +119,6 @@ def run(args):
         for t in threads:
             t.join()
         elapsed = time.perf_counter() - t_start
-        teleop = {phase: teleoperate(srv, toks, n_sessions=8, seconds=4 if args.quick else 12,
-                                     uploads=large)
-                  for phase, large in (("alone", 0), ("while_uploading", 2))}
         c = httpx.Client(base_url=srv.url, timeout=60)
         stored = []
         for m in range(n_mentors):
@@ -131,6 +128,14 @@ def run(args):
         srv.stop()
         # the same upload stored twice has two ids, so count repeats by what was sent
         duplicates = count_duplicates(stored_uploads(Path(tmp) / "libraries" / "block.sqlite"))
+        # then teleoperation, after the audit: its large uploads are not the audit's
+        srv.start()
+        try:
+            teleop = {phase: teleoperate(srv, toks, n_sessions=8,
+                                         seconds=4 if args.quick else 12, uploads=large)
+                      for phase, large in (("alone", 0), ("while_uploading", 2))}
+        finally:
+            srv.stop()
     ids = list(acked.values())
     report = {"mentors": n_mentors, "uploads": n_uploads, "acknowledged": len(acked),
               "stored": len(stored), "duplicates": duplicates,
@@ -175,6 +180,7 @@ def teleoperate(srv, toks, n_sessions, seconds, uploads):
     lock = threading.Lock()
 
     def mentor(i):
+        # the scene of the first frame is some 10 kB; the service caps what it receives
         with connect(srv.url.replace("http", "ws") + "/v1/teleop/bottle",
                      max_size=2 ** 22) as ws:
             ws.send(json.dumps({"token": toks[i % len(toks)]}))
@@ -224,12 +230,14 @@ def teleoperate(srv, toks, n_sessions, seconds, uploads):
         t.start()
     for t in ms:
         t.join()
+    overlapping = sent[0]  # stored while the sessions ran (not the ones after)
     stop.set()
     for t in ups:
         t.join(timeout=120)
     if errors:
         raise RuntimeError(f"the teleoperation benchmark failed: {errors[:3]}")
     g = np.array(gaps) * 1e3
-    return {"sessions": n_sessions, "seconds": seconds, "large_uploads": sent[0],
-            "frames_per_s_min": float(min(rates)), "frame_p50_ms": float(np.median(g)),
-            "frame_p99_ms": float(np.percentile(g, 99)), "frame_max_ms": float(g.max())}
+    return {"sessions": n_sessions, "seconds": seconds, "large_uploads": overlapping,
+            "frames": len(g), "frames_per_s_min": float(min(rates)),
+            "frame_p50_ms": float(np.median(g)), "frame_p99_ms": float(np.percentile(g, 99)),
+            "frame_max_ms": float(g.max())}

@@ -90,12 +90,19 @@ class BottleSession(Session):
     spring, the stiffness the scripted mentors hold it by (:data:`..mentors.bottle.KP`),
     within the motors' limits. A wrench straight from the keys, which this page first
     had, jolts the 50 g tool: a key is on or off, and on is far too much or too little.
-    The demonstration keeps the wrench applied, in the tool frame the library uses."""
+    A pose (a drag, a hand) is not jumped to: the handle goes there at ``REACH`` times a
+    key's speed at most, so that a flick of the wrist is no full-force blow either; a key
+    pressed meanwhile takes over. The demonstration keeps the wrench applied, in the
+    tool frame the library uses, within its limits there (as the scripted mentors')."""
 
     task = "bottle"
     axes = 6
     target_axes = 6
-    RATE = np.array([0.05, 0.05, 0.1, 0.5, 0.5, 1.0])  # a full key's handle speed: m/s, rad/s
+    # a full key's handle speed (m/s, rad/s): in x and y a third of the scripted expert's
+    # set point's, slow enough that a tap places the foot within a millimetre; in z
+    # enough to go in and out of the bottle in a few seconds
+    RATE = np.array([0.05, 0.05, 0.1, 0.5, 0.5, 1.0])
+    REACH = 4.0
 
     def __init__(self, rng):
         from ..envs.bottle import BottlePuzzleEnv, state_space
@@ -109,6 +116,7 @@ class BottleSession(Session):
     def _begin(self, options, seed):
         super()._begin(options, seed)
         self.handle = self.env.get_state()[:6].copy()
+        self._goal = None  # the pose the handle is on its way to, if any
 
     def state(self):
         return self.env.observe()
@@ -128,16 +136,15 @@ class BottleSession(Session):
         return for_space(space).goal()
 
     def frame(self):
-        """What the page draws: the tool's corner and axes, the ball, the handle (the
-        pose the tool is pulled to) and the whole world-frame state (for a scripted
-        mentor, and the page's read-out); the bodies' poses once the scene was sent."""
+        """What the page draws: the tool's corner and axes, the ball and the handle (the
+        pose the tool is pulled to); the bodies' poses once the scene was sent."""
         from ..envs import mujoco_scene
         from ..mentors.bottle import tool_axes
         s = self.env.get_state()
         foot, _, rod = tool_axes(s[3:6])
         r = lambda a: [round(float(v), 5) for v in a]
         out = {"kind": "bottle", "corner": r(s[:3]), "rod": r(rod), "foot": r(foot),
-               "ball": r(s[6:9]), "handle": r(self.handle), "state": r(s)}
+               "ball": r(s[6:9]), "handle": r(self.handle)}
         if self._scene:
             out["poses"] = mujoco_scene.poses(self.env.model, self.env.data,
                                               self._scene["bodies"])
@@ -148,15 +155,24 @@ class BottleSession(Session):
         from ..mentors.bottle import KP
         from ..space import wrap_angle
         lo, hi = self._box
-        h = self.handle if target is None else np.asarray(target, np.float64)
-        h = h + np.clip(np.asarray(command, np.float64)[:6], -1, 1) * self.RATE * self.dt
+        keys = np.clip(np.asarray(command, np.float64)[:6], -1, 1)
+        if target is not None:
+            self._goal = np.clip(np.asarray(target, np.float64), lo, hi)
+        if keys.any():
+            self._goal = None
+        h = self.handle.copy()
+        if self._goal is not None:
+            to = self._goal - h
+            to[5] = wrap_angle(to[5])
+            h += np.clip(to, -self.REACH * self.RATE * self.dt, self.REACH * self.RATE * self.dt)
+        h += keys * self.RATE * self.dt
         h[5] = wrap_angle(h[5])
         self.handle = np.clip(h, lo, hi)
         s = self.env.get_state()
         err = self.handle - s[:6]
         err[5] = wrap_angle(err[5])
-        u = control_to_tool(np.clip(KP * err, self.env.controls.low, self.env.controls.high),
-                            s[5])
+        c = self.env.controls
+        u = np.clip(control_to_tool(KP * err, s[5]), c.low, c.high)
         _, _, term, trunc, info = self.env.step(u)
         return u, bool(term), bool(trunc), bool(info.get("success", False))
 

@@ -36,9 +36,9 @@ async def run_session(ws, h, name, who, receive, refuse):
     scale = 1.0  # the mentor's slow motion
     tick = 0  # frames sent; k: steps simulated (a pause sends frames without steps)
     try:
-        # a session ends at the episode's time limit, or (paused, undone) after frames
-        # worth four times it: a paused page does not hold a session for good
-        while len(ts) < sess.max_steps and tick < 4 * sess.max_steps:
+        # a session ends at the episode's time limit, or (paused, undone, slowed down)
+        # after four times its length in real time: a page does not hold a session for good
+        while len(ts) < sess.max_steps and loop.time() - t0 < 4 * sess.max_steps * sess.dt:
             await asyncio.sleep(max(0.0, due - loop.time()))
             tick += 1
             k, x = len(ts), sess.state()
@@ -49,7 +49,9 @@ async def run_session(ws, h, name, who, receive, refuse):
                                 **({"paused": True} if paused else {})})
             msg = await receive()
             scale = _time_scale(msg, scale)
-            due += sess.dt / scale
+            # the next frame one period on; after a stall (a slow machine) at most one
+            # frame is caught up, not a burst of them: the mentor would see a jump
+            due = max(due, loop.time() - sess.dt / scale) + sess.dt / scale
             if "undo" in msg:  # back by this many seconds: the episode is cut there
                 cut = await asyncio.to_thread(sess.rewind, _seconds(msg["undo"]) / sess.dt)
                 del ts[cut:], xs[cut:], us[cut:]

@@ -56,7 +56,10 @@ export class BottleView {
     this.pose = null;  // the handle's pose in the latest frame
   }
 
+  // the scene of a new episode: whatever the last one built goes first
   build(scene) {
+    this.world.clear();
+    this.bodies = {};
     for (const g of scene.geoms) {
       const geo = geometry(g);
       if (!geo) continue;
@@ -166,6 +169,7 @@ export class BottleView {
     });
     session.addEventListener("end", () => {
       this.renderer.setAnimationLoop(null);
+      this.latest = null;  // else update() would wait for a draw that no loop makes
       this.renderer.xr.enabled = false;
       this.world.rotation.x = 0; this.world.scale.setScalar(1); this.world.position.set(0, 0, 0);
     });
