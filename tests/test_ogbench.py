@@ -88,6 +88,34 @@ def test_a_stopped_generation_goes_on_to_the_same_files(tmp_path, monkeypatch):
     assert not parts.exists()
 
 
+ROBOT_QPOS = 14  # the arm's six joints and the gripper's eight come first in qpos
+
+
+@pytest.mark.parametrize("name", ["cube-single-noisy-v0", "cube-double-play-v0", "scene-play-v0",
+                                  "puzzle-3x3-play-v0", "puzzle-4x4-play-v0"])
+def test_the_manipulation_suite_by_its_recipe_loads_with_ogbench_and_moves_its_objects(
+        tmp_path, name):
+    """Each manipulation dataset by the published recipe (one episode here): OGBench's
+    loader reads it at the environment's own sizes, and the oracles, task after task,
+    move the objects (cubes, buttons, drawer, window) that the arm is there to move."""
+    import ogbench
+    ogbench_data.write(tmp_path, name, episodes=1, seed=3)
+    env, train, _ = ogbench.make_env_and_datasets(name, dataset_path=str(tmp_path / f"{name}.npz"))
+    assert train["observations"].shape == (1000, env.observation_space.shape[0])
+    assert train["actions"].shape == (1000, 5) and np.abs(train["actions"]).max() <= 1
+    objects = np.load(tmp_path / f"{name}.npz")["qpos"][:, ROBOT_QPOS:]
+    assert (np.ptp(objects, axis=0) > 0.02).any()
+
+
+def test_noisy_data_are_the_markov_oracle_with_noise_and_random_actions():
+    """cube-single-noisy: the closed-loop oracle with per-episode noise and random
+    actions, so its actions jump from step to step far more than play's smoothed plan."""
+    play = ogbench_data.generate("cube-single-play-v0", episodes=2, seed=4)["actions"]
+    noisy = ogbench_data.generate("cube-single-noisy-v0", episodes=2, seed=4)["actions"]
+    jump = lambda a: np.abs(np.diff(a, axis=0)).mean()
+    assert jump(noisy) > 3 * jump(play)
+
+
 def test_play_dataset_loads_with_ogbench_and_the_oracle_moves_the_cube(tmp_path, capsys):
     """cube-single-play by the play recipe: 1,001-step episodes that OGBench's loader
     reads, and in them the plan oracle picks the cube up and puts it elsewhere, task
@@ -359,3 +387,11 @@ def test_every_recorded_ogbench_evaluation_ran_its_tuning_choice_on_test_dataset
         for run in ev["runs"]:
             tasks = {m: [x["task_id"] for x in v["tasks"]] for m, v in run["methods"].items()}
             assert all(v == ev["plan"]["tasks"] for v in tasks.values()), path.name
+
+
+def test_a_dataset_with_data_but_no_evaluation_task_says_so():
+    from crowdskill.envs.ogbench import task_for
+    from crowdskill.tasks import UnknownName
+    with pytest.raises(UnknownName, match="no evaluation task"):
+        task_for("scene-play-v0")
+    assert task_for("cube-single-noisy-v0").goal_dims == ("cube_x", "cube_y", "cube_z")

@@ -29,7 +29,7 @@ from ..tasks import UnknownName
 class DatasetSpec:
     """How a dataset is made: its environment, kind, episodes and steps per episode."""
     env_id: str
-    kind: str          # "stitch", "navigate" or "play"
+    kind: str          # "stitch", "navigate" (the point maze), "play" or "noisy"
     episodes: int
     steps: int
 
@@ -42,6 +42,11 @@ DATASETS = {
     "pointmaze-large-navigate-v0": DatasetSpec("pointmaze-large-v0", "navigate", 1000, 1001),
     "pointmaze-giant-navigate-v0": DatasetSpec("pointmaze-giant-v0", "navigate", 500, 2001),
     "cube-single-play-v0": DatasetSpec("cube-single-v0", "play", 1000, 1001),
+    "cube-single-noisy-v0": DatasetSpec("cube-single-v0", "noisy", 1000, 1001),
+    "cube-double-play-v0": DatasetSpec("cube-double-v0", "play", 1000, 1001),
+    "scene-play-v0": DatasetSpec("scene-v0", "play", 1000, 1001),
+    "puzzle-3x3-play-v0": DatasetSpec("puzzle-3x3-v0", "play", 1000, 1001),
+    "puzzle-4x4-play-v0": DatasetSpec("puzzle-4x4-v0", "play", 1000, 1001),
 }
 
 # OGBench paper main table and two later methods (success, fraction of 1)
@@ -60,6 +65,14 @@ PUBLISHED = {
                                     "GCIQL + graph search (TTGS)": .92},
     "cube-single-play-v0": {"GCBC": .06, "GCIVL": .53, "GCIQL": .68, "QRL": .05, "CRL": .19,
                             "HIQL": .15},
+    "cube-double-play-v0": {"GCBC": .01, "GCIVL": .36, "GCIQL": .40, "QRL": .01, "CRL": .10,
+                            "HIQL": .06, "S2AW": .57},
+    "scene-play-v0": {"GCBC": .05, "GCIVL": .42, "GCIQL": .51, "QRL": .05, "CRL": .19,
+                      "HIQL": .38, "GAS": .74, "S2AW": .74},
+    "puzzle-3x3-play-v0": {"GCBC": .02, "GCIVL": .06, "GCIQL": .95, "QRL": .01, "CRL": .03,
+                           "HIQL": .12},
+    "puzzle-4x4-play-v0": {"GCBC": .0, "GCIVL": .13, "GCIQL": .26, "QRL": .0, "CRL": .0,
+                           "HIQL": .07, "S2AW": .41},
 }
 
 
@@ -155,11 +168,17 @@ class SeededGlobalRandom:
 # -- the task ----------------------------------------------------------------------------
 def task_for(dataset):
     """The evaluation task of ``dataset``: :class:`OGBenchTask` for a pointmaze,
-    :class:`~.ogbench_cube.CubeTask` for cube play."""
-    if spec(dataset).kind == "play":
+    :class:`~.ogbench_cube.CubeTask` for the single cube (play or noisy). The other
+    manipulation datasets are made (``crowdskill data ogbench``) but have no task yet."""
+    sp = spec(dataset)
+    if sp.kind in ("stitch", "navigate"):
+        return OGBenchTask(dataset)
+    if sp.env_id == "cube-single-v0":
         from .ogbench_cube import CubeTask
         return CubeTask(dataset)
-    return OGBenchTask(dataset)
+    raise UnknownName(f"{dataset}: its data are made here (crowdskill data ogbench), but "
+                      "there is no evaluation task for it yet (the point mazes and the "
+                      "single cube have one)")
 
 
 class OGBenchTask:
@@ -174,7 +193,7 @@ class OGBenchTask:
     def __init__(self, dataset):
         self.dataset = dataset
         self.spec = spec(dataset)
-        if self.spec.kind == "play":
+        if self.spec.kind not in ("stitch", "navigate"):
             raise ValueError(f"{dataset}: a manipulation dataset (task_for gives its task)")
         env = make_env(self.spec.env_id)
         u = env.unwrapped

@@ -11,12 +11,19 @@ search steps away, no termination at the goal. *Navigate*: episodes of 1,001 ste
 a new one each time the current one is reached. Starts and goals are jittered by the
 environment's reset.
 
-Manipulation recipe (*play*): the environment in data-collection mode (no termination at
-the goal, 1,001 steps an episode), driven by OGBench's plan oracle for its objects
-(``CubePlanOracle`` for the cubes, plan noise 0.1, smoothed over 0.5 steps); each time the
-oracle is done, the environment draws a new random task (``set_new_target``) and the
-oracle plans it: 1,000 episodes of chained pick-and-place. The oracle's noise comes from
-the global ``np.random``, seeded per episode like the resets.
+Manipulation recipe: the environment in data-collection mode (no termination at the goal,
+1,001 steps an episode), driven by OGBench's oracle for the kind of task it draws
+(``info["privileged/target_task"]``: a cube, a button, the drawer, the window; the
+puzzle's buttons pressed with the gripper kept closed); each time the oracle is done, the
+environment draws a new random task (``set_new_target``; with two cubes, stacking one on
+the other with a probability drawn per episode from U(0, 0.25)) and the oracle takes it
+on: 1,000 episodes of chained tasks. *Play*: the plan oracles (open-loop keyframes, plan
+noise 0.1, smoothed over 0.5 steps). *Noisy*: the Markov oracles (closed loop, relative
+moves of norm 0.4 at least), Gaussian noise of standard deviation (xi, xi, xi, 3 xi,
+10 xi) with xi drawn per episode from U(0, 0.1), and with probability 0.1 (0.2 for the
+puzzle) a uniformly random action. All noise comes from the global ``np.random``, seeded
+per episode like the resets. Not done here: OGBench's generator makes a scene episode
+again when its cube leaves the view.
 
 Files: ``NAME.npz`` (training) and ``NAME-val.npz`` (10 % more
 episodes from another stream), keys ``observations``, ``actions``, ``terminals`` (1 on
@@ -41,6 +48,9 @@ from ..envs.ogbench import (Oracle, SeededGlobalRandom, free_cells, grid_distanc
 
 NOISE = 0.5
 PLAY_NOISE, PLAY_SMOOTHING = 0.1, 0.5
+MARKOV_MIN_NORM, NOISY_XI, NOISY_SCALE = 0.4, 0.1, np.array([1.0, 1.0, 1.0, 3.0, 10.0])
+RANDOM_ACTION = {"cube": 0.1, "scene": 0.1, "puzzle": 0.2}
+P_STACK = 0.25  # the most a two-cube episode's stacking probability is drawn up to
 COLUMNS = ("observations", "actions", "terminals", "qpos", "qvel")
 SPLITS = {"train": 0, "val": 1}
 CHUNK_STEPS = 20_000   # rows per part of a run that can be resumed (minutes of the cube)
@@ -88,7 +98,7 @@ def generate(dataset, episodes=None, seed=0, split="train", bar=None, parts=None
         if bar is not None:
             bar.update(done)
     per_part = max(1, CHUNK_STEPS // sp.steps)
-    make = _play if sp.kind == "play" else _maze
+    make = _maze if sp.kind in ("stitch", "navigate") else _manipulation
     cols = {k: [] for k in COLUMNS}
     for ep in make(sp, n - done, rng, cols):
         if bar is not None:
@@ -174,23 +184,57 @@ def _maze(sp, n, rng, cols):
     env.close()
 
 
-def _play(sp, n, rng, cols):
-    """Manipulation play episodes into ``cols``, yielding after each."""
-    from ogbench.manipspace.oracles.plan.cube_plan import CubePlanOracle
+def _oracles(env, env_id, kind):
+    """The recipe's oracle for each kind of task the environment draws."""
+    from ogbench.manipspace.oracles.markov import (button_markov, cube_markov, drawer_markov,
+                                                  window_markov)
+    from ogbench.manipspace.oracles.plan import button_plan, cube_plan, drawer_plan, window_plan
+    family = env_id.split("-")[0]
+    if kind == "play":
+        make = lambda cls, **kw: cls(env=env, noise=PLAY_NOISE, noise_smoothing=PLAY_SMOOTHING,
+                                     **kw)
+        cube, button = cube_plan.CubePlanOracle, button_plan.ButtonPlanOracle
+        drawer, window = drawer_plan.DrawerPlanOracle, window_plan.WindowPlanOracle
+    else:
+        make = lambda cls, **kw: cls(env=env, min_norm=MARKOV_MIN_NORM, **kw)
+        cube, button = cube_markov.CubeMarkovOracle, button_markov.ButtonMarkovOracle
+        drawer, window = drawer_markov.DrawerMarkovOracle, window_markov.WindowMarkovOracle
+    if family == "cube":
+        return {"cube": make(cube)}
+    if family == "puzzle":
+        return {"button": make(button, gripper_always_closed=True)}
+    return {"cube": make(cube), "button": make(button), "drawer": make(drawer),
+            "window": make(window)}
+
+
+def _manipulation(sp, n, rng, cols):
+    """Manipulation episodes (play or noisy) into ``cols``, yielding after each."""
     env = make_env(sp.env_id, terminate_at_goal=False, mode="data_collection",
                    max_episode_steps=sp.steps)
     u = env.unwrapped
+    family, noisy = sp.env_id.split("-")[0], sp.kind == "noisy"
+    two_cubes = sp.env_id.startswith("cube-double")
     for ep in range(n):
         s = int(rng.integers(2 ** 31))
         with SeededGlobalRandom(s):
             ob, info = env.reset(seed=s)
-            oracle = CubePlanOracle(env, noise=PLAY_NOISE, noise_smoothing=PLAY_SMOOTHING)
+            # built after the reset, as the recipe's: a plan oracle draws its noise then
+            oracles = _oracles(env, sp.env_id, sp.kind)
+            stack = {"p_stack": np.random.uniform(0, P_STACK)} if two_cubes else {}
+            xi = np.random.uniform(0, NOISY_XI) if noisy else 0.0
+            oracle = oracles[info["privileged/target_task"]]
             oracle.reset(ob, info)
             for k in range(sp.steps):
                 if oracle.done:  # chain the next random task
-                    ob, info = u.set_new_target()
+                    ob, info = u.set_new_target(**stack)
+                    oracle = oracles[info["privileged/target_task"]]
                     oracle.reset(ob, info)
-                a = np.clip(oracle.select_action(ob, info), -1.0, 1.0)
+                a = oracle.select_action(ob, info)
+                if noisy:
+                    a = a + np.random.normal(0, xi * NOISY_SCALE)
+                    if np.random.uniform() < RANDOM_ACTION[family]:
+                        a = np.random.uniform(-1, 1, len(a))
+                a = np.clip(a, -1.0, 1.0)
                 _record(cols, u, ob, a, k == sp.steps - 1)
                 ob, _, _, _, info = env.step(a)
         yield ep
