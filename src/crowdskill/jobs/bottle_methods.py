@@ -30,7 +30,7 @@ PARAMS = {
                    "control": "gp", "rho": 1.0},
     # the median data scale of the tuning crowds: a library that starts empty (the
     # service's) has no data to measure
-    "reference_data_scale": 0.02733,
+    "reference_data_scale": 0.02231,
     "bc": {"hidden": [64, 64], "alpha": 1e-4, "max_iter": 200},
     "knn": {"k": 1, "scale": "standard"},
     "sobol": {"cells": 1 << 12, "spacing": 2.0},
