@@ -33,6 +33,16 @@ class DatasetSpec:
     episodes: int
     steps: int
 
+    @property
+    def maze(self):
+        """A point maze's dataset (else a manipulation one)."""
+        return self.kind in ("stitch", "navigate")
+
+    @property
+    def family(self):
+        """The environment's family: "pointmaze", "cube", "scene" or "puzzle"."""
+        return self.env_id.split("-")[0]
+
 
 DATASETS = {
     "pointmaze-medium-stitch-v0": DatasetSpec("pointmaze-medium-v0", "stitch", 5000, 201),
@@ -171,7 +181,7 @@ def task_for(dataset):
     :class:`~.ogbench_cube.CubeTask` for the single cube (play or noisy). The other
     manipulation datasets are made (``crowdskill data ogbench``) but have no task yet."""
     sp = spec(dataset)
-    if sp.kind in ("stitch", "navigate"):
+    if sp.maze:
         return OGBenchTask(dataset)
     if sp.env_id == "cube-single-v0":
         from .ogbench_cube import CubeTask
@@ -193,7 +203,7 @@ class OGBenchTask:
     def __init__(self, dataset):
         self.dataset = dataset
         self.spec = spec(dataset)
-        if self.spec.kind not in ("stitch", "navigate"):
+        if not self.spec.maze:
             raise ValueError(f"{dataset}: a manipulation dataset (task_for gives its task)")
         env = make_env(self.spec.env_id)
         u = env.unwrapped

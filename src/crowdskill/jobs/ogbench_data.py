@@ -98,7 +98,7 @@ def generate(dataset, episodes=None, seed=0, split="train", bar=None, parts=None
         if bar is not None:
             bar.update(done)
     per_part = max(1, CHUNK_STEPS // sp.steps)
-    make = _maze if sp.kind in ("stitch", "navigate") else _manipulation
+    make = _maze if sp.maze else _manipulation
     cols = {k: [] for k in COLUMNS}
     for ep in make(sp, n - done, rng, cols):
         if bar is not None:
@@ -184,12 +184,11 @@ def _maze(sp, n, rng, cols):
     env.close()
 
 
-def _oracles(env, env_id, kind):
+def _oracles(env, family, kind):
     """The recipe's oracle for each kind of task the environment draws."""
     from ogbench.manipspace.oracles.markov import (button_markov, cube_markov, drawer_markov,
                                                   window_markov)
     from ogbench.manipspace.oracles.plan import button_plan, cube_plan, drawer_plan, window_plan
-    family = env_id.split("-")[0]
     if kind == "play":
         make = lambda cls, **kw: cls(env=env, noise=PLAY_NOISE, noise_smoothing=PLAY_SMOOTHING,
                                      **kw)
@@ -212,14 +211,14 @@ def _manipulation(sp, n, rng, cols):
     env = make_env(sp.env_id, terminate_at_goal=False, mode="data_collection",
                    max_episode_steps=sp.steps)
     u = env.unwrapped
-    family, noisy = sp.env_id.split("-")[0], sp.kind == "noisy"
+    noisy = sp.kind == "noisy"
     two_cubes = sp.env_id.startswith("cube-double")
     for ep in range(n):
         s = int(rng.integers(2 ** 31))
         with SeededGlobalRandom(s):
             ob, info = env.reset(seed=s)
             # built after the reset, as the recipe's: a plan oracle draws its noise then
-            oracles = _oracles(env, sp.env_id, sp.kind)
+            oracles = _oracles(env, sp.family, sp.kind)
             stack = {"p_stack": np.random.uniform(0, P_STACK)} if two_cubes else {}
             xi = np.random.uniform(0, NOISY_XI) if noisy else 0.0
             oracle = oracles[info["privileged/target_task"]]
@@ -232,7 +231,7 @@ def _manipulation(sp, n, rng, cols):
                 a = oracle.select_action(ob, info)
                 if noisy:
                     a = a + np.random.normal(0, xi * NOISY_SCALE)
-                    if np.random.uniform() < RANDOM_ACTION[family]:
+                    if np.random.uniform() < RANDOM_ACTION[sp.family]:
                         a = np.random.uniform(-1, 1, len(a))
                 a = np.clip(a, -1.0, 1.0)
                 _record(cols, u, ob, a, k == sp.steps - 1)

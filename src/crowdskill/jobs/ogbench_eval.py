@@ -254,7 +254,7 @@ def evaluate_dataset(task, npz, seed, plan, bar_desc="", plot=None):
 
 def _plan(args):
     sp = spec(args.dataset)
-    default = DEFAULT_SEEDS if sp.kind in ("stitch", "navigate") else PLAY_SEEDS
+    default = DEFAULT_SEEDS if sp.maze else PLAY_SEEDS
     seeds = [0] if args.dataset_path else (
         [QUICK_SEED] if args.quick else list(args.dataset_seeds or default))
     return {"dataset": args.dataset, "dataset_seeds": seeds,

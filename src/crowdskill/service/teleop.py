@@ -164,7 +164,8 @@ class BottleSession(Session):
         if self._goal is not None:
             to = self._goal - h
             to[5] = wrap_angle(to[5])
-            h += np.clip(to, -self.REACH * self.RATE * self.dt, self.REACH * self.RATE * self.dt)
+            reach = self.REACH * self.RATE * self.dt
+            h += np.clip(to, -reach, reach)
         h += keys * self.RATE * self.dt
         h[5] = wrap_angle(h[5])
         self.handle = np.clip(h, lo, hi)
