@@ -14,15 +14,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..cells import CellAllocator
 from ..demonstrations import Demonstration, validated_all
-from ..index import ExactIndex
 from ..space import StateSpace
-from .archive import SegmentArchive, Segment, cut_segments
+from .archive import cut_segments
 from .policy import SELF_PRACTICE, CrowdPolicy
 from .router import Router
-from .store import load_index, open_store, redact, store_exists, unpack_points
-from .view import LibraryView
+from .store import open_store, redact, store_exists
+from .stored import StoredLibrary
 
 
 _SIZES = ("cell_size", "segment_points", "max_segments_per_edge", "max_segments_per_cell")
@@ -52,7 +50,37 @@ def _whole(name, value, least, most=2 ** 31 - 1):
     return n
 
 
-class KnowledgeLibrary(LibraryView):
+def _checked_sizes(space, controls, cell_size, segment_points, per_edge, per_cell):
+    """The library's sizes, validated: ``(cell_size, segment_points, per_edge, per_cell)``
+    (``per_cell`` None: 2 ``per_edge``), or the error that names the one at fault."""
+    if not isinstance(space, StateSpace) or not isinstance(controls, StateSpace):
+        raise TypeError("space and controls must be StateSpace objects")
+    if controls.periodic.any():
+        raise ValueError("controls cannot be periodic")
+    if not (np.isfinite(float(cell_size)) and float(cell_size) > 0):
+        raise ValueError(f"cell_size must be a positive number, not {cell_size!r}")
+    points = _whole("segment_points", segment_points, 2)
+    per_edge = _whole("max_segments_per_edge", per_edge, 1)
+    per_cell = _whole("max_segments_per_cell", per_cell or 2 * per_edge, 1)
+    if per_cell < per_edge:
+        raise ValueError("max_segments_per_cell must be >= max_segments_per_edge")
+    return float(cell_size), points, per_edge, per_cell
+
+
+def _rebuild_order(store, order_seed):
+    """The live demonstrations' ids in the log's order (not by id), or with
+    ``order_seed`` the crowd's shuffled and the robot's practice after them in its own."""
+    live = set(store.demonstration_ids())
+    ids = [d for _, kind, d, _ in store.log_entries() if kind == "add" and d in live]
+    if order_seed is None:
+        return ids
+    robot = {d for d in ids if store.demonstration(d)[3] == SELF_PRACTICE}
+    crowd = [d for d in ids if d not in robot]
+    shuffled = [crowd[i] for i in np.random.default_rng(order_seed).permutation(len(crowd))]
+    return shuffled + [d for d in ids if d in robot]
+
+
+class KnowledgeLibrary(StoredLibrary):
     """A bounded knowledge library, persisted in one SQLite file.
 
     Parameters
@@ -96,20 +124,11 @@ class KnowledgeLibrary(LibraryView):
                  max_segments_per_edge=8, max_segments_per_cell=None, path=None,
                  index_params=None, preallocated=None, policy=None, allocation="arrival",
                  _store=None):
-        if not isinstance(space, StateSpace) or not isinstance(controls, StateSpace):
-            raise TypeError("space and controls must be StateSpace objects")
-        if controls.periodic.any():
-            raise ValueError("controls cannot be periodic")
-        if not (np.isfinite(float(cell_size)) and float(cell_size) > 0):
-            raise ValueError(f"cell_size must be a positive number, not {cell_size!r}")
         self.space, self.controls = space, controls
-        self.cell_size = float(cell_size)
-        self.segment_points = _whole("segment_points", segment_points, 2)
-        self.max_segments_per_edge = _whole("max_segments_per_edge", max_segments_per_edge, 1)
-        self.max_segments_per_cell = _whole("max_segments_per_cell", max_segments_per_cell
-                                            or 2 * self.max_segments_per_edge, 1)
-        if self.max_segments_per_cell < self.max_segments_per_edge:
-            raise ValueError("max_segments_per_cell must be >= max_segments_per_edge")
+        self.cell_size, self.segment_points, self.max_segments_per_edge, \
+            self.max_segments_per_cell = _checked_sizes(space, controls, cell_size,
+                                                        segment_points, max_segments_per_edge,
+                                                        max_segments_per_cell)
         self.index_params = dict(index_params or {})
         self.preallocated = (None if preallocated is None
                              else np.asarray(preallocated, np.float64).reshape(-1, space.dim))
@@ -189,63 +208,6 @@ class KnowledgeLibrary(LibraryView):
             raise
         return lib
 
-    def _load(self):
-        """Memory (cells, index, archive) from the store."""
-        ids, states = self._store.cells()
-        S = np.array(states).reshape(len(states), self.space.dim)
-        if ids and ids != list(range(len(ids))):
-            raise ValueError(f"{self._store_name()}: cell ids are not contiguous")
-        self._cell_states = S
-        Z = (self.space.encode(S).astype(np.float32) if len(S)
-             else np.zeros((0, self.space.encoded_dim), np.float32))
-        self._alloc = CellAllocator(self.space, self.cell_size, self.segment_points,
-                                    index=self._index_of(Z), **self.index_params)
-        self._archive = SegmentArchive(self.space, self.max_segments_per_edge,
-                                       self.max_segments_per_cell, self.policy)
-        for row in self._store.segments():
-            sid, demo_id, src, dst, start, dur, outcome, blob, mentor, source = row
-            t, x, u = unpack_points(blob, self.space.dim, self.controls.dim)
-            self._archive.restore(Segment(sid, demo_id, src, dst, start, t, x, u, outcome,
-                                          mentor, source))
-        self._archive.restore(None, self._store.edges())
-        # ids of segments a full edge dropped are not handed out again
-        self._archive.next_id = max(self._archive.next_id, self._store.get("next_segment", 1))
-        self._n_demos = self._store.count_built()
-        self._router.invalidate()
-
-    def _store_name(self):
-        return redact(self.path) if self.path is not None else "library in memory"
-
-    def _index_of(self, Z):
-        if self.preallocated is not None:
-            return ExactIndex.preallocated(Z, self.cell_size)
-        return load_index(Z, self.cell_size, self._store.snapshot(), **self.index_params)
-
-    def checkpoint(self):
-        """Write the index snapshot (makes the next open fast)."""
-        if self.path is not None and self.preallocated is None:
-            self._store.save_snapshot(self._alloc.index)
-
-    def publish_snapshot(self, keep=3):
-        """Publish this library's snapshot (:mod:`.snapshot`) in its store, the newest
-        ``keep`` kept: what readers that never wait for the builder load. Returns
-        ``(version, log entries it reflects)``."""
-        from .snapshot import dump
-        n = self._store.applied_count()
-        return self._store.publish(dump(self, n), n, keep), n
-
-    def close(self):
-        try:
-            self.checkpoint()
-        finally:
-            self._store.close()
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        self.close()
-
     # -- adding demonstrations ---------------------------------------------------------
     def add(self, demo: Demonstration, idempotency_key=None) -> AddResult:
         """Validate and add one demonstration in one transaction. A rejected or failed
@@ -313,20 +275,7 @@ class KnowledgeLibrary(LibraryView):
         ingest process logged (the builder). ``plan``: its cells, allocated with a
         batch's (:meth:`~crowdskill.cells.CellAllocator.allocate_many`); a cover's
         single demonstration is a batch of one, so that a replay of the log gives it."""
-        if (plan is None and self.allocation == "cover" and self.preallocated is None
-                and self.policy.routes(demo)):
-            plan = self._alloc.allocate_many([demo.states])[0]
-        if plan is not None:
-            bounds, cells, new_cells, rows = plan
-            segs = cut_segments(self.space, demo, bounds, cells)
-        elif self.policy.routes(demo):
-            bounds, cells, created = self._alloc.allocate(demo.states)
-            rows = np.flatnonzero(created)
-            new_cells = cells[rows]
-            segs = cut_segments(self.space, demo, bounds, cells)
-        else:  # logged only
-            bounds = new_cells = rows = np.zeros(0, np.int64)
-            segs = []
+        bounds, new_cells, rows, segs = self._cut(demo, plan)
         st = self._store
         if logged_id is None:
             demo_id = st.insert_demonstration(demo, idempotency_key, len(new_cells))
@@ -350,6 +299,22 @@ class KnowledgeLibrary(LibraryView):
         self._n_demos += 1
         self._router.invalidate()
         return AddResult(demo_id, int(len(new_cells)), len(kept), len(dropped))
+
+    def _cut(self, demo, plan):
+        """``(bounds, new cell ids, their rows in bounds, segments)`` of one demonstration:
+        from its batch's ``plan``, else allocated now; nothing for one only logged."""
+        if not self.policy.routes(demo):
+            empty = np.zeros(0, np.int64)
+            return empty, empty, empty, []
+        if plan is None and self.allocation == "cover" and self.preallocated is None:
+            plan = self._alloc.allocate_many([demo.states])[0]
+        if plan is not None:
+            bounds, cells, new_cells, rows = plan
+        else:
+            bounds, cells, created = self._alloc.allocate(demo.states)
+            rows = np.flatnonzero(created)
+            new_cells = cells[rows]
+        return bounds, new_cells, rows, cut_segments(self.space, demo, bounds, cells)
 
     def apply_pending(self, limit=256):
         """Apply up to ``limit`` of the log's pending entries (those that ingest
@@ -390,15 +355,6 @@ class KnowledgeLibrary(LibraryView):
         self._n_demos -= 1
         self._router.invalidate()
 
-    def __reduce__(self):
-        """A library travels (pickle, a Ray worker) as its snapshot (:mod:`.snapshot`):
-        the receiver gets the same cells, index and segments, read-only, in
-        milliseconds. A library file or server connection cannot travel, and a worker on
-        another machine could not reach it; rebuilding from the raw log there (as it
-        used to) cost each Ray worker seconds per library."""
-        from .snapshot import dump
-        return (KnowledgeLibrary.from_snapshot, (dump(self, self._store.applied_count()),))
-
     def _constructor_params(self):
         return dict(space=self.space, controls=self.controls, **self._sizes(),
                     index_params=self.index_params, preallocated=self.preallocated,
@@ -418,14 +374,7 @@ class KnowledgeLibrary(LibraryView):
             raise ValueError(f"cannot change {sorted(unknown)}")
         kw.update(changes)
         new = KnowledgeLibrary(path=path, **kw)
-        live = set(self._store.demonstration_ids())  # in the log's order, not by id
-        ids = live_order = [d for _, kind, d, _ in self._store.log_entries()
-                            if kind == "add" and d in live]
-        if order_seed is not None:  # the crowd's shuffled, the robot's practice after it
-            robot = {d for d in ids if self._store.demonstration(d)[3] == SELF_PRACTICE}
-            crowd = [d for d in ids if d not in robot]
-            ids = [crowd[i] for i in np.random.default_rng(order_seed).permutation(len(crowd))]
-            ids += [d for d in live_order if d in robot]
+        ids = _rebuild_order(self._store, order_seed)
         demos = []
         for demo_id in ids:
             demos.append(self.demonstration(demo_id))
