@@ -808,17 +808,20 @@ def test_a_slow_library_open_holds_up_no_other_library(tmp_path, monkeypatch):
     assert got[0] is got[1] and opens.count("block") == 1 and "third" not in opens
 
 
-def test_the_server_refuses_a_websocket_message_larger_than_a_command(server):
+@pytest.mark.parametrize("port", ["api", "teleop"])
+def test_the_server_refuses_a_websocket_message_larger_than_a_command(server, port):
     """`crowdskill serve` caps a WebSocket message at WS_MAX_BYTES (uvicorn's default,
-    16 MiB, would let each session hold that much): a larger one closes the socket with
-    1009 (message too big) before the app reads it."""
+    16 MiB, would let each session hold that much), on the API's socket and on the
+    teleoperation process's: a larger one closes the socket with 1009 (message too big)
+    before the app reads it."""
     import asyncio
     import websockets
     from crowdskill.service.cli import WS_MAX_BYTES
     s, tok = server
+    url = (s.url if port == "api" else s.teleop_url).replace("http", "ws")
 
     async def send(n):
-        async with websockets.connect(s.url.replace("http", "ws") + "/v1/teleop/block") as ws:
+        async with websockets.connect(url + "/v1/teleop/block") as ws:
             await ws.send(json.dumps({"token": tok["ann"], "pad": "x" * n}))
             try:
                 return json.loads(await ws.recv())
@@ -1019,3 +1022,147 @@ def test_slow_motion_sends_the_frames_slower(teleop_app):
         (real, dt), (slow, dt_slow) = frames(1.0), frames(0.25)
         ws.send_json({"stop": True})
     assert dt == pytest.approx(dt_slow) and slow > 2.5 * real, (real, slow)
+
+
+def _drive_block(ws, token, frames=3000, stop_after=None):
+    """A block episode over a teleoperation socket: to the mark and stop there (or
+    ``stop_after`` frames of it); the last message."""
+    ws.send(json.dumps({"token": token}))
+    for k in range(frames):
+        f = json.loads(ws.recv(timeout=10))
+        if f.get("done") or "error" in f:
+            return f
+        err = f["goal"] - f["x"]
+        ws.send(json.dumps({"stop": True} if k == stop_after else
+                           {"command": [float(np.clip(4.0 * err - 2.0 * f["v"], -1, 1))]}))
+    raise AssertionError("the episode did not end")
+
+
+def test_the_teleoperation_process_stores_an_episode_through_the_api(server):
+    """`crowdskill serve` runs the page's sockets in a process of their own (so that the
+    API's uploads never hold up their frames), a client of the API with the mentor's own
+    token: a block episode driven to the mark there lands in the library as that
+    mentor's success, and the page hears that the library now routes from its start; an
+    unknown token, one that could not even travel in a header, and an unknown library
+    are refused as on the API's socket; the page names the process's port."""
+    from websockets.exceptions import ConnectionClosed
+    from websockets.sync.client import connect
+    s, tok = server
+    assert s.teleop_port not in (0, s.port)
+    page = httpx.get(s.url + "/teleop").text
+    assert f'<meta name="teleop-port" content="{s.teleop_port}">' in page
+    url = s.teleop_url.replace("http", "ws") + "/v1/teleop/"
+
+    def mine():
+        r = httpx.get(s.url + "/v1/libraries/block/demonstrations", headers=H(tok["bob"]))
+        return {d["id"]: d for d in r.json()["demonstrations"]}
+
+    before = mine()
+    with connect(url + "block") as ws:
+        done = _drive_block(ws, tok["bob"])
+    assert done["done"] and done["outcome"] == "success", done
+    assert done["routes_from_start"] is True and done["new_cells"] >= 0, done
+    new = {k: v for k, v in mine().items() if k not in before}
+    assert list(new) == [done["demo_id"]] and new[done["demo_id"]]["source"] == "human"
+    assert new[done["demo_id"]]["outcome"] == "success"
+    assert done["total_new_cells"] == sum(d["new_cells"] for d in mine().values())
+    for token, library, code in (("not a token", "block", 4401),
+                                 (tok["bob"] + "\r\nX-Injected: 1", "block", 4401),
+                                 (tok["bob"], "no-such-library", 4404)):
+        with connect(url + library) as ws:
+            ws.send(json.dumps({"token": token}))
+            answer = json.loads(ws.recv(timeout=10))
+            assert "error" in answer and tok["bob"] not in answer["error"], answer
+            with pytest.raises(ConnectionClosed) as e:
+                ws.recv(timeout=10)
+            assert e.value.rcvd.code == code
+
+
+def test_a_stopped_server_stores_the_episodes_of_its_open_sessions(tmp_path):
+    """At a stop (SIGTERM) the teleoperation process stops first, while the API still
+    listens: a session cut off by it is stored all the same; after a SIGKILL of the
+    server its teleoperation process lets go of its port (the next start can have it)."""
+    import socket
+    from websockets.sync.client import connect
+    token = add_mentor(tmp_path, "cut-off")
+    srv = Server(tmp_path).start()
+    try:
+        with connect(srv.teleop_url.replace("http", "ws") + "/v1/teleop/block") as ws:
+            ws.send(json.dumps({"token": token}))
+            for _ in range(30):
+                json.loads(ws.recv(timeout=10))
+                ws.send(json.dumps({"command": [0.5]}))
+            srv.stop()
+        srv.start()
+        rows = httpx.get(srv.url + "/v1/libraries/block/demonstrations",
+                         headers=H(token)).json()["demonstrations"]
+        assert len(rows) == 1 and rows[0]["mentor"] == "cut-off", rows
+        srv.kill()
+        deadline = time.time() + 10
+        while time.time() < deadline:
+            try:
+                socket.create_connection(("127.0.0.1", srv.teleop_port), timeout=1).close()
+                time.sleep(0.2)
+            except OSError:
+                break
+        else:
+            raise AssertionError("the teleoperation process outlived its killed server")
+    finally:
+        srv.stop()
+
+
+def test_the_teleoperation_process_refuses_for_an_api_that_does_not_answer(tmp_path):
+    """With the API down, a session is refused 4503 (not a dropped socket); a token that
+    cannot travel in a header is refused 4401 without a request; the page of a server
+    without the process (``--teleop-port 0``) connects to its own origin."""
+    from fastapi.testclient import TestClient
+    from starlette.websockets import WebSocketDisconnect
+    from crowdskill.service.app import create_app
+    from crowdskill.service.teleop_app import create_teleop_app
+    from crowdskill.service.testing import free_port
+    with TestClient(create_teleop_app(f"http://127.0.0.1:{free_port()}")) as client:
+        for token, code in (("a-token", 4503), ("a\ntoken", 4401)):
+            with client.websocket_connect("/v1/teleop/block") as ws:
+                ws.send_json({"token": token})
+                assert "error" in ws.receive_json()
+                with pytest.raises(WebSocketDisconnect) as e:
+                    ws.receive_json()
+                assert e.value.code == code
+    with TestClient(create_app(tmp_path)) as client:
+        assert '<meta name="teleop-port" content="">' in client.get("/teleop").text
+
+
+def test_serve_says_so_when_the_teleoperation_port_is_taken(tmp_path):
+    """A taken teleoperation port is not a server without its page's sockets: `serve`
+    exits, naming the port and the way out."""
+    import socket
+    import subprocess
+    import sys
+    from crowdskill.service.testing import free_port
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        r = subprocess.run([sys.executable, "-m", "crowdskill.cli", "serve", "--data",
+                            str(tmp_path), "--port", str(free_port()), "--teleop-port",
+                            str(port)], capture_output=True, text=True, timeout=120)
+    assert r.returncode != 0 and f"port {port} is taken" in r.stderr, r.stderr[-2000:]
+
+
+def test_a_route_request_may_name_the_task_goal(server, bottle_app):
+    """``"goal": "task"`` is the goal of the registered task with the library's states
+    (the bottle's has a predicate no request can carry); on a task without one (the
+    block's goal is set per episode) it is refused, naming the goal."""
+    s, tok = server
+    r = httpx.post(s.url + "/v1/libraries/block/route", headers=H(tok["ann"]),
+                   json={"start": [0.2, 0.0], "goal": "task"})
+    assert r.status_code == 422 and "task" in r.json()["detail"], r.text
+    stats = httpx.get(s.url + "/v1/libraries/block", headers=H(tok["ann"])).json()
+    assert stats["space"]["names"] == ["x", "v"] and stats["controls"]["names"] == ["F"]
+    client, btok = bottle_app
+    from crowdskill.envs.bottle import BottlePuzzleEnv
+    env = BottlePuzzleEnv()
+    start, _ = env.reset(seed=0)
+    r = client.post("/v1/libraries/bottle/route", headers=H(btok),
+                    json={"start": start.tolist(), "goal": "task"})
+    assert r.status_code == 404 and "leg" in r.json()["detail"], r.text  # no route yet

@@ -128,15 +128,21 @@ def test_teleoperate_the_bottle_in_a_browser(tmp_path):
         t_a = page.text_content("#state")
         page.wait_for_timeout(400)
         t_b = page.text_content("#state")
+        before = _pixels(page)  # still paused (see below)
         page.keyboard.press("p")
-        before = _pixels(page)
         z0 = page.eval_on_selector("#state", "e => JSON.parse(e.dataset.corner)[2]")
         page.keyboard.down("s")
         page.wait_for_timeout(1500)
         page.keyboard.up("s")
         z1 = page.eval_on_selector("#state", "e => JSON.parse(e.dataset.corner)[2]")
+        # paused while the pixels are read: on a busy machine a software-drawn read takes
+        # seconds, which the episode's 25 s would otherwise spend
+        page.keyboard.press("p")
+        page.wait_for_function("document.getElementById('status').textContent === 'paused'",
+                               timeout=10000)
         after = _pixels(page)
         page.screenshot(path=str(tmp_path / "teleop-3d.png"))
+        page.keyboard.press("p")
         # a Shift-drag across the view pulls the handle along the view's plane, and the tool
         # follows it (the camera looks at the bottle from +x, -y: right on screen is +x, +y)
         handle = lambda: np.array(page.eval_on_selector("#state", "e => JSON.parse(e.dataset.handle)"))
@@ -171,8 +177,11 @@ def test_teleoperate_the_bottle_in_a_browser(tmp_path):
         assert hz >= 30, hz
         assert len(before) > 10_000 and len(np.unique(before, axis=0)) > 20  # a scene
         assert (np.abs(after.astype(int) - before).sum(1) > 30).sum() > 200  # it moved
-        host = srv.url.split("//")[1]
-        assert requests and all(u.split("//")[1].startswith(host) for u in requests), requests
+        # the service's two ports: the page's and its socket's (the teleoperation process)
+        hosts = (srv.url.split("//")[1] + "/", srv.teleop_url.split("//")[1] + "/")
+        assert requests and all(u.split("//")[1].startswith(hosts) for u in requests), requests
+        sockets = [u for u in requests if u.startswith("ws")]
+        assert sockets and all(u.split("//")[1].startswith(hosts[1]) for u in sockets), sockets
         assert any(u.endswith("/static/vendor/three/three.module.js") for u in requests)
         r = _own_demonstrations(srv, token, "bottle")
         demos = r["demonstrations"]

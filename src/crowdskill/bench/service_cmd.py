@@ -181,16 +181,18 @@ def teleoperate(srv, toks, n_sessions, seconds, uploads):
 
     def mentor(i):
         # the scene of the first frame is some 10 kB; the service caps what it receives
-        with connect(srv.url.replace("http", "ws") + "/v1/teleop/bottle",
+        # the page's socket: the teleoperation process's (``serve``'s default)
+        with connect(srv.teleop_url.replace("http", "ws") + "/v1/teleop/bottle",
                      max_size=2 ** 22) as ws:
             ws.send(json.dumps({"token": toks[i % len(toks)]}))
-            times, t_end = [], time.perf_counter() + seconds
+            times = []
             while True:
-                f = json.loads(ws.recv(timeout=10))
+                f = json.loads(ws.recv(timeout=30))
                 if "error" in f or f.get("done"):
                     raise RuntimeError(f"teleoperation ended early: {f}")
                 times.append(time.perf_counter())
-                last = times[-1] >= t_end
+                # timed from the first frame: the process's first session loads MuJoCo
+                last = times[-1] >= times[0] + seconds
                 ws.send(json.dumps({"stop": True} if last else {"command": [0.0] * 6}))
                 if last:
                     break

@@ -12,22 +12,20 @@ from pathlib import Path
 import numpy as np
 from fastapi import Depends, FastAPI, Header, HTTPException, Request, WebSocket
 from fastapi.responses import HTMLResponse, JSONResponse
-from starlette.websockets import WebSocketDisconnect
 
 from ..demonstrations import Demonstration, DemonstrationError
 from ..demonstrations.formats import PARQUET_NUMBERS, PARQUET_TEXT, parquet_footer
-from ..goals import Region
 from ..library.store import IdempotencyConflict
 from ..routing import NoRoute
 from ..space import StateSpace
 from .auth import RateLimiter, SharedRateLimiter, Tokens
 from .decode import DECODE_BUDGET, DECODE_SECONDS, NotParquet, ParquetDecoder, TooLarge
-from .libraries import Libraries
+from .libraries import Libraries, goal_of_request
+from .teleop_socket import MAX_SESSIONS, Refused, serve_socket
 
 MAX_BODY = 8 * 2 ** 20
 MAX_POINTS = 20_000
 MAX_KEY = 200
-MAX_TELEOP = 16   # simultaneous teleoperation sessions (each simulates in a thread)
 # a body not complete this long after its request began is dropped (408), however it
 # trickles in: a client cannot hold a connection by sending a byte now and then
 BODY_SECONDS = 60.0
@@ -62,12 +60,14 @@ def rejected(e: DemonstrationError):
 
 
 def create_app(data_dir, rate_per_minute=RATE_PER_MINUTE, max_body=MAX_BODY,
-               max_points=MAX_POINTS, max_teleop=MAX_TELEOP, store=None,
-               decode_budget=DECODE_BUDGET, decode_seconds=DECODE_SECONDS):
+               max_points=MAX_POINTS, max_teleop=MAX_SESSIONS, store=None,
+               decode_budget=DECODE_BUDGET, decode_seconds=DECODE_SECONDS, teleop_port=None):
     """The app over the libraries and tokens under ``data_dir``, or, with ``store`` (a
     PostgreSQL URL), on that server. ``decode_budget``, ``decode_seconds``: the memory
     (bytes) and time a Parquet upload's decode may take, in its own process
-    (:mod:`.decode`)."""
+    (:mod:`.decode`). ``teleop_port``: where the teleoperation process
+    (:mod:`.teleop_app`) listens, on this host; the page connects its socket there
+    (None: to this app's own ``/v1/teleop/NAME``)."""
     data = Path(data_dir)
     data.mkdir(parents=True, exist_ok=True)
     tokens = Tokens(store or data / "auth.sqlite")
@@ -271,7 +271,9 @@ def create_app(data_dir, rate_per_minute=RATE_PER_MINUTE, max_body=MAX_BODY,
     @app.get("/v1/libraries/{name}")
     async def stats(name: str, who=Depends(mentor)):
         h = await asyncio.to_thread(libs.get, name)
-        return await asyncio.to_thread(h.read, lambda lib: lib.stats())
+        # the spaces too: what a client (the teleoperation process) builds its requests on
+        return {**await asyncio.to_thread(h.read, lambda lib: lib.stats()),
+                "space": h.space.to_dict(), "controls": h.controls.to_dict()}
 
     @app.get("/v1/libraries/{name}/demonstrations")
     async def mine(name: str, who=Depends(mentor)):
@@ -299,11 +301,7 @@ def create_app(data_dir, rate_per_minute=RATE_PER_MINUTE, max_body=MAX_BODY,
         def run(lib):
             try:
                 start = np.asarray(body["start"], np.float64)
-                g = body["goal"]
-                if isinstance(g, dict) and not isinstance(g.get("region"), dict):
-                    raise ValueError("goal: a state, or {\"region\": {name: [low, high]}}")
-                goal = (Region(lib.space, g["region"]) if isinstance(g, dict)
-                        else np.asarray(g, np.float64))
+                goal = goal_of_request(lib.space, body["goal"])
                 via = [np.asarray(v, np.float64) for v in body.get("via", [])]
                 return lib.route(start, goal, via).to_dict()
             except NoRoute as e:
@@ -314,6 +312,12 @@ def create_app(data_dir, rate_per_minute=RATE_PER_MINUTE, max_body=MAX_BODY,
             raise HTTPException(422, "route request: a JSON object")
         h = await asyncio.to_thread(libs.get, name)
         return await asyncio.to_thread(h.read, run)
+
+    @app.get("/v1/me")
+    async def me(who=Depends(mentor)):
+        """Whose token this is (what a client such as the teleoperation process asks
+        before it acts for the mentor)."""
+        return {"mentor": who[0], "admin": bool(who[1])}
 
     @app.get("/v1/health", include_in_schema=False)
     async def health():
@@ -328,7 +332,11 @@ def create_app(data_dir, rate_per_minute=RATE_PER_MINUTE, max_body=MAX_BODY,
 
     @app.get("/teleop", response_class=HTMLResponse, include_in_schema=False)
     async def teleop_page():
-        return (Path(__file__).with_name("static") / "teleop.html").read_text()
+        page = (Path(__file__).with_name("static") / "teleop.html").read_text()
+        if teleop_port:  # the page connects its socket there (crowdskill serve's default)
+            page = page.replace('<meta name="teleop-port" content="">',
+                                f'<meta name="teleop-port" content="{int(teleop_port)}">', 1)
+        return page
 
     # the page's scripts (its 3-D view and the three.js it vendors): the page loads
     # nothing from anywhere but this service, and like the page they need no token
@@ -338,55 +346,29 @@ def create_app(data_dir, rate_per_minute=RATE_PER_MINUTE, max_body=MAX_BODY,
 
     sessions = {"active": 0}
 
+    async def open_session(token, name):
+        # both may be a round trip to the PostgreSQL server: off the event loop
+        who = await asyncio.to_thread(tokens.lookup, token)
+        if who is None:
+            raise Refused("unknown API token", 4401)
+        if not await asyncio.to_thread(limiter.allow, who[0]):
+            raise Refused(f"more than {rate_per_minute} requests per minute", 4429)
+        try:
+            return who, await asyncio.to_thread(libs.get, name)
+        except HTTPException as e:  # 404 no such library -> 4404, ...
+            raise Refused.of(e) from None
+
     @app.websocket("/v1/teleop/{name}")
     async def teleop(ws: WebSocket, name: str):
         """The library's task (the registered task with its state space,
         :mod:`crowdskill.tasks`) simulated here, one frame per control period in real
-        time. The page's first message is ``{"token": ...}`` (not the URL: URLs land in
-        access logs); it answers each frame with the mentor's command (``{"command":
-        [...]}``, each -1..1; a one-axis task also takes ``"force"``). The episode lands
-        in the library as this mentor's demonstration. A malformed message is answered
-        (``{"error"}``) and the socket closed (4400); at most ``max_teleop`` sessions
-        run at once (4429)."""
-        from .teleop_socket import Malformed, run_session
-        await ws.accept()
-
-        async def refuse(message, code):
-            await ws.send_json({"error": message})
-            await ws.close(code=code)
-
-        async def receive():
-            try:
-                text = await asyncio.wait_for(ws.receive_text(), timeout=10)
-                msg = json.loads(text)
-            except (json.JSONDecodeError, UnicodeDecodeError, KeyError,  # KeyError: binary
-                    RecursionError):
-                raise Malformed("messages must be JSON objects (text frames)") from None
-            if not isinstance(msg, dict):
-                raise Malformed("messages must be JSON objects")
-            return msg
-
-        try:
-            first = await receive()
-        except (Malformed, asyncio.TimeoutError, WebSocketDisconnect):
-            return await refuse("send {\"token\": ...} first", 4401)
-        # both may be a round trip to the PostgreSQL server: off the event loop
-        who = await asyncio.to_thread(tokens.lookup, str(first.get("token", "")).strip())
-        if who is None:
-            return await refuse("unknown API token", 4401)
-        if not await asyncio.to_thread(limiter.allow, who[0]):
-            return await refuse(f"more than {rate_per_minute} requests per minute", 4429)
-        if sessions["active"] >= max_teleop:
-            return await refuse(f"{max_teleop} teleoperation sessions run already; try later",
-                                4429)
-        sessions["active"] += 1
-        try:
-            try:
-                h = await asyncio.to_thread(libs.get, name)
-            except HTTPException as e:
-                return await refuse(e.detail, 4404)
-            await run_session(ws, h, name, who, receive, refuse)
-        finally:
-            sessions["active"] -= 1
+        time (:mod:`.teleop_socket`; ``crowdskill serve`` also runs it in a process of
+        its own, :mod:`.teleop_app`). The page's first message is ``{"token": ...}``;
+        it answers each frame with the mentor's command (``{"command": [...]}``, each
+        -1..1; a one-axis task also takes ``"force"``). The episode lands in the library
+        as this mentor's demonstration. A malformed message is answered (``{"error"}``)
+        and the socket closed (4400); at most ``max_teleop`` sessions run at once
+        (4429)."""
+        await serve_socket(ws, name, open_session, sessions, max_teleop)
 
     return app

@@ -14,6 +14,10 @@ def register(sub):
     s.add_argument("--data", default="crowdskill-data/service", help="libraries and tokens")
     s.add_argument("--host", default="127.0.0.1")
     s.add_argument("--port", type=int, default=8080)
+    s.add_argument("--teleop-port", type=int, default=None,
+                   help="the teleoperation page's sockets in a process of their own on this "
+                        "port (default: --port + 1), so that uploads never hold up its "
+                        "frames; 0: served by the API's process at --port")
     s.add_argument("--rate-per-minute", type=int, default=600, help="requests per token")
     s.add_argument("--decode-budget-mib", type=float, default=DECODE_BUDGET / 2 ** 20,
                    help="memory a Parquet upload's decode may take, in its own process")
@@ -72,16 +76,78 @@ def builtin_library(root, name, store=None, library=None):
 
 
 def _serve(args):
+    import threading
+
     import uvicorn
     from .app import create_app
     for name in args.library:
         builtin_library(args.data, name, args.store)
+    teleop_port = args.port + 1 if args.teleop_port is None else args.teleop_port
+    child = _start_teleop(args.host, args.port, teleop_port) if teleop_port else None
     # a teleoperation message is a command of a few numbers: uvicorn's 16 MiB default
     # would let one message hold a session's worth of memory
     app = create_app(args.data, rate_per_minute=args.rate_per_minute, store=args.store,
-                     decode_budget=int(args.decode_budget_mib * 2 ** 20))
-    uvicorn.run(app, host=args.host, port=args.port, log_level="warning",
-                ws_max_size=WS_MAX_BYTES)
+                     decode_budget=int(args.decode_budget_mib * 2 ** 20),
+                     teleop_port=teleop_port or None)
+
+    class Api(uvicorn.Server):
+        """At a stop the teleoperation process stops first: its sessions end, and their
+        episodes are uploaded to this API, which must still be listening then."""
+
+        def handle_exit(self, sig, frame):
+            if child is None or not child.is_alive() or getattr(self, "_stopping", False):
+                return super().handle_exit(sig, frame)
+            self._stopping = True
+
+            def stop():
+                child.terminate()
+                child.join(60)
+                super(Api, self).handle_exit(sig, frame)
+            threading.Thread(target=stop, daemon=True).start()
+
+    try:
+        Api(uvicorn.Config(app, host=args.host, port=args.port, log_level="warning",
+                           ws_max_size=WS_MAX_BYTES)).run()
+    finally:
+        if child is not None and child.is_alive():
+            child.terminate()
+            child.join(10)
+
+
+def _start_teleop(host, api_port, port, timeout=60, taken_for=5.0):
+    """The teleoperation process (:mod:`.teleop_app`) on ``host:port``, a client of the
+    API at ``api_port`` on the same host; returned once it serves. A taken port is
+    tried again for ``taken_for`` seconds (a killed server's teleoperation process lets
+    go of it within a second of seeing its parent gone)."""
+    import multiprocessing
+    import os
+    import time
+    from .teleop_app import PORT_TAKEN, run
+    local = {"0.0.0.0": "127.0.0.1", "::": "::1"}.get(host, host)
+    api = f"http://{f'[{local}]' if ':' in local else local}:{api_port}"
+    ctx = multiprocessing.get_context("spawn")
+    t0 = time.monotonic()
+    while True:
+        ready = ctx.Event()
+        child = ctx.Process(target=run, args=(api, host, port, os.getpid(), WS_MAX_BYTES,
+                                              ready), daemon=True, name="crowdskill-teleop")
+        child.start()
+        while child.is_alive() and not ready.wait(0.1):
+            if time.monotonic() - t0 > timeout:
+                child.terminate()
+                raise SystemExit(f"serve: the teleoperation process did not start in "
+                                 f"{timeout:g} s")
+        if ready.is_set():
+            return child
+        child.join()
+        if child.exitcode != PORT_TAKEN:
+            raise SystemExit(f"serve: the teleoperation process failed (exit status "
+                             f"{child.exitcode}); its error is above")
+        if time.monotonic() - t0 > taken_for:
+            raise SystemExit(f"serve: the teleoperation port {port} is taken; --teleop-port "
+                             "picks another, 0 serves the page's sockets in the API's "
+                             "process")
+        time.sleep(0.2)
 
 
 def _build(args):

@@ -1,7 +1,7 @@
 """The libraries a service process serves, by name, and what a request may do with one.
 
 Two kinds, one interface (``space``, ``controls``, ``upload``, ``status``, ``mine``, ``delete``,
-``read``):
+``read``, ``routes_from``):
 
 - :class:`LocalLibrary` (the embedded default, SQLite files under the data folder): this
   process builds the library. Writes go through one writer thread (:mod:`.writer`), and
@@ -17,12 +17,46 @@ import asyncio
 import threading
 from pathlib import Path
 
+import numpy as np
+
 from fastapi import HTTPException
 
+from ..goals import Region
 from ..library import KnowledgeLibrary
 from ..library.builder import LogWriter
 from ..library.store import LibraryLocked, store_exists
+from ..routing import NoRoute
 from .writer import Closed, Writer
+
+
+def goal_of_request(space, g):
+    """A goal as the service's requests write it, on ``space``: a state (a list of
+    numbers), ``{"region": {name: [low, high], ...}}``, or ``"task"``, the goal of the
+    registered task whose states these are (:mod:`crowdskill.tasks`; a predicate such
+    as the bottle's cannot travel in a request). Raises ValueError naming what is
+    wrong."""
+    if isinstance(g, str):
+        from ..tasks import for_space
+        task = for_space(space) if g == "task" else None
+        if task is None or task.goal is None:
+            raise ValueError(f"goal {g!r}: the one word a goal may be is \"task\", where a "
+                             "registered task with this library's states has a goal")
+        return task.goal()
+    if isinstance(g, dict):
+        if not isinstance(g.get("region"), dict):
+            raise ValueError("goal: a state, {\"region\": {name: [low, high]}} or \"task\"")
+        return Region(space, g["region"])
+    return np.asarray(g, np.float64)
+
+
+def routes(lib, start, goal):
+    """Whether ``lib`` routes from ``start`` to ``goal`` (a request's form,
+    :func:`goal_of_request`)."""
+    try:
+        lib.route(np.asarray(start, np.float64), goal_of_request(lib.space, goal))
+        return True
+    except NoRoute:
+        return False
 
 
 def library_location(root, name, store=None):
@@ -34,7 +68,13 @@ def library_location(root, name, store=None):
     return str(Path(root) / "libraries" / f"{name}.sqlite")
 
 
-class LocalLibrary:
+class _Handle:
+    def routes_from(self, start, goal):
+        """Whether the library routes from ``start`` to ``goal`` (:func:`routes`)."""
+        return self.read(lambda lib: routes(lib, start, goal))
+
+
+class LocalLibrary(_Handle):
     """A library this process writes, through one writer thread."""
 
     def __init__(self, lib):
@@ -64,7 +104,7 @@ class LocalLibrary:
         self.writer.close()
 
 
-class LoggedLibrary:
+class LoggedLibrary(_Handle):
     """A library whose log this process appends to; its builder runs elsewhere."""
 
     def __init__(self, location):

@@ -75,12 +75,11 @@ class BlockSession(Session):
     def meta(self):
         return {"goal": self.goal}
 
-    def goal_state(self, space):
-        """Where the library should route this episode's start to: the mark, at rest
-        (within the env's success tolerance)."""
-        from ..goals import Region
-        (x, v), (tx, tv) = space.names[:2], self.env.goal_tolerance
-        return Region(space, {x: (self.goal - tx, self.goal + tx), v: (-tv, tv)})
+    def goal_request(self):
+        """Where the library should route this episode's start to, as a route request
+        names it: the mark, at rest (within the env's success tolerance)."""
+        (x, v), (tx, tv) = self.env.state_space().names, self.env.goal_tolerance
+        return {"region": {x: [self.goal - tx, self.goal + tx], v: [-tv, tv]}}
 
 
 class BottleSession(Session):
@@ -130,10 +129,10 @@ class BottleSession(Session):
         lo, hi = goal_region("world").bounds["ball_z"]
         return {**self._scene, "goal": {"ball_z": [float(lo), float(min(hi, 1.0))]}}
 
-    def goal_state(self, space):
-        """The task's goal region in the library's states (the ball above the neck)."""
-        from ..tasks import for_space
-        return for_space(space).goal()
+    def goal_request(self):
+        """The task's goal (the ball above the neck; its predicate cannot travel in a
+        request, so the request names it)."""
+        return "task"
 
     def frame(self):
         """What the page draws: the tool's corner and axes, the ball and the handle (the

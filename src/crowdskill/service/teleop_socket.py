@@ -1,10 +1,17 @@
-"""The teleoperation socket's protocol (``/v1/teleop/NAME``): one frame out per control
-period (slowed by the mentor's time scale), the mentor's answer in, the episode into the
-library as a demonstration, and what it taught back to the page. The sessions it drives
-are :mod:`.teleop`'s."""
+"""The teleoperation socket's protocol (``/v1/teleop/NAME``): the token first, one frame
+out per control period (slowed by the mentor's time scale), the mentor's answer in, the
+episode into the library as a demonstration, and what it taught back to the page. The
+sessions it drives are :mod:`.teleop`'s. The API's own process serves it
+(:mod:`.app`), and so does the teleoperation process (:mod:`.teleop_app`), which reaches
+the library through the API."""
 from __future__ import annotations
 
+import asyncio
+import json
+
 import numpy as np
+from fastapi import HTTPException
+from starlette.websockets import WebSocketDisconnect
 
 from .teleop import record, session_for
 
@@ -13,17 +20,74 @@ class Malformed(ValueError):
     """A WebSocket message the protocol does not allow."""
 
 
+MAX_SESSIONS = 16   # simultaneous sessions a process runs (each simulates in a thread)
+
+
+class Refused(Exception):
+    """A session refused before its episode: the page is told ``message`` and the socket
+    closes with ``code`` (4000 + the HTTP status it stands for)."""
+
+    def __init__(self, message, code):
+        super().__init__(message)
+        self.message, self.code = message, code
+
+    @classmethod
+    def of(cls, e: HTTPException):
+        """The refusal that stands for the API's answer ``e`` (401 -> 4401, ...)."""
+        detail = e.detail if isinstance(e.detail, str) else json.dumps(e.detail)
+        return cls(detail, 4000 + e.status_code)
+
+
+async def serve_socket(ws, name, open_session, sessions, max_sessions=MAX_SESSIONS):
+    """A teleoperation socket's life on library ``name``: accepted; the page's first
+    message is ``{"token": ...}`` (not the URL: URLs land in access logs);
+    ``open_session(token, name)``, a coroutine, checks it and gives ``(who, handle)`` or
+    raises :class:`Refused`; refused (4429) while ``max_sessions`` run
+    (``sessions["active"]``, the app's sockets'); then one episode
+    (:func:`run_session`)."""
+    await ws.accept()
+
+    async def refuse(message, code):
+        await ws.send_json({"error": message})
+        await ws.close(code=code)
+
+    async def receive():
+        try:
+            msg = json.loads(await asyncio.wait_for(ws.receive_text(), timeout=10))
+        except (json.JSONDecodeError, UnicodeDecodeError, KeyError,  # KeyError: binary
+                RecursionError):
+            raise Malformed("messages must be JSON objects (text frames)") from None
+        if not isinstance(msg, dict):
+            raise Malformed("messages must be JSON objects")
+        return msg
+
+    try:
+        first = await receive()
+    except (Malformed, asyncio.TimeoutError, WebSocketDisconnect):
+        return await refuse("send {\"token\": ...} first", 4401)
+    try:
+        who, h = await open_session(str(first.get("token", "")).strip(), name)
+    except Refused as e:
+        return await refuse(e.message, e.code)
+    # checked and counted with no await between: concurrent sockets cannot overrun it
+    if sessions["active"] >= max_sessions:
+        return await refuse(f"{max_sessions} teleoperation sessions run already; try later",
+                            4429)
+    sessions["active"] += 1
+    try:
+        await run_session(ws, h, name, who, receive, refuse)
+    finally:
+        sessions["active"] -= 1
+
+
 async def run_session(ws, h, name, who, receive, refuse):
     """One teleoperation episode over the socket ``ws`` on library ``h`` (a
     :mod:`.libraries` handle), for mentor ``who`` (see the service's
     ``/v1/teleop/NAME``): frames out in real time (or slower: the message's
     ``time_scale``, simulated seconds per second, 0.1..1), commands in (``receive``), the
-    episode into the library; ``refuse(message, code)`` answers and closes."""
-    import asyncio
-
-    from starlette.websockets import WebSocketDisconnect
-
-    from .writer import Busy
+    episode into the library; ``refuse(message, code)`` answers and closes. ``h`` may
+    be any handle with ``space``, ``upload``, ``status``, ``mine`` and ``routes_from``
+    (:class:`.api_client.ApiLibrary` is one over HTTP)."""
     space = h.space  # fixed for a library's life: no need to queue behind writes
     sess = await asyncio.to_thread(session_for, space, np.random.default_rng())
     if sess is None:
@@ -80,8 +144,27 @@ async def run_session(ws, h, name, who, receive, refuse):
     demo = record(sess, space, who[0], ts, xs, us, reached)
     try:
         r = await h.upload(demo, None)
-    except Busy as e:
-        return await refuse(f"{e.detail}: this episode was not stored", 4503)
+    except HTTPException as e:  # the writer's queue full (503), the API's refusal
+        no = Refused.of(e)
+        return await refuse(f"{no.message}: this episode was not stored", no.code)
+    try:
+        taught = await _taught(h, r, who, xs[0], sess.goal_request())
+    except HTTPException:  # stored all the same: the page is told so, without the rest
+        taught = {"new_cells": r.get("new_cells"), "total_new_cells": None,
+                  "routes_from_start": None}
+    try:
+        await ws.send_json({"done": True, "demo_id": r["id"], **taught,
+                            "queued": taught["new_cells"] is None,
+                            "frames_per_s": hz, "outcome": "success" if reached else "failure"})
+        await ws.close()
+    except (WebSocketDisconnect, RuntimeError):
+        pass
+
+
+async def _taught(h, r, who, start, goal):
+    """What the episode (its upload's answer ``r``) taught: its new cells (once built),
+    the mentor's new cells in all, and whether the library now routes from where it
+    began (None while the demonstration waits for the library's builder)."""
     new = r.get("new_cells")
     for _ in range(30 if new is None else 0):  # queued: give the builder a moment
         s = await asyncio.to_thread(h.status, r["id"])
@@ -90,28 +173,9 @@ async def run_session(ws, h, name, who, receive, refuse):
             break
         await asyncio.sleep(0.1)
     rows = await asyncio.to_thread(h.mine, who[0])
-    total = sum(d["new_cells"] for d in rows)
-    # what the mentor taught: does the library now route from where this episode began?
-    # (None while the demonstration waits for the library's builder)
-    routes = None if new is None else await asyncio.to_thread(
-        h.read, lambda lib: _routes(lib, xs[0], sess.goal_state(space)))
-    try:
-        await ws.send_json({"done": True, "demo_id": r["id"], "new_cells": new,
-                            "queued": new is None, "total_new_cells": total,
-                            "routes_from_start": routes,
-                            "frames_per_s": hz, "outcome": "success" if reached else "failure"})
-        await ws.close()
-    except (WebSocketDisconnect, RuntimeError):
-        pass
-
-
-def _routes(lib, start, goal):
-    from ..routing import NoRoute
-    try:
-        lib.route(np.asarray(start, np.float64), goal)
-        return True
-    except NoRoute:
-        return False
+    routes = None if new is None else await asyncio.to_thread(h.routes_from, start, goal)
+    return {"new_cells": new, "total_new_cells": sum(d["new_cells"] for d in rows),
+            "routes_from_start": routes}
 
 
 # a mentor's speed scale: down to a tenth of the keys' usual speed, for fine work

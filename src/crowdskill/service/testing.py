@@ -45,15 +45,19 @@ class Server(_Process):
     """``crowdskill serve`` on loopback."""
 
     def __init__(self, data, port=None, libraries=("block",), rate_per_minute=100_000,
-                 store=None):
+                 store=None, teleop_port=None):
         self.data, self.port = str(data), port or free_port()
         self.libraries, self.rate, self.store = libraries, rate_per_minute, store
         self.proc = None
         self.url = f"http://127.0.0.1:{self.port}"
+        # the teleoperation process's (0: the API's own sockets)
+        self.teleop_port = free_port() if teleop_port is None else teleop_port
+        self.teleop_url = f"http://127.0.0.1:{self.teleop_port or self.port}"
 
     def start(self, timeout=60):
         cmd = [sys.executable, "-m", "crowdskill.cli", "serve", "--data", self.data,
-               "--port", str(self.port), "--rate-per-minute", str(self.rate)]
+               "--port", str(self.port), "--teleop-port", str(self.teleop_port),
+               "--rate-per-minute", str(self.rate)]
         for lib in self.libraries:
             cmd += ["--library", lib]
         if self.store:
