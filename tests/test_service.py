@@ -1166,3 +1166,26 @@ def test_a_route_request_may_name_the_task_goal(server, bottle_app):
     r = client.post("/v1/libraries/bottle/route", headers=H(btok),
                     json={"start": start.tolist(), "goal": "task"})
     assert r.status_code == 404 and "leg" in r.json()["detail"], r.text  # no route yet
+
+
+def test_a_start_number_gives_every_mentor_the_same_start(teleop_app):
+    """The first message's ``seed`` draws the start (a study's mentors all begin alike;
+    another number, another start); one that is not a whole number from 0 is refused
+    (4400)."""
+    from starlette.websockets import WebSocketDisconnect
+    client, tok = teleop_app
+
+    def first_frame(seed):
+        with client.websocket_connect("/v1/teleop/block") as ws:
+            ws.send_json({"token": tok, "seed": seed})
+            f = ws.receive_json()
+            if "error" not in f:
+                ws.send_json({"stop": True})
+                return f["x"], f["goal"]
+            with pytest.raises(WebSocketDisconnect) as e:
+                ws.receive_json()
+            return e.value.code
+
+    assert first_frame(3) == first_frame(3) != first_frame(4)
+    for bad in (-1, 1.5, "3", True, 2 ** 64):
+        assert first_frame(bad) == 4400, bad

@@ -22,9 +22,9 @@ def _chromium():
         pytest.skip("Debian's chromium is not installed")
 
 
-def _open_teleop(p, srv, token, library, time_scale=None):
+def _open_teleop(p, srv, token, library, time_scale=None, seed=None):
     """Debian's Chromium on the teleoperation page, logged in (in slow motion at
-    ``time_scale`` if given), the episode started."""
+    ``time_scale`` and from start number ``seed`` if given), the episode started."""
     browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=[
         "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
         "--disable-background-networking", "--disable-component-update", "--disable-sync"])
@@ -34,6 +34,8 @@ def _open_teleop(p, srv, token, library, time_scale=None):
     page.fill("#library", library)
     if time_scale is not None:
         page.fill("#time", str(time_scale))
+    if seed is not None:
+        page.fill("#seed", str(seed))
     page.click("#start")
     return browser, page
 
@@ -270,16 +272,19 @@ def test_a_scripted_mentor_solves_the_bottle_through_the_page(tmp_path):
     at the page, by key presses alone, in the page's slow motion (a quarter of real time,
     so that a test machine's key events keep up with the frames): the ball comes out,
     and the library stores the demonstration as the mentor's success. The expert sees
-    what the page shows (no velocities: the ball's from two frames). A start the expert
-    fails is another episode (three at most): the start is the service's draw, and the
-    expert, as every mentor, fails some starts."""
+    what the page shows (no velocities: the ball's from two frames). From start numbers
+    0, 1, 2 (the page's field: the service draws the same start for a number), which
+    the expert solves in simulation with a frame of lag (as it does 11 of 12 of the
+    first twelve); a start it fails at the page is the next (three at most): a
+    mentor at a page lags by more than a frame now and then."""
     from playwright.sync_api import sync_playwright
     token = add_mentor(tmp_path, "expert-at-the-page")
     with Server(tmp_path, libraries=("bottle",)) as srv, sync_playwright() as p:
-        browser, page = _open_teleop(p, srv, token, "bottle", time_scale=0.25)
+        browser, page = _open_teleop(p, srv, token, "bottle", time_scale=0.25, seed=0)
         statuses = []
         for attempt in range(3):
             if attempt:
+                page.fill("#seed", str(attempt))
                 page.click("#start")
             page.wait_for_function("document.getElementById('view3d').dataset.ready === '1' && "
                                    "document.getElementById('status').textContent === 'driving'",

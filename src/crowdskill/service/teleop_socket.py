@@ -40,7 +40,8 @@ class Refused(Exception):
 
 async def serve_socket(ws, name, open_session, sessions, max_sessions=MAX_SESSIONS):
     """A teleoperation socket's life on library ``name``: accepted; the page's first
-    message is ``{"token": ...}`` (not the URL: URLs land in access logs);
+    message is ``{"token": ...}`` (not the URL: URLs land in access logs), with the
+    start's ``seed`` if the mentor gave one;
     ``open_session(token, name)``, a coroutine, checks it and gives ``(who, handle)`` or
     raises :class:`Refused`; refused (4429) while ``max_sessions`` run
     (``sessions["active"]``, the app's sockets'); then one episode
@@ -66,7 +67,10 @@ async def serve_socket(ws, name, open_session, sessions, max_sessions=MAX_SESSIO
     except (Malformed, asyncio.TimeoutError, WebSocketDisconnect):
         return await refuse("send {\"token\": ...} first", 4401)
     try:
+        seed = _seed(first)
         who, h = await open_session(str(first.get("token", "")).strip(), name)
+    except Malformed as e:
+        return await refuse(str(e), 4400)
     except Refused as e:
         return await refuse(e.message, e.code)
     # checked and counted with no await between: concurrent sockets cannot overrun it
@@ -75,21 +79,22 @@ async def serve_socket(ws, name, open_session, sessions, max_sessions=MAX_SESSIO
                             4429)
     sessions["active"] += 1
     try:
-        await run_session(ws, h, name, who, receive, refuse)
+        await run_session(ws, h, name, who, receive, refuse, seed)
     finally:
         sessions["active"] -= 1
 
 
-async def run_session(ws, h, name, who, receive, refuse):
+async def run_session(ws, h, name, who, receive, refuse, seed=None):
     """One teleoperation episode over the socket ``ws`` on library ``h`` (a
     :mod:`.libraries` handle), for mentor ``who`` (see the service's
     ``/v1/teleop/NAME``): frames out in real time (or slower: the message's
     ``time_scale``, simulated seconds per second, 0.1..1), commands in (``receive``), the
     episode into the library; ``refuse(message, code)`` answers and closes. ``h`` may
     be any handle with ``space``, ``upload``, ``status``, ``mine`` and ``routes_from``
-    (:class:`.api_client.ApiLibrary` is one over HTTP)."""
+    (:class:`.api_client.ApiLibrary` is one over HTTP). ``seed``: the start's draw (the
+    same seed, the same start: a study's mentors all begin alike), else a fresh one."""
     space = h.space  # fixed for a library's life: no need to queue behind writes
-    sess = await asyncio.to_thread(session_for, space, np.random.default_rng())
+    sess = await asyncio.to_thread(session_for, space, np.random.default_rng(seed))
     if sess is None:
         return await refuse(f"no teleoperation for library {name!r}: no registered "
                             "task with teleoperation has its states", 4422)
@@ -182,6 +187,18 @@ async def _taught(h, r, who, start, goal):
 SPEEDS = (0.1, 1.0)
 # slow motion: down to a tenth of real time
 TIME_SCALES = (0.1, 1.0)
+
+
+def _seed(first):
+    """The first message's ``seed`` (a whole number, 0 or more), or None."""
+    v = first.get("seed")
+    if v is None:
+        return None
+    whole = (isinstance(v, int) and not isinstance(v, bool)) or (
+        isinstance(v, float) and v.is_integer())  # not inf, not NaN
+    if not whole or not 0 <= v < 2 ** 63:
+        raise Malformed("seed: a whole number from 0 (the same number, the same start)")
+    return int(v)
 
 
 def _seconds(v):

@@ -1,6 +1,6 @@
 // The teleoperation socket, in a worker of its own: every frame is answered at once with
 // the page's latest command, so that drawing (a 3-D view rendered in software, a busy
-// page) never slows the control loop. The page posts {start: {url, token}} and, whenever
+// page) never slows the control loop. The page posts {start: {url, token, seed?}} and, whenever
 // the keys or a gamepad change, {command: [...]} or {stop: true}; {pause: bool},
 // {speed: 0.1..1}, {time_scale: 0.1..1} (slow motion), {undo: seconds} and {target:
 // [pose]} (a drag or a headset's controller puts the handle there) for the assisted
@@ -21,7 +21,9 @@ onmessage = ev => {
     stop = pause = false;
     undo = 0; target = null;
     ws = new WebSocket(m.start.url);
-    ws.onopen = () => ws.send(JSON.stringify({token: m.start.token}));  // never in the URL
+    // the token never in the URL; a start number where the mentor gave one
+    ws.onopen = () => ws.send(JSON.stringify(
+      m.start.seed === undefined ? {token: m.start.token} : {token: m.start.token, seed: m.start.seed}));
     ws.onmessage = e => {
       const f = JSON.parse(e.data);
       if (!f.error && !f.done) {
