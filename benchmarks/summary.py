@@ -192,8 +192,10 @@ def _counts(name, d):
     return {}
 
 
-TIMINGS = {"control": "resynth_p99_ms", "library": "route_p99_ms",
-           "rollouts": "speedup_2_over_1"}
+# file prefix -> (timing, the size it was measured at): a timing of another size (the
+# fast set's smaller library, its fewer rollouts) is shown, not compared
+TIMINGS = {"control": ("resynth_p99_ms", "cells"), "library": ("route_p99_ms", "cells"),
+           "rollouts": ("speedup_2_over_1", "episodes")}
 TIMING_TOLERANCE = 0.25  # a timing has no interval: a move beyond 25 % is flagged
 
 
@@ -219,8 +221,12 @@ def compare(fast, full=ROOT / "benchmarks" / "results"):
             moved += [f"{f.stem}: {k}"] if m else []
             rows.append(f"| {f.name} | {k} | {ka}/{na} [{lo:.2f}, {hi:.2f}] | {kb}/{nb} | "
                         f"{'**yes**' if m else 'no'} |")
-        key = next((v for p, v in TIMINGS.items() if f.stem.startswith(p)), None)
+        key, size = next((v for p, v in TIMINGS.items() if f.stem.startswith(p)), (None, None))
         if key and a.get(key) and b.get(key) is not None:
+            if a.get(size) != b.get(size):
+                rows.append(f"| {f.name} | {key} | {a[key]:.3g} at {size} {a.get(size)} | "
+                            f"{b[key]:.3g} at {b.get(size)} | not compared (other size) |")
+                continue
             r = b[key] / a[key]
             m = abs(r - 1) > TIMING_TOLERANCE
             moved += [f"{f.stem}: {key}"] if m else []

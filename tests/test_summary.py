@@ -122,3 +122,10 @@ def test_the_fast_set_is_compared_with_the_full_files(tmp_path):
     assert summary.compare(fast, full)[1] == ["control: resynth_p99_ms",
                                                "gym-A-noisy: crowdskill"]
     assert summary.main(["--compare", str(fast), str(full)]) == 1
+    # a timing measured at another size (the fast set's smaller library) is not compared
+    _write(full, "library.json", "x", cells=11751, route_p99_ms=2.0)
+    _write(fast, "library.json", "y", cells=3956, route_p99_ms=0.5)
+    text, moved = summary.compare(fast, full)
+    assert "library: route_p99_ms" not in moved and "not compared (other size)" in text
+    _write(fast, "library.json", "y", cells=11751, route_p99_ms=0.5)
+    assert "library: route_p99_ms" in summary.compare(fast, full)[1]
