@@ -199,14 +199,9 @@ def test_a_dead_parsing_worker_is_replaced(tmp_path):
 def test_a_large_json_upload_does_not_stall_the_other_clients(served):
     """An 8 MiB JSON body is parsed in a worker process: small requests beside it are
     answered meanwhile (on the event loop it held every client for about 2 s)."""
+    from crowdskill.bench.service_cmd import large_body
     s, tok, _ = served
-    import numpy as np
-    n = 20_000
-    rng = np.random.default_rng(0)
-    big = json.dumps({"t": (np.arange(n) * 0.01).tolist(),
-                      "states": rng.uniform(0.1, 0.9, (n, 2)).tolist(),
-                      "controls": rng.uniform(-1, 1, (n, 1)).tolist(),
-                      "meta": {"pad": "x" * (7 * 2 ** 20)}})
+    big = large_body()  # 20,000 points, just under 8 MiB: the benchmark's
     assert len(big) > 7 * 2 ** 20
     done, waits = threading.Event(), []
 

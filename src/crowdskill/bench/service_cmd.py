@@ -157,7 +157,7 @@ def run(args):
     return 0
 
 
-def _large_body(size=8 * 2 ** 20 - 4096):
+def large_body(size=8 * 2 ** 20 - 4096):
     """A JSON demonstration of the block just under the service's 8 MiB limit (20,000
     points, the rest a meta field): what a careless client sends, and it is stored."""
     n = 20_000
@@ -175,7 +175,7 @@ def teleoperate(srv, toks, n_sessions, seconds, uploads):
     mentor receives (the page's control period, 20 ms), in ms."""
     import httpx
     from websockets.sync.client import connect
-    body, stop = _large_body(), threading.Event()
+    body, stop = large_body(), threading.Event()
     gaps, rates, sent = [], [], [0]
     lock = threading.Lock()
 
