@@ -80,10 +80,12 @@ def _serve(args):
 
     import uvicorn
     from .app import create_app
+    from .teleop_app import start_teleop
     for name in args.library:
         builtin_library(args.data, name, args.store)
     teleop_port = args.port + 1 if args.teleop_port is None else args.teleop_port
-    child = _start_teleop(args.host, args.port, teleop_port) if teleop_port else None
+    child = (start_teleop(args.host, args.port, teleop_port, WS_MAX_BYTES)
+             if teleop_port else None)
     # a teleoperation message is a command of a few numbers: uvicorn's 16 MiB default
     # would let one message hold a session's worth of memory
     app = create_app(args.data, rate_per_minute=args.rate_per_minute, store=args.store,
@@ -112,42 +114,6 @@ def _serve(args):
         if child is not None and child.is_alive():
             child.terminate()
             child.join(10)
-
-
-def _start_teleop(host, api_port, port, timeout=60, taken_for=5.0):
-    """The teleoperation process (:mod:`.teleop_app`) on ``host:port``, a client of the
-    API at ``api_port`` on the same host; returned once it serves. A taken port is
-    tried again for ``taken_for`` seconds (a killed server's teleoperation process lets
-    go of it within a second of seeing its parent gone)."""
-    import multiprocessing
-    import os
-    import time
-    from .teleop_app import PORT_TAKEN, run
-    local = {"0.0.0.0": "127.0.0.1", "::": "::1"}.get(host, host)
-    api = f"http://{f'[{local}]' if ':' in local else local}:{api_port}"
-    ctx = multiprocessing.get_context("spawn")
-    t0 = time.monotonic()
-    while True:
-        ready = ctx.Event()
-        child = ctx.Process(target=run, args=(api, host, port, os.getpid(), WS_MAX_BYTES,
-                                              ready), daemon=True, name="crowdskill-teleop")
-        child.start()
-        while child.is_alive() and not ready.wait(0.1):
-            if time.monotonic() - t0 > timeout:
-                child.terminate()
-                raise SystemExit(f"serve: the teleoperation process did not start in "
-                                 f"{timeout:g} s")
-        if ready.is_set():
-            return child
-        child.join()
-        if child.exitcode != PORT_TAKEN:
-            raise SystemExit(f"serve: the teleoperation process failed (exit status "
-                             f"{child.exitcode}); its error is above")
-        if time.monotonic() - t0 > taken_for:
-            raise SystemExit(f"serve: the teleoperation port {port} is taken; --teleop-port "
-                             "picks another, 0 serves the page's sockets in the API's "
-                             "process")
-        time.sleep(0.2)
 
 
 def _build(args):

@@ -69,6 +69,8 @@ def library_location(root, name, store=None):
 
 
 class _Handle:
+    """What both kinds answer alike, over their own ``read``."""
+
     def routes_from(self, start, goal):
         """Whether the library routes from ``start`` to ``goal`` (:func:`routes`)."""
         return self.read(lambda lib: routes(lib, start, goal))

@@ -84,3 +84,37 @@ def run(api, host, port, parent, ws_max_size, ready):
     config = uvicorn.Config(create_teleop_app(api, parent=parent, ready=ready),
                             log_level="warning", ws_max_size=ws_max_size)
     uvicorn.Server(config).run(sockets=[sock])
+
+
+def start_teleop(host, api_port, port, ws_max_size, timeout=60, taken_for=5.0):
+    """This process (:func:`run`) on ``host:port``, a client of the API at ``api_port``
+    on the same host, started from the API's (``crowdskill serve``); returned once it
+    serves. A taken port is tried again for ``taken_for`` seconds (a killed server's
+    teleoperation process lets go of it within a second of seeing its parent gone)."""
+    import multiprocessing
+    import time
+    local = {"0.0.0.0": "127.0.0.1", "::": "::1"}.get(host, host)
+    api = f"http://{f'[{local}]' if ':' in local else local}:{api_port}"
+    ctx = multiprocessing.get_context("spawn")
+    t0 = time.monotonic()
+    while True:
+        ready = ctx.Event()
+        child = ctx.Process(target=run, args=(api, host, port, os.getpid(), ws_max_size,
+                                              ready), daemon=True, name="crowdskill-teleop")
+        child.start()
+        while child.is_alive() and not ready.wait(0.1):
+            if time.monotonic() - t0 > timeout:
+                child.terminate()
+                raise SystemExit(f"serve: the teleoperation process did not start in "
+                                 f"{timeout:g} s")
+        if ready.is_set():
+            return child
+        child.join()
+        if child.exitcode != PORT_TAKEN:
+            raise SystemExit(f"serve: the teleoperation process failed (exit status "
+                             f"{child.exitcode}); its error is above")
+        if time.monotonic() - t0 > taken_for:
+            raise SystemExit(f"serve: the teleoperation port {port} is taken; --teleop-port "
+                             "picks another, 0 serves the page's sockets in the API's "
+                             "process")
+        time.sleep(0.2)
