@@ -154,6 +154,19 @@ def test_play_dataset_loads_with_ogbench_and_the_oracle_moves_the_cube(tmp_path,
     assert {k: v["dims"] for k, v in run["phases"].items()} == {"reach": list(REACH),
                                                                  "carry": list(CARRY)}
     assert all(v["cells"] > 1 for v in run["phases"].values())
+    # with the phases found in the data: the contact, the carry on the cube's position,
+    # the reach relative to the cube
+    assert main(["eval", "ogbench", "--dataset", name, "--dataset-path",
+                 str(tmp_path / f"{name}.npz"), "--tasks", "1", "--episodes-per-task", "1",
+                 "--no-baselines", "--phases", "data", "--out", str(tmp_path),
+                 "--json", str(js)]) == 0
+    out = json.loads(js.read_text())
+    run = out["runs"][0]
+    assert out["plan"]["phases"] == "data" and run["phase_finder"]["mode"] == "gripper_contact"
+    dims = {k: v["dims"] for k, v in run["phases"].items()}
+    assert set(dims) == {"gripper_contact-low", "gripper_contact-high"}
+    assert {"cube_x", "cube_y", "cube_z"} <= set(dims["gripper_contact-high"])
+    assert any(d.startswith("eff_") and d.endswith("-rel") for d in dims["gripper_contact-low"])
     capsys.readouterr()
     assert main(["import", "ogbench", str(tmp_path / f"{name}.npz"), "--cell-size", "0.1",
                  "--library", str(tmp_path / "other.sqlite")]) == 2

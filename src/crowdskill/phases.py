@@ -2,12 +2,13 @@
 library, and the task's rule for which phase a state is in.
 
 A plain task has one phase (:meth:`Phases.single`). A task of several (the cube's
-reach, then carry: :mod:`crowdskill.envs.ogbench_cube`) declares what it knows about
-them: each phase's dimensions and their ranges (a phase's cells are measured only in
-its own dimensions, so "grasp the cube" is the same cells wherever the cube lies), the
-phase's own goal where it has one, and ``select``. The controller runs one member per
-phase (:class:`~crowdskill.synthesis.phased.PhasedController`); every phase's library
-holds the same episodes, cut to its columns (:meth:`Phases.demonstrations`).
+reach, then carry: :mod:`crowdskill.envs.ogbench_cube`) has them written down, or found
+in its data (:mod:`crowdskill.phase_finder`): each phase's state (some of the task's
+dimensions, or features of them: a phase's cells are measured only in its own state, so
+"grasp the cube" is the same cells wherever the cube lies), the phase's own goal where
+it has one, and ``select``. The controller runs one member per phase
+(:class:`~crowdskill.synthesis.phased.PhasedController`); every phase's library holds
+the same episodes, each in the phase's state (:meth:`Phases.demonstrations`).
 """
 from __future__ import annotations
 
@@ -48,15 +49,18 @@ def subspace(space, names, weights=None):
 
 
 class Phase:
-    """One skill of a task. ``space``: its state space, over some of the task's
-    dimension names (:func:`subspace`); ``goal``: its own goal, a
+    """One skill of a task. ``space``: its state space; ``goal``: its own goal, a
     :class:`~crowdskill.goals.Region` on ``space``, or None where its goal is the
-    episode's (re-expressed on ``space``: :meth:`Region.on`)."""
+    episode's (re-expressed on ``space``: :meth:`Region.on`). ``features``: how a task
+    state becomes this phase's, ``features(states (..., D)) -> (..., D_phase)`` (say,
+    the effector relative to the object: :mod:`crowdskill.phase_finder`); None: the
+    task's dimensions of ``space``'s names (:func:`subspace`)."""
 
-    def __init__(self, name, space, goal=None):
+    def __init__(self, name, space, goal=None, features=None):
         if goal is not None and goal.space is not space:
             raise ValueError(f"phase {name!r}: its goal must be a region on its own space")
         self.name, self.space, self.goal = str(name), space, goal
+        self.features = features
 
     def __repr__(self):
         return f"Phase({self.name!r}, {self.space.names})"
@@ -77,6 +81,8 @@ class Phases:
             raise ValueError("several phases need a select(state, previous) rule")
         self.columns = {}
         for ph in self.phases:
+            if ph.features is not None:
+                continue
             missing = [n for n in ph.space.names if n not in space.names]
             if missing:
                 raise ValueError(f"phase {ph.name!r}: {missing} are not dimensions of {space}")
@@ -105,35 +111,41 @@ class Phases:
         if self._select is None:
             return self.phases[0].name
         name = self._select(state, previous)
-        if name not in self.columns:
-            raise ValueError(f"select gave {name!r}, not a phase ({list(self.columns)})")
+        if name not in {ph.name for ph in self.phases}:
+            raise ValueError(f"select gave {name!r}, not a phase "
+                             f"({[ph.name for ph in self.phases]})")
         return name
 
     def cut(self, name, states):
-        """States (..., D) in phase ``name``'s dimensions (..., D_phase)."""
-        return np.asarray(states, np.float64)[..., self.columns[name]]
+        """States (..., D) as phase ``name``'s (..., D_phase)."""
+        X = np.asarray(states, np.float64)
+        ph = self[name]
+        return X[..., self.columns[name]] if ph.features is None else ph.features(X)
 
     def demonstrations(self, demos):
-        """``{phase name: demonstrations}``: the same episodes, each cut to the phase's
-        dimensions (mentor, source, outcome and times kept)."""
+        """``{phase name: demonstrations}``: the same episodes, each in the phase's
+        state (mentor, source, outcome and times kept)."""
         out = {}
         for ph in self.phases:
-            cols = self.columns[ph.name]
-            if len(self.phases) == 1 and ph.space.names == self.space.names:
+            if len(self.phases) == 1 and ph.features is None and ph.space.names == self.space.names:
                 out[ph.name] = list(demos)
                 continue
-            out[ph.name] = [dataclasses.replace(
-                d, states=d.states[:, self._columns_of(d, ph, cols)], state_names=None)
-                for d in demos]
+            out[ph.name] = [dataclasses.replace(d, states=self._cut_demo(d, ph), state_names=None)
+                            for d in demos]
         return out
 
-    @staticmethod
-    def _columns_of(demo, phase, cols):
+    def _cut_demo(self, demo, phase):
         # a demonstration that names its columns may hold them in another order
+        wanted = phase.space.names if phase.features is None else self.space.names
         if demo.state_names is None:
-            return cols
-        missing = [n for n in phase.space.names if n not in demo.state_names]
-        if missing:
-            raise DemonstrationError("state_names", f"lacks {missing}, needed by phase "
-                                                    f"{phase.name!r}")
-        return [list(demo.state_names).index(n) for n in phase.space.names]
+            X = demo.states
+        else:
+            missing = [n for n in wanted if n not in demo.state_names]
+            if missing:
+                raise DemonstrationError("state_names", f"lacks {missing}, needed by phase "
+                                                        f"{phase.name!r}")
+            names = list(demo.state_names)
+            if phase.features is None:
+                return demo.states[:, [names.index(n) for n in wanted]]
+            X = demo.states[:, [names.index(n) for n in wanted]]
+        return self.cut(phase.name, X)

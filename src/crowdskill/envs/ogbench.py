@@ -176,16 +176,19 @@ class SeededGlobalRandom:
 
 
 # -- the task ----------------------------------------------------------------------------
-def task_for(dataset):
+def task_for(dataset, phases="hand"):
     """The evaluation task of ``dataset``: :class:`OGBenchTask` for a pointmaze,
-    :class:`~.ogbench_cube.CubeTask` for the single cube (play or noisy). The other
-    manipulation datasets are made (``crowdskill data ogbench``) but have no task yet."""
+    :class:`~.ogbench_cube.CubeTask` for the single cube (play or noisy), its phases
+    found in the data (``phases="data"``) or written by hand (``"hand"``; a maze has
+    one phase either way). The other manipulation datasets are made (``crowdskill data
+    ogbench``) but have no task yet. A task's ``fit_phases(demos)`` is called on the
+    demonstrations before its libraries are built."""
     sp = spec(dataset)
     if sp.maze:
         return OGBenchTask(dataset)
     if sp.env_id == "cube-single-v0":
         from .ogbench_cube import CubeTask
-        return CubeTask(dataset)
+        return CubeTask(dataset, phases=phases)
     raise UnknownName(f"{dataset}: its data are made here (crowdskill data ogbench), but "
                       "there is no evaluation task for it yet (the point mazes and the "
                       "single cube have one)")
@@ -223,6 +226,10 @@ class OGBenchTask:
 
     def make_env(self):
         return make_env(self.spec.env_id)
+
+    def fit_phases(self, demos):
+        """One phase whatever the data: the maze is one skill."""
+        return self
 
     def reset(self, env, start, seed=None):
         opts = ({"task_id": int(start)} if np.isscalar(start)

@@ -10,9 +10,16 @@ the task's target. The goal a policy may use is ``info["goal"]`` from the reset,
 position is the target to within the settling's motion (the test checks the region
 against the success flag).
 
-The task's state is 10 features of the observation (:func:`features`), and the task is
-two skills, each with its own library (docs/design.md, "Two phases, each its own
-library"; the task's knowledge, given to the method as its features are):
+Two ways to the task's phases (``phases``):
+
+- ``"data"``: the state is the observation as the environment lays it out
+  (:func:`layout`, 14-D: the effector's and the cube's, each yaw one angle), and the phases and each phase's state are
+  found in the dataset by :class:`~crowdskill.phase_finder.PhaseFinder`, which knows
+  only that the goal is on the cube's position (:meth:`CubeTask.fit_phases`).
+- ``"hand"``: the state is 10 features of the observation (:func:`features`), and the
+  task is two skills written down here, each with its own library (docs/design.md,
+  "Two phases, each its own library"; task knowledge, given to the method as its
+  features are):
 
 - *reach*: the effector less the cube, as ``asinh(rel / 1 cm)`` (fine near the cube,
   where a grasp needs millimetres, coarse far from it), the yaw between gripper and cube
@@ -30,6 +37,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..goals import Region
+from ..phase_finder import PhaseFinder
 from ..phases import Phase, Phases, subspace
 from ..space import StateSpace
 from .ogbench import SeededGlobalRandom, make_env, spec
@@ -52,6 +60,32 @@ REACH = ("rel_x", "rel_y", "rel_z", "cos4_yaw", "sin4_yaw", "gripper_opening",
 CARRY = ("cube_x", "cube_y", "cube_z", "gripper_opening", "gripper_contact")
 
 
+# the observation as the environment lays it out, each (cos, sin) pair one angle, less
+# the arm's joints: the control moves the effector in Cartesian space (dx, dy, dz, dyaw,
+# dgrip), so the effector's pose stands for the arm
+LAYOUT = ("eff_x", "eff_y", "eff_z", "eff_yaw", "gripper_opening", "gripper_contact",
+          "cube_x", "cube_y", "cube_z", "cube_qw", "cube_qx", "cube_qy", "cube_qz", "cube_yaw")
+_POSITION = ((-2.5, 2.5), (-4.0, 4.0), (-0.5, 4.0))   # effector's and cube's, as above
+
+
+def layout(obs):
+    """The observation (..., 28) as :data:`LAYOUT` (..., 14): the effector's and the
+    cube's, the yaws' cos and sin as angles (rad), the rest as observed."""
+    O = np.asarray(obs, np.float64)
+    return np.concatenate([O[..., 12:15], np.arctan2(O[..., 16], O[..., 15])[..., None],
+                           O[..., 17:26], np.arctan2(O[..., 27], O[..., 26])[..., None]],
+                          axis=-1)
+
+
+def layout_space():
+    """The space of :data:`LAYOUT`: positions in observation units, the gripper's
+    opening and contact, the cube's quaternion; the yaws periodic."""
+    bounds = (list(_POSITION) + [(-np.pi, np.pi), (0.0, 3.0), (0.0, 1.0)] + list(_POSITION)
+              + [(-1.0, 1.0)] * 4 + [(-np.pi, np.pi)])
+    b = np.array(bounds)
+    return StateSpace(LAYOUT, b[:, 0], b[:, 1], periodic=("eff_yaw", "cube_yaw"))
+
+
 def features(obs):
     """The task's state (..., 10) of observations (..., 28), in :data:`NAMES` order."""
     O = np.asarray(obs, np.float64)
@@ -69,7 +103,7 @@ def state_space():
     return StateSpace(NAMES, bounds[:, 0], bounds[:, 1])
 
 
-def phases(space):
+def hand_phases(space):
     """Reach, then carry (the module's docstring), on the task's ``space``."""
     reach = subspace(space, REACH)
     k = reach.names.index("gripper_contact"), reach.names.index("cube_z")
@@ -89,16 +123,22 @@ class CubeTask:
     protocol, :mod:`crowdskill.evaluation.episodes`). A start is a task id (1-5, the
     official evaluation tasks) or ``{"init_xyzs", "goal_xyzs"}`` in metres (tasks of our
     own drawing); ``episode_goal(env)`` is the goal the last reset gave, as a
-    :class:`Region` over the cube's position; ``phases``: reach, then carry."""
+    :class:`Region` over the cube's position. ``phases="data"``: found in the
+    demonstrations (:meth:`fit_phases`); ``"hand"``: reach, then carry."""
 
     goal_dims = ("cube_x", "cube_y", "cube_z")
     maze_map = None
+    PHASES = ("data", "hand")
 
-    def __init__(self, dataset):
+    def __init__(self, dataset, phases="hand"):
+        if phases not in self.PHASES:
+            raise ValueError(f"phases must be one of {self.PHASES}, got {phases!r}")
         self.dataset = dataset
         self.spec = spec(dataset)
-        self.space = state_space()
-        self.phases = phases(self.space)
+        self.phase_source = phases
+        self.space = layout_space() if phases == "data" else state_space()
+        self.phases = None if phases == "data" else hand_phases(self.space)
+        self.phase_report = None
         self.controls = StateSpace(["dx", "dy", "dz", "dyaw", "dgrip"], [-1.0] * 5, [1.0] * 5)
         env = make_env(self.spec.env_id)
         self.max_steps = int(env.spec.max_episode_steps)
@@ -120,10 +160,19 @@ class CubeTask:
         self.goal = self.goal_region(np.asarray(info["goal"], np.float64)[19:22])
         return self.observe(ob)
 
-    @staticmethod
-    def observe(ob):
-        """The task's state (..., 10) of observations (..., 28): :func:`features`."""
-        return features(ob)
+    def fit_phases(self, demos):
+        """With ``phases="data"``, the phases of ``demos`` (in this task's state):
+        :class:`~crowdskill.phase_finder.PhaseFinder` on the goal's dimensions; sets
+        ``phases`` and ``phase_report`` (what was found). The hand-written ones stay."""
+        if self.phase_source == "data":
+            finder = PhaseFinder(self.goal_dims).fit(self.space, demos)
+            self.phases, self.phase_report = finder.phases_, finder.report_
+        return self
+
+    def observe(self, ob):
+        """The task's state of observations (..., 28): :func:`layout` (data phases) or
+        :func:`features` (the hand-written ones)."""
+        return layout(ob) if self.phase_source == "data" else features(ob)
 
     def episode_goal(self, env=None):
         return self.goal

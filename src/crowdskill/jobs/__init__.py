@@ -1,6 +1,15 @@
 """The jobs behind ``crowdskill demo ...``: end-to-end runs that write reports and figures."""
 
 
+def add_phases_argument(p):
+    """``--phases`` on an OGBench command's parser: where a task in phases gets them."""
+    p.add_argument("--phases", choices=("data", "hand"), default="hand",
+                   help="a manipulation task's phases: 'data' (found in the dataset: where "
+                        "the gripper's contact changes, each phase's state chosen by what "
+                        "decides its end; crowdskill.phase_finder) or 'hand' (the task's "
+                        "written ones: reach, then carry); default: hand")
+
+
 def add_control_argument(p, default):
     """``--control`` on an evaluation's parser (``default``: what it falls back to)."""
     from ..synthesis.controller import CONTROLS

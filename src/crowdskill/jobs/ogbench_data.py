@@ -42,6 +42,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import progress
+from . import add_phases_argument
 from ..demonstrations import Demonstration
 from ..envs.ogbench import (Oracle, SeededGlobalRandom, free_cells, grid_distances,
                             is_hallway, make_env, spec)
@@ -76,6 +77,7 @@ def register(sub_data, sub_import):
                         "1, times the data's segment scale)")
     i.add_argument("--params", type=Path, default=None,
                    help="a `crowdskill tune ogbench` JSON (its cell-size factor)")
+    add_phases_argument(i)
     i.set_defaults(func=_import_cmd)
 
 
@@ -303,14 +305,15 @@ def _import_cmd(args):
                                task_or_exit)
     path = Path(args.path)
     name = dataset_name(path)
-    task = task_or_exit(name)
+    task = task_or_exit(name, args.phases)
+    factor = params_for(name, args.params)["crowdskill"]["cell_size_factor"]
+    demos = demonstrations(task, path)
+    task.fit_phases(demos)
     if args.cell_size is not None and len(task.phases) > 1:
         raise SystemExit(f"--cell-size: {name} has {len(task.phases)} phases, each with "
                          "its own cell size (a factor of --params)")
-    factor = params_for(name, args.params)["crowdskill"]["cell_size_factor"]
     lib_path = Path(args.library or Path("crowdskill-data/ogbench") / f"{name}.sqlite")
     lib_path.parent.mkdir(parents=True, exist_ok=True)
-    demos = demonstrations(task, path)
     libs, info = build_libraries(task, demos, factor=factor, path=lib_path,
                                  cell_size=args.cell_size)
     for ph_name, lib in libs.items():

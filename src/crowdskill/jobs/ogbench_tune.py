@@ -15,9 +15,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ..envs.ogbench import free_cells, grid_distances, task_for
+from ..envs.ogbench import free_cells, grid_distances, spec, task_for
 from ..evaluation import Provenance, TuningSplit, coarser, grid_search, write_result
-from . import ogbench_data
+from . import add_phases_argument, ogbench_data
 from .ogbench_eval import (DEFAULTS, build_libraries, demonstrations, graph_search_applies,
                            make_policy)
 
@@ -41,8 +41,12 @@ def register(sub):
     p.add_argument("--dataset-seed", type=int, default=DEFAULT_SEED,
                    help="a tuning-range seed of the generated dataset tuned on")
     p.add_argument("--tasks", type=int, default=20, help="validation episodes per candidate")
+    p.add_argument("--episodes", type=int, default=None,
+                   help="training episodes of the generated dataset (default the official "
+                        "number)")
     p.add_argument("--data", default="crowdskill-data/ogbench")
     p.add_argument("--json", type=Path, default=Path("benchmarks/results/ogbench-tuning.json"))
+    add_phases_argument(p)
     p.set_defaults(func=run)
 
 
@@ -101,16 +105,17 @@ def _table_sampler():
     return sample
 
 
-def tune(dataset, seed, n_tasks, data_dir, log=print):
+def tune(dataset, seed, n_tasks, data_dir, log=print, phases="hand", episodes=None):
     split = TuningSplit(crowd_seeds=(seed,), start_seed=seed, n_starts=n_tasks)
-    task = task_for(dataset)
-    npz = Path(data_dir) / f"seed{seed}-{task.spec.episodes}" / f"{dataset}.npz"
+    task = task_for(dataset, phases)
+    episodes = episodes or task.spec.episodes
+    npz = Path(data_dir) / f"seed{seed}-{episodes}" / f"{dataset}.npz"
     if not npz.exists():
-        log(f"{npz}: not found; generating its {task.spec.episodes} episodes (and 10 % "
+        log(f"{npz}: not found; generating its {episodes} episodes (and 10 % "
             "more for validation) from the published recipe first (`crowdskill data "
-            f"ogbench {dataset} --seed {seed} --out {npz.parent}` makes them ahead; the "
-            "cube's takes about 40 minutes of one core)")
-        ogbench_data.write(npz.parent, dataset, None, seed)
+            f"ogbench {dataset} --seed {seed} --episodes {episodes} --out {npz.parent}` "
+            "makes them ahead; the cube's 1,000 take about an hour of one core)")
+        ogbench_data.write(npz.parent, dataset, episodes, seed)
     demos = demonstrations(task, npz)
     libs = {}
 
@@ -147,10 +152,12 @@ def run(args):
         old = json.loads(args.json.read_text())
         out["chosen"], out["record"] = old.get("chosen", {}), old.get("record", {})
     for d in args.dataset:
-        chosen, record, split = tune(d, args.dataset_seed, args.tasks, args.data)
+        chosen, record, split = tune(d, args.dataset_seed, args.tasks, args.data,
+                                     phases=args.phases, episodes=args.episodes)
         out["chosen"][d] = chosen
         out["record"][d] = {**record, "split": split.to_dict(), "commit": prov.commit,
-                            "dirty": prov.dirty}
+                            "dirty": prov.dirty, "phases": args.phases,
+                            "training_episodes": args.episodes or spec(d).episodes}
         write_result(args.json, out, prov)
     print(f"wrote {args.json}")
     return 0
