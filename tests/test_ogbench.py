@@ -408,3 +408,26 @@ def test_a_dataset_with_data_but_no_evaluation_task_says_so():
     with pytest.raises(UnknownName, match="no evaluation task"):
         task_for("scene-play-v0")
     assert task_for("cube-single-noisy-v0").goal_dims == ("cube_x", "cube_y", "cube_z")
+
+
+def test_a_test_datasets_first_evaluation_is_the_held_out_one(tmp_path, monkeypatch):
+    """Each run says whether its dataset seed was on its first evaluation (the ledger's
+    count before it); a user's own file has no seed of ours, so no such flag."""
+    monkeypatch.setenv("CROWDSKILL_LEDGER", str(tmp_path / "ledger.jsonl"))
+    args = ["eval", "ogbench", "--dataset", NAME, "--dataset-seeds", "10000",
+            "--episodes", "40", "--data", str(tmp_path / "data"), "--tasks", "1",
+            "--episodes-per-task", "1", "--out", str(tmp_path)]
+    seen = []
+    for k in range(2):
+        js = tmp_path / f"r{k}.json"
+        assert main(args + ["--no-baselines", "--json", str(js)]) == 0
+        r = json.loads(js.read_text())
+        seen.append((r["held_out"], r["runs"][0]["held_out"], r["runs"][0]["ledger_seen"]))
+    assert seen == [(True, True, 0), (False, False, 1)]
+    npz = tmp_path / "data" / "seed10000-40" / f"{NAME}.npz"
+    js = tmp_path / "own.json"
+    assert main(["eval", "ogbench", "--dataset", NAME, "--dataset-path", str(npz), "--tasks",
+                 "1", "--episodes-per-task", "1", "--out", str(tmp_path), "--json", str(js)]) == 0
+    r = json.loads(js.read_text())
+    assert r["held_out"] is None and r["runs"][0]["ledger_seen"] is None
+    assert r["baseline_budgets"]["gcbc"]["steps_at_most"] > 0

@@ -305,7 +305,16 @@ def run(args):
         runs.append(evaluate_dataset(task, npz, seed, plan, f"{args.dataset} seed {seed}",
                                      plot=None if runs else Path(args.out) / f"{args.dataset}.png"))
         print(_line(runs[-1]))
+    seen = ledger.seen(ledger.ledger_path())
+    for r in runs:  # a test seed's first evaluation is the held-out one
+        test = not args.dataset_path and role_of(r["dataset_seed"], None) == "test"
+        before = seen.get((f"ogbench:{args.dataset}", int(r["dataset_seed"])), 0)
+        r["ledger_seen"] = before if test else None
+        r["held_out"] = before == 0 if test else None
     report = _aggregate(args.dataset, runs, plan)
+    flags = [r["held_out"] for r in runs]
+    report["held_out"] = None if None in flags else all(flags)
+    report["baseline_budgets"] = baseline_budgets(plan)
     js = args.json or Path(args.out) / f"{args.dataset}.json"
     write_result(js, report, prov)
     if not args.dataset_path:  # a user's own file has no seed of ours
@@ -314,6 +323,21 @@ def run(args):
                           {k: v["success_rate"] for k, v in r["methods"].items()}, prov)
     print(f"wrote {js} and {Path(args.out) / (args.dataset + '.png')}")
     return 0
+
+
+def baseline_budgets(plan):
+    """What each baseline was given to learn with: GCBC's epochs over its hindsight
+    samples (scikit-learn's MLP: Adam, batches of 200, a tenth held out for early
+    stopping), graph search nothing to train. OGBench's reference GCBC trains 1M steps
+    of batch 1,024."""
+    if not plan["baselines"]:
+        return {}
+    g = plan["params"]["gcbc"]
+    batches = -(-int(0.9 * g["samples"]) // 200)
+    return {"gcbc": {"trainer": "scikit-learn MLPRegressor (Adam, batch 200, early stopping)",
+                     "hidden": g["hidden"], "epochs_at_most": g["max_iter"],
+                     "samples": g["samples"], "steps_at_most": g["max_iter"] * batches},
+            "graph_search": {"trainer": None}}
 
 
 def _line(r):
