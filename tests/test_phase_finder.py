@@ -15,7 +15,7 @@ SPACE = StateSpace(NAMES, [-2, -2, -np.pi, 0, -2, -2, -np.pi, -1], [2, 2, np.pi,
 def _episode(rng, picks=3, n=30):
     """The hand goes from wherever it is to the block (yaw turned to the nearest of the
     block's four faces), grips it (contact 1, a flicker of one step on the way), carries
-    it to a random place, lets go and moves off; ``noise`` is noise."""
+    it to a random place, lets go and moves off, turning; ``noise`` is noise."""
     hand, yaw = rng.uniform(-1.5, 1.5, 2), rng.uniform(-np.pi, np.pi)
     block, byaw = rng.uniform(-1.5, 1.5, 2), rng.uniform(-np.pi, np.pi)
     rows = []
@@ -33,10 +33,11 @@ def _episode(rng, picks=3, n=30):
             rows.append([*p, yaw, 1.0, *p, byaw, 0])
         block = target
         away = rng.uniform(-1.5, 1.5, 2)          # let go, and move off somewhere
+        turn = rng.uniform(-np.pi, np.pi)
         for s in np.linspace(0, 1, n // 2)[1:]:
             h = block + s * (away - block)
-            rows.append([*h, yaw, 0.0, *block, byaw, 0])
-        hand = away
+            rows.append([*h, wrap_angle(yaw + s * turn), 0.0, *block, byaw, 0])
+        hand, yaw = away, wrap_angle(yaw + turn)
     X = np.array(rows)
     X[:, 7] = rng.uniform(-1, 1, len(X))
     return Demonstration(np.arange(len(X)) * 0.1, X, np.zeros((len(X), 1)))

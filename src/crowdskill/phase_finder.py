@@ -208,20 +208,21 @@ class PhaseFinder:
     # -- a phase's state -------------------------------------------------------------
 
     def _phase(self, space, episodes, labels, side, col, thr, name, goal_phase):
-        inside, exits, about_mean = [], [], []
+        inside, exits, moved = [], [], []
         for e, lab in zip(episodes, labels):
             rr = runs(lab)
             for k, (a, b, v) in enumerate(rr):
                 if v != side:
                     continue
                 inside.append(e[a:b])
-                about_mean.append(e[a:b] - e[a:b].mean(0))
+                moved.append(np.sqrt((_about_mean(e[a:b], space.periodic) ** 2).mean(0)))
                 if k + 1 < len(rr) and rr[k + 1][1] - rr[k + 1][0] >= self.min_run:
                     exits.append(e[b - 1])
         V, E = np.concatenate(inside), np.asarray(exits)
-        # still: what moves inside a run is a small part of how it differs between runs
-        within = np.concatenate(about_mean).std(0)
-        still = within <= self.still * (V.std(0) + 1e-12)
+        # still: in the typical run it moves little beside how runs differ (the median
+        # run: a cube that tumbles when let go in a few runs is still in the others)
+        across = np.sqrt((_about_mean(V, space.periodic) ** 2).mean(0))
+        still = np.median(np.asarray(moved), 0) <= self.still * (across + 1e-12)
         terms = [("dim", col)]
         named = [space.names[col]]
         if goal_phase:
@@ -316,13 +317,22 @@ class PhaseFinder:
         return StateSpace(names, low, high, periodic=per, tolerance=1.0)
 
 
+def _about_mean(X, periodic):
+    """``X`` (N, D) less its mean, an angle's (``periodic`` (D,)) less its circular mean
+    and wrapped: a yaw near +-pi is not spread over the circle."""
+    out = X - X.mean(0)
+    if periodic.any():
+        A = X[:, periodic]
+        out[:, periodic] = wrap_angle(A - np.angle(np.exp(1j * A).mean(0)))
+    return out
+
+
 def _spread_ratio(values, exits, periodic):
-    """The spread of ``exits`` over that of ``values``: 10-90 % ranges, or for an
-    angle circular standard deviations."""
-    if periodic:
-        def spread(a):
-            return np.sqrt(-2.0 * np.log(max(abs(np.exp(1j * a).mean()), 1e-12)))
-    else:
-        def spread(a):
-            return float(np.subtract(*np.percentile(a, [90, 10])))
+    """The spread of ``exits`` over that of ``values``: their 10-90 % ranges (an
+    angle's about its circular mean, wrapped), so that a few odd exits (a grasp of a
+    cube that tumbled) do not decide it."""
+    def spread(a):
+        if periodic:
+            a = wrap_angle(a - np.angle(np.exp(1j * a).mean()))
+        return float(np.subtract(*np.percentile(a, [90, 10])))
     return float(spread(exits) / max(spread(values), 1e-12))
