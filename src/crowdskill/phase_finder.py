@@ -18,8 +18,8 @@ state is, from the episodes alone:
    regression at the exit states: the effector less where the grasp puts it, given
    where the object lies) and, for an angle, its difference with each still angle
    times k = 1..6 (an object that looks the same every quarter turn gives k = 4). A
-   feature tells the exit when its spread at the exits is at most ``exit_spread`` of
-   its spread over the phase (the 10-90 % range; for an angle the circular standard
+   feature tells the exit when its spread at the exits is at most ``exit_spread`` (a
+   fifth) of its spread over the phase (the 10-90 % range; for an angle the circular standard
    deviation), so where the phase ends is decided in it; a feature predicted by those
    chosen before (R^2 >= ``redundancy``) is left out. A residual is measured as
    asinh(r / s), with s its spread at the exits: fine where the exit is decided,
@@ -127,7 +127,7 @@ class PhaseFinder:
     ``phases_`` and ``report_``."""
 
     def __init__(self, goal_dims, min_bimodality=0.98, min_switching=0.2, min_run=3,
-                 exit_spread=0.1, redundancy=0.95, still=0.05, min_exits=10):
+                 exit_spread=0.2, redundancy=0.95, still=0.05, min_exits=10):
         self.goal_dims = tuple(goal_dims)
         if not self.goal_dims:
             raise ValueError("goal_dims: the dimensions the task's goal is on, at least one")
