@@ -133,7 +133,7 @@ def test_play_dataset_loads_with_ogbench_and_the_oracle_moves_the_cube(tmp_path,
     moves = np.linalg.norm(np.diff(cube[cube[:, 2] < 0.03][:, :2], axis=0), axis=1)
     assert (moves > 0.05).sum() >= 2  # set down somewhere new, at least twice
     # into one library per phase, each in its phase's dimensions of the task's features
-    assert main(["import", "ogbench", str(tmp_path / f"{name}.npz"),
+    assert main(["import", "ogbench", str(tmp_path / f"{name}.npz"), "--phases", "hand",
                  "--library", str(tmp_path / "lib.sqlite")]) == 0
     from crowdskill.envs.ogbench_cube import CARRY, NAMES, REACH, features
     from crowdskill.library import KnowledgeLibrary
@@ -149,17 +149,17 @@ def test_play_dataset_loads_with_ogbench_and_the_oracle_moves_the_cube(tmp_path,
     js = tmp_path / "cube.json"
     assert main(["eval", "ogbench", "--dataset", name, "--dataset-path",
                  str(tmp_path / f"{name}.npz"), "--tasks", "1", "--episodes-per-task", "1",
-                 "--no-baselines", "--out", str(tmp_path), "--json", str(js)]) == 0
+                 "--no-baselines", "--phases", "hand", "--out", str(tmp_path),
+                 "--json", str(js)]) == 0
     run = json.loads(js.read_text())["runs"][0]
     assert {k: v["dims"] for k, v in run["phases"].items()} == {"reach": list(REACH),
                                                                  "carry": list(CARRY)}
     assert all(v["cells"] > 1 for v in run["phases"].values())
-    # with the phases found in the data: the contact, the carry on the cube's position,
-    # the reach relative to the cube
+    # with the phases found in the data (the default): the contact, the carry on the
+    # cube's position, the reach relative to the cube
     assert main(["eval", "ogbench", "--dataset", name, "--dataset-path",
                  str(tmp_path / f"{name}.npz"), "--tasks", "1", "--episodes-per-task", "1",
-                 "--no-baselines", "--phases", "data", "--out", str(tmp_path),
-                 "--json", str(js)]) == 0
+                 "--no-baselines", "--out", str(tmp_path), "--json", str(js)]) == 0
     out = json.loads(js.read_text())
     run = out["runs"][0]
     assert out["plan"]["phases"] == "data" and run["phase_finder"]["mode"] == "gripper_contact"
@@ -275,7 +275,7 @@ def test_cube_task_goal_is_the_cube_position_whatever_the_arm_does():
     """The cube task's goal region bounds the cube's position only, and agrees with the
     environment's own success."""
     from crowdskill.envs.ogbench_cube import CubeTask
-    task = CubeTask("cube-single-play-v0")
+    task = CubeTask("cube-single-play-v0", phases="hand")
     env = task.make_env()
     here = {"init_xyzs": [[0.40, 0.10, 0.02]], "goal_xyzs": [[0.40, 0.10, 0.02]]}
     s = task.reset(env, here, seed=1)
@@ -302,7 +302,7 @@ def test_cube_reach_is_in_the_cubes_frame_and_the_carry_lasts_while_held():
     of it; the phase is carry once the held cube is off the table, and stays so while
     it is held, down to the table."""
     from crowdskill.envs.ogbench_cube import NAMES, CubeTask, features
-    task = CubeTask("cube-single-play-v0")
+    task = CubeTask("cube-single-play-v0", phases="hand")
     O = np.zeros(28)
     O[19:22] = (0.5, -1.0, 0.2)                   # the cube at rest (observation units)
     O[12:15] = O[19:22] + (0.03, 0.0, 0.4)        # the effector 3 mm aside, 4 cm above

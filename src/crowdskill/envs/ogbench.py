@@ -176,7 +176,7 @@ class SeededGlobalRandom:
 
 
 # -- the task ----------------------------------------------------------------------------
-def task_for(dataset, phases="hand"):
+def task_for(dataset, phases="data"):
     """The evaluation task of ``dataset``: :class:`OGBenchTask` for a pointmaze,
     :class:`~.ogbench_cube.CubeTask` for the single cube (play or noisy), its phases
     found in the data (``phases="data"``) or written by hand (``"hand"``; a maze has

@@ -12,11 +12,12 @@ against the success flag).
 
 Two ways to the task's phases (``phases``):
 
-- ``"data"``: the state is the observation as the environment lays it out
-  (:func:`layout`, 14-D: the effector's and the cube's, each yaw one angle), and the phases and each phase's state are
-  found in the dataset by :class:`~crowdskill.phase_finder.PhaseFinder`, which knows
-  only that the goal is on the cube's position (:meth:`CubeTask.fit_phases`).
-- ``"hand"``: the state is 10 features of the observation (:func:`features`), and the
+- ``"data"`` (the default): the state is the observation as the environment lays it
+  out (:func:`layout`, 14-D: the effector's and the cube's, each yaw one angle), and
+  the phases and each phase's state are found in the dataset by
+  :class:`~crowdskill.phase_finder.PhaseFinder`, which knows only that the goal is on
+  the cube's position (:meth:`CubeTask.fit_phases`).
+- ``"hand"``, reported beside it: the state is 10 features of the observation (:func:`features`), and the
   task is two skills written down here, each with its own library (docs/design.md,
   "Two phases, each its own library"; task knowledge, given to the method as its
   features are):
@@ -130,7 +131,7 @@ class CubeTask:
     maze_map = None
     PHASES = ("data", "hand")
 
-    def __init__(self, dataset, phases="hand"):
+    def __init__(self, dataset, phases="data"):
         if phases not in self.PHASES:
             raise ValueError(f"phases must be one of {self.PHASES}, got {phases!r}")
         self.dataset = dataset

@@ -3,11 +3,12 @@
 
 def add_phases_argument(p):
     """``--phases`` on an OGBench command's parser: where a task in phases gets them."""
-    p.add_argument("--phases", choices=("data", "hand"), default="hand",
+    p.add_argument("--phases", choices=("data", "hand"), default="data",
                    help="a manipulation task's phases: 'data' (found in the dataset: where "
                         "the gripper's contact changes, each phase's state chosen by what "
                         "decides its end; crowdskill.phase_finder) or 'hand' (the task's "
-                        "written ones: reach, then carry); default: hand")
+                        "written ones: reach, then carry, the option reported beside it); "
+                        "default: data")
 
 
 def add_control_argument(p, default):

@@ -96,7 +96,7 @@ def load(npz):
         return {k: z[k] for k in ("observations", "actions", "terminals")}
 
 
-def task_or_exit(dataset, phases="hand"):
+def task_or_exit(dataset, phases="data"):
     """The dataset's task (:func:`~crowdskill.envs.ogbench.task_for`), or the reason
     there is none as the command's error message."""
     try:

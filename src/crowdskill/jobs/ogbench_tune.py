@@ -105,7 +105,7 @@ def _table_sampler():
     return sample
 
 
-def tune(dataset, seed, n_tasks, data_dir, log=print, phases="hand", episodes=None):
+def tune(dataset, seed, n_tasks, data_dir, log=print, phases="data", episodes=None):
     split = TuningSplit(crowd_seeds=(seed,), start_seed=seed, n_starts=n_tasks)
     task = task_for(dataset, phases)
     episodes = episodes or task.spec.episodes
