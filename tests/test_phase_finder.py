@@ -122,3 +122,31 @@ def test_otsu_debounce_and_features_on_their_own():
     np.testing.assert_allclose(f(X)[:, 0], [0.25, 0.0])
     np.testing.assert_allclose(f(X)[:, 1], np.arcsinh(np.array([0.0, -0.5]) / 0.1))
     np.testing.assert_allclose(f(X)[:, 2], wrap_angle(4 * np.array([0.75, 0.0])))
+
+
+def test_a_goal_moved_on_the_low_side_is_entered_downward():
+    """Flip the contact (0 while held): the carry is the low side, and the reach's goal
+    is to go below the threshold, not above it."""
+    rng = np.random.default_rng(2)
+    demos = []
+    for _ in range(20):
+        d = _episode(rng)
+        d.states[:, 3] = 1.0 - d.states[:, 3]
+        demos.append(d)
+    finder = PhaseFinder(goal_dims=["block_x", "block_y"]).fit(SPACE, demos)
+    assert finder.report_["goal_phase"] == "contact-low"
+    ph = finder.phases_
+    reach = ph["contact-high"]
+    assert ph["contact-low"].goal is None
+    assert reach.goal.contains(ph.cut("contact-high", np.zeros((1, 8))))[0]
+    assert not reach.goal.contains(ph.cut("contact-high", np.array([[0, 0, 0, 1.0, 0, 0, 0, 0]])))[0]
+
+
+def test_the_mode_may_be_a_goal_dimension_and_too_few_changes_are_no_phases():
+    rng = np.random.default_rng(3)
+    demos = [_episode(rng) for _ in range(20)]
+    finder = PhaseFinder(goal_dims=["block_x", "contact"]).fit(SPACE, demos)
+    assert finder.phases_["contact-high"].space.names[:2] == ["contact", "block_x"]
+    # one pick in all: a mode, but too few exits to tell each phase's state
+    few = PhaseFinder(goal_dims=["block_x"]).fit(SPACE, [_episode(rng, picks=1)])
+    assert len(few.phases_) == 1 and "too few" in few.report_["mode_rejected"]

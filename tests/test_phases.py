@@ -147,3 +147,35 @@ def test_one_phase_acts_as_the_plain_goal_conditioned_controller(two_phases):
     for k, c in enumerate(np.linspace(9.0, 2.0, 15)):
         np.testing.assert_allclose(ours(np.array([c]), 0.1 * k), plain(np.array([c]), 0.1 * k))
         assert ours.decision.mode == plain.decision.mode
+
+
+def test_a_phase_is_entered_once_the_rule_has_named_it_hold_steps_in_a_row(two_phases):
+    """With ``hold`` 3 a flicker into the other phase is ignored; three steps in a row
+    enter it; a new episode starts where its first state is."""
+    phases, libs = two_phases
+    held = Phases(SPACE, list(phases), lambda s, prev: "down" if s[0] >= 0.8 else "up",
+                  hold=3)
+    pol = PhasedController(held, libs, lookahead=3)
+    pol.set_goal(Region(SPACE, {"c": (0.0, 1.0)}))
+    pol.reset(np.array([0.2, 0.0, 8.0]))
+    seen = []
+    for k, a in enumerate([0.2, 0.85, 0.2, 0.85, 0.85, 0.85, 0.2]):
+        pol(np.array([a, 0.0, 8.0]), 0.1 * k)
+        seen.append(pol.phase)
+    assert seen == ["up", "up", "up", "up", "up", "down", "down"]
+    pol.reset(np.array([0.9, 0.0, 8.0]))
+    pol(np.array([0.9, 0.0, 8.0]), 0.0)
+    assert pol.phase == "down"
+    with pytest.raises(ValueError, match="hold"):
+        Phases(SPACE, list(phases), lambda s, prev: "up", hold=0)
+
+
+def test_a_phase_with_features_cuts_through_them():
+    """A phase's state may be features of the task's (not its columns)."""
+    feats = StateSpace(["a-c"], [-10.0], [1.0])
+    ph = Phases(SPACE, [Phase("diff", feats, features=lambda X: X[..., [0]] - X[..., [2]])])
+    X = np.array([[0.5, 0.0, 2.0], [1.0, 1.0, 0.5]])
+    np.testing.assert_allclose(ph.cut("diff", X), [[-1.5], [0.5]])
+    d = Demonstration(np.arange(2) * 0.1, X, np.zeros((2, 1)), state_names=["a", "b", "c"])
+    named = Demonstration(d.t, X[:, [2, 0, 1]], d.controls, state_names=["c", "a", "b"])
+    np.testing.assert_allclose(ph.demonstrations([named])["diff"][0].states, [[-1.5], [0.5]])

@@ -17,10 +17,10 @@ state is, from the episodes alone:
    and its residual against the dimensions that stay still inside the phase (a linear
    regression at the exit states: the effector less where the grasp puts it, given
    where the object lies) and, for an angle, its difference with each still angle
-   times k = 1..6 (an object that looks the same every quarter turn gives k = 4). A
-   feature tells the exit when its spread at the exits is at most ``exit_spread`` (a
-   fifth) of its spread over the phase (the 10-90 % range; for an angle the circular standard
-   deviation), so where the phase ends is decided in it; a feature predicted by those
+   times k in :data:`ANGLE_ORDERS` (an object that looks the same every quarter turn
+   gives k = 4). A feature tells the exit when its spread at the exits is at most
+   ``exit_spread`` (a fifth) of its spread over the phase (10-90 % ranges; an angle's
+   about its circular mean), so where the phase ends is decided in it; a feature predicted by those
    chosen before (R^2 >= ``redundancy``) is left out. A residual is measured as
    asinh(r / s), with s its spread at the exits: fine where the exit is decided,
    coarse far from it.
@@ -98,26 +98,13 @@ class Features:
 
 class ModeRule:
     """The phase of a state: ``high`` where dimension ``col`` is at least
-    ``threshold``, else ``low`` (the rule :class:`~crowdskill.phases.Phases` calls), once
-    the new side has held ``min_run`` steps, as a change in the data counts: a flicker
-    of contact does not hand the arm from one skill to the other and back. It counts
-    the steps since the phase ``previous`` last agreed (None starts an episode)."""
+    ``threshold``, else ``low`` (the rule :class:`~crowdskill.phases.Phases` calls)."""
 
-    def __init__(self, col, threshold, low, high, min_run=1):
+    def __init__(self, col, threshold, low, high):
         self.col, self.threshold, self.low, self.high = int(col), float(threshold), low, high
-        self.min_run = int(min_run)
-        self._pending = 0
 
     def __call__(self, state, previous=None):
-        side = self.high if state[self.col] >= self.threshold else self.low
-        if previous is None or side == previous:
-            self._pending = 0
-            return side
-        self._pending += 1
-        if self._pending >= self.min_run:
-            self._pending = 0
-            return side
-        return previous
+        return self.high if state[self.col] >= self.threshold else self.low
 
 
 class PhaseFinder:
@@ -157,7 +144,14 @@ class PhaseFinder:
             return self
         col, thr = mode
         labels = [debounced(e[:, col] >= thr, self.min_run) for e in episodes]
-        moving = self._phase_that_moves_the_goal(space, episodes, labels)
+        switches = sum(len(runs(lab)) - 1 for lab in labels)
+        if switches < 2 * self.min_exits:  # each side's exits are about half of them
+            self.report_["mode_rejected"] = (f"{space.names[col]} switches {switches} times "
+                                             f"in all: too few to tell each phase's exit "
+                                             f"(at least {2 * self.min_exits})")
+            self.phases_ = Phases.single(space)
+            return self
+        moving = self._phase_that_moves_the_goal(space, episodes, labels, col)
         name = space.names[col]
         names = {False: f"{name}-low", True: f"{name}-high"}
         phases, report = [], {}
@@ -168,8 +162,10 @@ class PhaseFinder:
             report[names[side]] = rep
         self.report_.update({"mode": name, "threshold": thr, "goal_phase": names[moving],
                              "phases": report})
-        self.phases_ = Phases(space, phases, ModeRule(col, thr, names[False], names[True],
-                                                      self.min_run))
+        # a change holds min_run steps before the controller follows it, as in the data:
+        # a flicker of contact does not hand the arm from one skill to the other and back
+        self.phases_ = Phases(space, phases, ModeRule(col, thr, names[False], names[True]),
+                              hold=self.min_run)
         return self
 
     # -- the mode --------------------------------------------------------------------
@@ -193,13 +189,17 @@ class PhaseFinder:
         _, c, thr, _ = max(found)
         return c, thr
 
-    def _phase_that_moves_the_goal(self, space, episodes, labels):
-        cols = [space.names.index(n) for n in self.goal_dims]
+    def _phase_that_moves_the_goal(self, space, episodes, labels, mode):
+        # the mode itself is no measure: its flickers lie inside the runs
+        cols = [c for c in (space.names.index(n) for n in self.goal_dims) if c != mode] or [mode]
         motion = {False: [], True: []}
         for e, lab in zip(episodes, labels):
             for a, b, v in runs(lab):
                 if b - a > 1:
-                    step = np.abs(np.diff(e[a:b, cols], axis=0)) / space.span[cols]
+                    d = np.diff(e[a:b, cols], axis=0)
+                    per = space.periodic[cols]
+                    d[:, per] = wrap_angle(d[:, per])
+                    step = np.abs(d) / space.span[cols]
                     motion[v].append(step.sum(1))
         mean = {v: float(np.concatenate(m).mean()) if m else 0.0 for v, m in motion.items()}
         self.report_["goal_motion"] = {str(v): m for v, m in mean.items()}
@@ -227,8 +227,9 @@ class PhaseFinder:
         named = [space.names[col]]
         if goal_phase:
             for n in self.goal_dims:
-                terms.append(("dim", space.names.index(n)))
-                named.append(n)
+                if n not in named:
+                    terms.append(("dim", space.names.index(n)))
+                    named.append(n)
         chosen, scores = [], {}
         if len(E) >= self.min_exits:
             for c in range(space.dim):
@@ -245,8 +246,11 @@ class PhaseFinder:
         feats = Features(terms)
         Y = feats(V)
         pspace = self._space(space, terms, named, Y)
+        # the other phase's goal: to be on the goal phase's side of the threshold
+        toward = (thr, float(space.high[col])) if not side else (float(space.low[col]), thr)
         goal = None if goal_phase else Region(
-            pspace, {named[0]: (thr, float(space.high[col]))}, name=f"{named[0]} >= {thr:.3g}")
+            pspace, {named[0]: toward},
+            name=f"{named[0]} {'>=' if not side else '<='} {thr:.3g}")
         report = {"exits": len(E), "features": named, "exit_spread": scores,
                   "still": [space.names[c] for c in np.flatnonzero(still)]}
         return Phase(name, pspace, goal=goal, features=feats), report
@@ -267,7 +271,7 @@ class PhaseFinder:
                         best = (ratio, f"{n}-{space.names[j]} x{k}", t)
             return best
         cols = np.flatnonzero(still & ~space.periodic)
-        if cols.size:
+        if cols.size and len(E) >= 5 * (cols.size + 1):  # else it fits the exits' noise
             A = np.column_stack([np.ones(len(E)), E[:, cols]])
             coef, *_ = np.linalg.lstsq(A, E[:, c], rcond=None)
 

@@ -69,9 +69,14 @@ class Phase:
 class Phases:
     """The phases of a task whose states lie in ``space``. ``select(state (D,),
     previous) -> name`` says which phase a state is in, given the phase of the step
-    before (None at an episode's start); it is needed where there are several."""
+    before (None at an episode's start); it is needed where there are several.
+    ``hold``: how many steps in a row ``select`` must name another phase before a
+    controller leaves the one it is in (1: at once)."""
 
-    def __init__(self, space, phases, select=None):
+    def __init__(self, space, phases, select=None, hold=1):
+        if int(hold) < 1:
+            raise ValueError(f"hold must be >= 1 step, got {hold}")
+        self.hold = int(hold)
         self.space = space
         self.phases = list(phases)
         names = [ph.name for ph in self.phases]

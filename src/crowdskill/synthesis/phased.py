@@ -1,7 +1,8 @@
 """crowdskill over a task in phases (:mod:`crowdskill.phases`): one goal-conditioned
 controller per phase, each on its phase's library.
 
-At every step the task's rule names the phase; the state is cut to that phase's
+At every step the task's rule names the phase (another phase is entered once it has
+been named ``phases.hold`` steps in a row); the state is cut to that phase's
 dimensions and its member acts. A member is reset when its phase begins, so a route
 re-planned in the reach never carries over into the carry. A new episode goal rebuilds
 only the members whose goal is the episode's (the others keep their phase's own goal),
@@ -38,6 +39,7 @@ class PhasedController:
         self.goal_seconds = []
         self.phase = None
         self.decision = None
+        self._other = 0   # steps in a row the rule has named another phase
 
     def set_goal(self, goal):
         t0 = time.perf_counter()
@@ -50,10 +52,21 @@ class PhasedController:
 
     def reset(self, start=None):
         self.phase = None
+        self._other = 0
 
     def __call__(self, state, t=0.0):
         x = np.asarray(state, np.float64)
         name = self.phases.select(x, self.phase)
+        if self.phase is not None and name != self.phase:
+            # another phase is entered once the rule has named it ``phases.hold`` steps
+            # in a row
+            self._other += 1
+            if self._other < self.phases.hold:
+                name = self.phase
+            else:
+                self._other = 0
+        else:
+            self._other = 0
         member = self.members[name]
         mine = self.phases.cut(name, x)
         if name != self.phase:
