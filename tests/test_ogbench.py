@@ -156,10 +156,13 @@ def test_play_dataset_loads_with_ogbench_and_the_oracle_moves_the_cube(tmp_path,
                                                                  "carry": list(CARRY)}
     assert all(v["cells"] > 1 for v in run["phases"].values())
     # with the phases found in the data (the default): the contact, the carry on the
-    # cube's position, the reach relative to the cube
+    # cube's position, the reach relative to the cube (four episodes: a residual wants
+    # five exits a coefficient)
+    ogbench_data.write(tmp_path / "four", name, episodes=4, seed=5)
     assert main(["eval", "ogbench", "--dataset", name, "--dataset-path",
-                 str(tmp_path / f"{name}.npz"), "--tasks", "1", "--episodes-per-task", "1",
-                 "--no-baselines", "--out", str(tmp_path), "--json", str(js)]) == 0
+                 str(tmp_path / "four" / f"{name}.npz"), "--tasks", "1",
+                 "--episodes-per-task", "1", "--no-baselines", "--out", str(tmp_path),
+                 "--json", str(js)]) == 0
     out = json.loads(js.read_text())
     run = out["runs"][0]
     assert out["plan"]["phases"] == "data" and run["phase_finder"]["mode"] == "gripper_contact"

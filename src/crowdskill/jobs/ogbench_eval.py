@@ -172,7 +172,7 @@ def graph_search_applies(task):
     control per state dimension; else the reason it does not apply."""
     if not GraphSearch.applies(task.space, task.controls):
         return GraphSearch.NOT_APPLICABLE
-    if len(task.phases) > 1:
+    if task.phases is None or len(task.phases) > 1:  # None: found in the data, later
         return "a task in phases: graph search steers the state of one library"
     return True
 
