@@ -133,7 +133,7 @@ def test_play_dataset_loads_with_ogbench_and_the_oracle_moves_the_cube(tmp_path,
     moves = np.linalg.norm(np.diff(cube[cube[:, 2] < 0.03][:, :2], axis=0), axis=1)
     assert (moves > 0.05).sum() >= 2  # set down somewhere new, at least twice
     # into one library per phase, each in its phase's dimensions of the task's features
-    assert main(["import", "ogbench", str(tmp_path / f"{name}.npz"),
+    assert main(["import", "ogbench", str(tmp_path / f"{name}.npz"), "--phases", "hand",
                  "--library", str(tmp_path / "lib.sqlite")]) == 0
     from crowdskill.envs.ogbench_cube import CARRY, NAMES, REACH, features
     from crowdskill.library import KnowledgeLibrary
@@ -149,11 +149,27 @@ def test_play_dataset_loads_with_ogbench_and_the_oracle_moves_the_cube(tmp_path,
     js = tmp_path / "cube.json"
     assert main(["eval", "ogbench", "--dataset", name, "--dataset-path",
                  str(tmp_path / f"{name}.npz"), "--tasks", "1", "--episodes-per-task", "1",
-                 "--no-baselines", "--out", str(tmp_path), "--json", str(js)]) == 0
+                 "--no-baselines", "--phases", "hand", "--out", str(tmp_path),
+                 "--json", str(js)]) == 0
     run = json.loads(js.read_text())["runs"][0]
     assert {k: v["dims"] for k, v in run["phases"].items()} == {"reach": list(REACH),
                                                                  "carry": list(CARRY)}
     assert all(v["cells"] > 1 for v in run["phases"].values())
+    # with the phases found in the data (the default): the contact, the carry on the
+    # cube's position, the reach relative to the cube (four episodes: a residual wants
+    # five exits a coefficient)
+    ogbench_data.write(tmp_path / "four", name, episodes=4, seed=5)
+    assert main(["eval", "ogbench", "--dataset", name, "--dataset-path",
+                 str(tmp_path / "four" / f"{name}.npz"), "--tasks", "1",
+                 "--episodes-per-task", "1", "--no-baselines", "--out", str(tmp_path),
+                 "--json", str(js)]) == 0
+    out = json.loads(js.read_text())
+    run = out["runs"][0]
+    assert out["plan"]["phases"] == "data" and run["phase_finder"]["mode"] == "gripper_contact"
+    dims = {k: v["dims"] for k, v in run["phases"].items()}
+    assert set(dims) == {"gripper_contact-low", "gripper_contact-high"}
+    assert {"cube_x", "cube_y", "cube_z"} <= set(dims["gripper_contact-high"])
+    assert any(d.startswith("eff_") and d.endswith("-rel") for d in dims["gripper_contact-low"])
     capsys.readouterr()
     assert main(["import", "ogbench", str(tmp_path / f"{name}.npz"), "--cell-size", "0.1",
                  "--library", str(tmp_path / "other.sqlite")]) == 2
@@ -262,7 +278,7 @@ def test_cube_task_goal_is_the_cube_position_whatever_the_arm_does():
     """The cube task's goal region bounds the cube's position only, and agrees with the
     environment's own success."""
     from crowdskill.envs.ogbench_cube import CubeTask
-    task = CubeTask("cube-single-play-v0")
+    task = CubeTask("cube-single-play-v0", phases="hand")
     env = task.make_env()
     here = {"init_xyzs": [[0.40, 0.10, 0.02]], "goal_xyzs": [[0.40, 0.10, 0.02]]}
     s = task.reset(env, here, seed=1)
@@ -289,7 +305,7 @@ def test_cube_reach_is_in_the_cubes_frame_and_the_carry_lasts_while_held():
     of it; the phase is carry once the held cube is off the table, and stays so while
     it is held, down to the table."""
     from crowdskill.envs.ogbench_cube import NAMES, CubeTask, features
-    task = CubeTask("cube-single-play-v0")
+    task = CubeTask("cube-single-play-v0", phases="hand")
     O = np.zeros(28)
     O[19:22] = (0.5, -1.0, 0.2)                   # the cube at rest (observation units)
     O[12:15] = O[19:22] + (0.03, 0.0, 0.4)        # the effector 3 mm aside, 4 cm above
@@ -395,3 +411,26 @@ def test_a_dataset_with_data_but_no_evaluation_task_says_so():
     with pytest.raises(UnknownName, match="no evaluation task"):
         task_for("scene-play-v0")
     assert task_for("cube-single-noisy-v0").goal_dims == ("cube_x", "cube_y", "cube_z")
+
+
+def test_a_test_datasets_first_evaluation_is_the_held_out_one(tmp_path, monkeypatch):
+    """Each run says whether its dataset seed was on its first evaluation (the ledger's
+    count before it); a user's own file has no seed of ours, so no such flag."""
+    monkeypatch.setenv("CROWDSKILL_LEDGER", str(tmp_path / "ledger.jsonl"))
+    args = ["eval", "ogbench", "--dataset", NAME, "--dataset-seeds", "10000",
+            "--episodes", "40", "--data", str(tmp_path / "data"), "--tasks", "1",
+            "--episodes-per-task", "1", "--out", str(tmp_path)]
+    seen = []
+    for k in range(2):
+        js = tmp_path / f"r{k}.json"
+        assert main(args + ["--no-baselines", "--json", str(js)]) == 0
+        r = json.loads(js.read_text())
+        seen.append((r["held_out"], r["runs"][0]["held_out"], r["runs"][0]["ledger_seen"]))
+    assert seen == [(True, True, 0), (False, False, 1)]
+    npz = tmp_path / "data" / "seed10000-40" / f"{NAME}.npz"
+    js = tmp_path / "own.json"
+    assert main(["eval", "ogbench", "--dataset", NAME, "--dataset-path", str(npz), "--tasks",
+                 "1", "--episodes-per-task", "1", "--out", str(tmp_path), "--json", str(js)]) == 0
+    r = json.loads(js.read_text())
+    assert r["held_out"] is None and r["runs"][0]["ledger_seen"] is None
+    assert r["baseline_budgets"]["gcbc"]["steps_at_most"] > 0
