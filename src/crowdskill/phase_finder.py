@@ -33,7 +33,7 @@ from __future__ import annotations
 import numpy as np
 
 from .goals import Region
-from .phases import Phase, Phases, subspace
+from .phases import Phase, Phases
 from .space import StateSpace, wrap_angle
 
 ANGLE_ORDERS = (1, 2, 3, 4, 6)
@@ -306,12 +306,11 @@ class PhaseFinder:
     def _space(space, terms, names, Y):
         """The phase's space: a task dimension keeps its range; an angle is periodic on
         [-pi, pi); a residual spans the data's range, a tenth wider each side."""
-        sub = subspace(space, [space.names[t[1]] for t in terms if t[0] == "dim"])
         low, high, per = [], [], []
         for k, t in enumerate(terms):
             if t[0] == "dim":
-                i = sub.names.index(space.names[t[1]])
-                low.append(sub.low[i]); high.append(sub.high[i]); per.append(bool(sub.periodic[i]))
+                i = t[1]
+                low.append(space.low[i]); high.append(space.high[i]); per.append(bool(space.periodic[i]))
             elif t[0] == "angle":
                 low.append(-np.pi); high.append(np.pi); per.append(True)
             else:

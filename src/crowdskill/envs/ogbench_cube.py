@@ -140,6 +140,7 @@ class CubeTask:
         self.space = layout_space() if phases == "data" else state_space()
         self.phases = None if phases == "data" else hand_phases(self.space)
         self.phase_report = None
+        self._phases_of = None   # the demonstrations the phases were found in
         self.controls = StateSpace(["dx", "dy", "dz", "dyaw", "dgrip"], [-1.0] * 5, [1.0] * 5)
         env = make_env(self.spec.env_id)
         self.max_steps = int(env.spec.max_episode_steps)
@@ -164,10 +165,13 @@ class CubeTask:
     def fit_phases(self, demos):
         """With ``phases="data"``, the phases of ``demos`` (in this task's state):
         :class:`~crowdskill.phase_finder.PhaseFinder` on the goal's dimensions; sets
-        ``phases`` and ``phase_report`` (what was found). The hand-written ones stay."""
-        if self.phase_source == "data":
+        ``phases`` and ``phase_report`` (what was found). The hand-written ones stay;
+        the same ``demos`` again (each library built from them calls this) are not
+        searched again."""
+        if self.phase_source == "data" and demos is not self._phases_of:
             finder = PhaseFinder(self.goal_dims).fit(self.space, demos)
             self.phases, self.phase_report = finder.phases_, finder.report_
+            self._phases_of = demos
         return self
 
     def observe(self, ob):
