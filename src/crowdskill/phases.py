@@ -140,17 +140,15 @@ class Phases:
         return out
 
     def _cut_demo(self, demo, phase):
-        # a demonstration that names its columns may hold them in another order
-        wanted = phase.space.names if phase.features is None else self.space.names
         if demo.state_names is None:
-            X = demo.states
-        else:
-            missing = [n for n in wanted if n not in demo.state_names]
-            if missing:
-                raise DemonstrationError("state_names", f"lacks {missing}, needed by phase "
-                                                        f"{phase.name!r}")
-            names = list(demo.state_names)
-            if phase.features is None:
-                return demo.states[:, [names.index(n) for n in wanted]]
-            X = demo.states[:, [names.index(n) for n in wanted]]
-        return self.cut(phase.name, X)
+            return self.cut(phase.name, demo.states)
+        # a demonstration that names its columns may hold them in another order: a
+        # phase of columns takes its own, a phase of features the task's
+        wanted = phase.space.names if phase.features is None else self.space.names
+        missing = [n for n in wanted if n not in demo.state_names]
+        if missing:
+            raise DemonstrationError("state_names", f"lacks {missing}, needed by phase "
+                                                    f"{phase.name!r}")
+        names = list(demo.state_names)
+        X = demo.states[:, [names.index(n) for n in wanted]]
+        return X if phase.features is None else phase.features(X)
