@@ -385,14 +385,18 @@ def test_every_recorded_ogbench_evaluation_ran_its_tuning_choice_on_test_dataset
     a tuning-seed dataset with the same budget for every method."""
     from pathlib import Path
     results = Path(__file__).resolve().parents[1] / "benchmarks" / "results"
-    tuning = results / "ogbench-tuning.json"
-    evals = sorted(p for p in results.glob("ogbench-*.json") if p != tuning)
-    if not tuning.exists() or not evals:
+    tunings = sorted(results.glob("ogbench-tuning*.json"))
+    evals = sorted(p for p in results.glob("ogbench-*.json") if p not in tunings)
+    if not tunings or not evals:
         pytest.skip("no OGBench tuning or evaluation recorded")
-    t = json.loads(tuning.read_text())
+    tuned = [json.loads(p.read_text()) for p in tunings]
     for path in evals:
         ev = json.loads(path.read_text())
         name = ev["dataset"]
+        # the tuning of the phases it ran (a file from before the option: hand-written)
+        phases = ev["plan"].get("phases", "hand")
+        t = next(t for t in tuned if name in t["chosen"] and (
+            "pointmaze" in name or t["record"][name].get("phases", "hand") == phases))
         assert ev["params"] == t["chosen"][name], path.name
         assert all(s >= 10_000 for s in ev["plan"]["dataset_seeds"]), path.name
         rec = t["record"][name]
@@ -413,7 +417,7 @@ def test_a_dataset_with_data_but_no_evaluation_task_says_so():
     assert task_for("cube-single-noisy-v0").goal_dims == ("cube_x", "cube_y", "cube_z")
 
 
-def test_a_test_datasets_first_evaluation_is_the_held_out_one(tmp_path, monkeypatch):
+def test_a_test_datasets_first_evaluation_is_the_held_out_one(tmp_path, monkeypatch, capsys):
     """Each run says whether its dataset seed was on its first evaluation (the ledger's
     count before it); a user's own file has no seed of ours, so no such flag."""
     monkeypatch.setenv("CROWDSKILL_LEDGER", str(tmp_path / "ledger.jsonl"))
@@ -434,3 +438,28 @@ def test_a_test_datasets_first_evaluation_is_the_held_out_one(tmp_path, monkeypa
     r = json.loads(js.read_text())
     assert r["held_out"] is None and r["runs"][0]["ledger_seen"] is None
     assert r["baseline_budgets"]["gcbc"]["steps_at_most"] > 0
+    # a seed twice in one run would be flagged held out twice: refused before any work
+    capsys.readouterr()
+    assert main(args[:5] + ["10001", "10001"] + args[6:]) == 2
+    assert "a seed twice" in capsys.readouterr().err
+
+
+def test_params_for_refuses_a_choice_tuned_with_other_phases(tmp_path):
+    """A cube's cell sizes tuned on the hand-written phases' state are not the data
+    phases' (another state): `eval` and `import` refuse them, and say how to get the
+    right ones; a maze has one phase, so any choice is its own."""
+    from crowdskill.jobs.ogbench_eval import params_for
+    cube, maze = "cube-single-play-v0", NAME
+    js = tmp_path / "t.json"
+    choice = {"crowdskill": {"cell_size_factor": 0.25}}
+    js.write_text(json.dumps({"chosen": {cube: choice, maze: choice},
+                              "record": {cube: {"phases": "hand"}, maze: {}}}))
+    assert params_for(cube, js, "hand") == choice
+    with pytest.raises(SystemExit, match="tuned with --phases hand, not data"):
+        params_for(cube, js, "data")
+    assert params_for(maze, js, "data") == params_for(maze, js, "hand") == choice
+    # a record from before the option: the hand-written phases were the only ones
+    js.write_text(json.dumps({"chosen": {cube: choice}, "record": {cube: {}}}))
+    with pytest.raises(SystemExit, match="--phases hand"):
+        params_for(cube, js, "data")
+    assert params_for(cube, js, "hand") == choice

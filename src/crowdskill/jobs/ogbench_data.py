@@ -306,7 +306,7 @@ def _import_cmd(args):
     path = Path(args.path)
     name = dataset_name(path)
     task = task_or_exit(name, args.phases)
-    factor = params_for(name, args.params)["crowdskill"]["cell_size_factor"]
+    factor = params_for(name, args.params, args.phases)["crowdskill"]["cell_size_factor"]
     demos = demonstrations(task, path)
     task.fit_phases(demos)
     if args.cell_size is not None and len(task.phases) > 1:

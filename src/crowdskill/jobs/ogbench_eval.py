@@ -43,15 +43,25 @@ DEFAULTS = {
 }
 
 
-def params_for(dataset, path=None):
+def params_for(dataset, path=None, phases=None):
     """Every method's parameters for ``dataset``: a tuning JSON's choice (``path``), else
-    :data:`DEFAULTS`."""
+    :data:`DEFAULTS`. ``phases``: the task's phases (``"data"`` or ``"hand"``, where it
+    has a choice); a choice tuned with the other phases is refused, since the state its
+    cell sizes were chosen on is another (a record without ``"phases"`` predates the
+    option, when the phases were the hand-written ones)."""
     if path is None:
         return DEFAULTS
     import json
-    chosen = json.loads(Path(path).read_text()).get("chosen", {})
+    doc = json.loads(Path(path).read_text())
+    chosen = doc.get("chosen", {})
     if dataset not in chosen:
         raise SystemExit(f"--params {path}: no parameters for {dataset}")
+    tuned = doc.get("record", {}).get(dataset, {}).get("phases", "hand")
+    if phases is not None and not spec(dataset).maze and tuned != phases:
+        raise SystemExit(f"--params {path}: {dataset}'s parameters were tuned with "
+                         f"--phases {tuned}, not {phases}; tune with --phases {phases} "
+                         "(`crowdskill tune ogbench --dataset ... --phases ... --json "
+                         "OTHER.json`) or evaluate with --phases " + tuned)
     return chosen[dataset]
 
 
@@ -262,12 +272,15 @@ def _plan(args):
     default = DEFAULT_SEEDS if sp.maze else PLAY_SEEDS
     seeds = [0] if args.dataset_path else (
         [QUICK_SEED] if args.quick else list(args.dataset_seeds or default))
+    if len(set(seeds)) < len(seeds):  # a seed's second run in one file is not held out
+        raise SystemExit(f"--dataset-seeds {' '.join(map(str, seeds))}: a seed twice")
     return {"dataset": args.dataset, "dataset_seeds": seeds,
             "episodes": 1000 if args.quick else (args.episodes or sp.episodes),
             "episodes_per_task": 3 if args.quick else args.episodes_per_task,
             "tasks": _quick_tasks(args.dataset) if args.quick else list(args.tasks),
             "baselines": not args.no_baselines, "phases": args.phases,
-            "params": _with_control(params_for(args.dataset, args.params), args.control)}
+            "params": _with_control(params_for(args.dataset, args.params, args.phases),
+                                    args.control)}
 
 
 def _quick_tasks(dataset, n=2):
