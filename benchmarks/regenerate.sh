@@ -25,11 +25,12 @@
 #   timing: one job at a time, alone on the machine.
 # - OGBench reads its datasets from $OGBENCH_DATA (default crowdskill-data/ogbench):
 #   the tuning dataset (seed 100) and the evaluation datasets (seeds 10000-10002; the
-#   cube's: 10000 only), each in DATA/seed{S}-{episodes}/. `tune ogbench` and `eval
+#   cube's: 11000-11002), each in DATA/seed{S}-{episodes}/. `tune ogbench` and `eval
 #   ogbench` generate a missing one by the recipe (`crowdskill data ogbench DATASET --seed
 #   S --out DATA/seed{S}-{episodes}`, about 3 minutes of one core for a maze, an hour for
 #   the cube), so a fresh machine needs nothing beforehand.
-# - About 9 hours of 2 cores in all (bottle evaluation 4, OGBench 3, the rest 2); long
+# - About 12 hours of 2 cores in all (bottle evaluation 4, OGBench 6: the cube's four
+#   datasets are an hour each, the rest 2); long
 #   jobs log to OUT/NAME.log. When every phase is done, copy OUT/*.json and OUT/*.png
 #   into benchmarks/results and write the README's "Where it stands" from them.
 # - A session's files outside the repository do not outlive it, and the whole set is longer
@@ -54,7 +55,8 @@ sys.exit(1 if Provenance().dirty else 0)'; then
        "crowdskill does not import: commit first" >&2
   exit 1
 fi
-DATASETS="pointmaze-medium-stitch-v0 pointmaze-large-stitch-v0 pointmaze-giant-stitch-v0 pointmaze-giant-navigate-v0 cube-single-play-v0"
+
+MAZES="pointmaze-medium-stitch-v0 pointmaze-large-stitch-v0 pointmaze-giant-stitch-v0 pointmaze-giant-navigate-v0"
 
 fresh() {  # fresh FILE: made from clean code that is HEAD's, by a job that finished
   # (summary.fresh, the summary's own rule; FILE.running marks a job stopped part way)
@@ -85,9 +87,25 @@ tune_a() {
     --tuning-seeds 100 101 102 --no-sweep --json "$OUT/gym-InvertedPendulum-v5-partial.json" --plots "$OUT"
 }
 
+tune_ogbench() {  # one file: the mazes at 20 tasks a candidate, the cube at 200 (on 20
+  # its factors could not be told apart); the hand-written phases' cube in a file of its own
+  if fresh "$OUT/ogbench-tuning.json"; then echo "ogbench-tuning: kept"; else
+    echo "ogbench-tuning: $(date -u +%H:%M) start"
+    touch "$OUT/ogbench-tuning.json.running"
+    for args in "$MAZES --tasks 20" "cube-single-play-v0 --tasks 200"; do
+      # shellcheck disable=SC2086  # $args: the datasets and their budget
+      CROWDSKILL_PROGRESS=0 "$PY" -u -m crowdskill.cli tune ogbench --dataset $args \
+        --dataset-seed 100 --data "$DATA" --json "$OUT/ogbench-tuning.json" >> "$OUT/ogbench-tuning.log" 2>&1
+    done
+    rm -f "$OUT/ogbench-tuning.json.running"
+    echo "ogbench-tuning: $(date -u +%H:%M) done"
+  fi
+  job ogbench-tuning-hand tune ogbench --dataset cube-single-play-v0 --phases hand \
+    --dataset-seed 100 --tasks 20 --data "$DATA" --json "$OUT/ogbench-tuning-hand.json"
+}
+
 tune_b() {
-  job ogbench-tuning tune ogbench --dataset $DATASETS --dataset-seed 100 --tasks 20 \
-    --data "$DATA" --json "$OUT/ogbench-tuning.json"
+  tune_ogbench
   job gym-InvertedDoublePendulum-v5-noisy eval gym --task examples/double_pendulum.py:task \
     --json "$OUT/gym-InvertedDoublePendulum-v5-noisy.json" --plots "$OUT"
   job gym-MountainCarContinuous-v0-quitting eval gym --task examples/mountain_car.py:task \
@@ -111,11 +129,22 @@ evals_a() {
 
 evals_b() {
   tuned ogbench-tuning
-  for d in $DATASETS; do
+  tuned ogbench-tuning-hand
+  local d cube=cube-single-play-v0 seeds="--dataset-seeds 11000 11001 11002"
+  for d in $MAZES; do
     job "ogbench-$d" eval ogbench --dataset "$d" --params "$OUT/ogbench-tuning.json" \
       --data "$DATA" --out "$OUT/ogbench" --json "$OUT/ogbench-$d.json"
-    if [ -f "$OUT/ogbench/$d.png" ]; then cp "$OUT/ogbench/$d.png" "$OUT/ogbench-$d.png"; fi
+    cp "$OUT/ogbench/$d.png" "$OUT/ogbench-$d.png"
   done
+  # shellcheck disable=SC2086
+  job "ogbench-$cube" eval ogbench --dataset $cube $seeds --params "$OUT/ogbench-tuning.json" \
+    --data "$DATA" --out "$OUT/ogbench" --json "$OUT/ogbench-$cube.json"
+  cp "$OUT/ogbench/$cube.png" "$OUT/ogbench-$cube.png"
+  # shellcheck disable=SC2086
+  job "ogbench-$cube-hand" eval ogbench --dataset $cube $seeds --phases hand \
+    --params "$OUT/ogbench-tuning-hand.json" --data "$DATA" --out "$OUT/ogbench-hand" \
+    --json "$OUT/ogbench-$cube-hand.json"
+  cp "$OUT/ogbench-hand/$cube.png" "$OUT/ogbench-$cube-hand.png"
 }
 
 queues() {  # queues PHASE...: queue a's parts of the phases on one core, queue b's on the other
@@ -143,7 +172,6 @@ timing() {
 }
 
 RESULTS=benchmarks/results
-MAZES="pointmaze-medium-stitch-v0 pointmaze-large-stitch-v0 pointmaze-giant-stitch-v0 pointmaze-giant-navigate-v0"
 FAST_SEED=200  # a tuning seed outside every tuning split (bottle 100-110, Gym 100-102, OGBench 100)
 GYM_FAST="--seed $FAST_SEED --starts 10 --tuning-seeds 100 --tuning-starts 3 --candidates 2 --no-sweep"
 
