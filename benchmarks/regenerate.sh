@@ -77,7 +77,7 @@ job() {  # job NAME ARGS...: crowdskill ARGS, unless OUT/NAME.json is fresh
 }
 
 # Two queues, one a core: the bottle's (its tuning, InvertedPendulum, its evaluation) and
-# OGBench's (its tuning, the two example tasks, its four evaluations). An evaluation
+# OGBench's (its tunings, the two example tasks, its evaluations). An evaluation
 # waits only for its own tuning, not for the other queue.
 tune_a() {
   job bottle-tuning tune bottle --json "$OUT/bottle-tuning.json"
@@ -134,17 +134,19 @@ evals_b() {
   for d in $MAZES; do
     job "ogbench-$d" eval ogbench --dataset "$d" --params "$OUT/ogbench-tuning.json" \
       --data "$DATA" --out "$OUT/ogbench" --json "$OUT/ogbench-$d.json"
-    cp "$OUT/ogbench/$d.png" "$OUT/ogbench-$d.png"
+    if [ -f "$OUT/ogbench/$d.png" ]; then cp "$OUT/ogbench/$d.png" "$OUT/ogbench-$d.png"; fi
   done
   # shellcheck disable=SC2086
   job "ogbench-$cube" eval ogbench --dataset $cube $seeds --params "$OUT/ogbench-tuning.json" \
     --data "$DATA" --out "$OUT/ogbench" --json "$OUT/ogbench-$cube.json"
-  cp "$OUT/ogbench/$cube.png" "$OUT/ogbench-$cube.png"
+  if [ -f "$OUT/ogbench/$cube.png" ]; then cp "$OUT/ogbench/$cube.png" "$OUT/ogbench-$cube.png"; fi
   # shellcheck disable=SC2086
   job "ogbench-$cube-hand" eval ogbench --dataset $cube $seeds --phases hand \
     --params "$OUT/ogbench-tuning-hand.json" --data "$DATA" --out "$OUT/ogbench-hand" \
     --json "$OUT/ogbench-$cube-hand.json"
-  cp "$OUT/ogbench-hand/$cube.png" "$OUT/ogbench-$cube-hand.png"
+  if [ -f "$OUT/ogbench-hand/$cube.png" ]; then
+    cp "$OUT/ogbench-hand/$cube.png" "$OUT/ogbench-$cube-hand.png"
+  fi
 }
 
 queues() {  # queues PHASE...: queue a's parts of the phases on one core, queue b's on the other

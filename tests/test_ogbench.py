@@ -389,15 +389,17 @@ def test_every_recorded_ogbench_evaluation_ran_its_tuning_choice_on_test_dataset
     evals = sorted(p for p in results.glob("ogbench-*.json") if p not in tunings)
     if not tunings or not evals:
         pytest.skip("no OGBench tuning or evaluation recorded")
-    tuned = [json.loads(p.read_text()) for p in tunings]
+    tuned = {p.name: json.loads(p.read_text()) for p in tunings}
     for path in evals:
         ev = json.loads(path.read_text())
         name = ev["dataset"]
-        # the tuning of the phases it ran (a file from before the option: hand-written)
-        phases = ev["plan"].get("phases", "hand")
-        t = next(t for t in tuned if name in t["chosen"] and (
-            "pointmaze" in name or t["record"][name].get("phases", "hand") == phases))
+        argv = ev["provenance"]["argv"]
+        t = tuned[Path(argv[argv.index("--params") + 1]).name]   # the file it ran with
         assert ev["params"] == t["chosen"][name], path.name
+        # tuned with the phases it ran (a file from before the option: hand-written)
+        if "pointmaze" not in name:
+            assert (t["record"][name].get("phases", "hand")
+                    == ev["plan"].get("phases", "hand")), path.name
         assert all(s >= 10_000 for s in ev["plan"]["dataset_seeds"]), path.name
         rec = t["record"][name]
         assert all(s < 10_000 for s in rec["split"]["crowds"]), name
@@ -444,7 +446,7 @@ def test_a_test_datasets_first_evaluation_is_the_held_out_one(tmp_path, monkeypa
     assert "a seed twice" in capsys.readouterr().err
 
 
-def test_params_for_refuses_a_choice_tuned_with_other_phases(tmp_path):
+def test_params_for_refuses_a_choice_tuned_with_other_phases(tmp_path, capsys):
     """A cube's cell sizes tuned on the hand-written phases' state are not the data
     phases' (another state): `eval` and `import` refuse them, and say how to get the
     right ones; a maze has one phase, so any choice is its own."""
@@ -458,6 +460,14 @@ def test_params_for_refuses_a_choice_tuned_with_other_phases(tmp_path):
     with pytest.raises(SystemExit, match="tuned with --phases hand, not data"):
         params_for(cube, js, "data")
     assert params_for(maze, js, "data") == params_for(maze, js, "hand") == choice
+    # and the commands ask with the phases they run: refused before any data are read
+    capsys.readouterr()
+    assert main(["eval", "ogbench", "--dataset", cube, "--params", str(js),
+                 "--data", str(tmp_path / "none")]) == 2
+    assert main(["import", "ogbench", str(tmp_path / f"{cube}.npz"), "--params", str(js)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("tuned with --phases hand, not data") == 2, err
+    assert not (tmp_path / "none").exists()
     # a record from before the option: the hand-written phases were the only ones
     js.write_text(json.dumps({"chosen": {cube: choice}, "record": {cube: {}}}))
     with pytest.raises(SystemExit, match="--phases hand"):
