@@ -10,8 +10,8 @@ $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
 
-$(STAMP): pyproject.toml | $(BIN)/python
-	$(BIN)/pip install --quiet -e ".[bench,test]"
+$(STAMP): pyproject.toml requirements-agents.txt | $(BIN)/python
+	$(BIN)/pip install --quiet -e ".[bench,test]" -r requirements-agents.txt
 	touch $(STAMP)
 
 install: $(STAMP)

@@ -62,6 +62,10 @@ def _bottle(d):
 
 
 def _ogbench(d):
+    if "agent" in d:  # a learned baseline's own file (`eval ogbench-agent`)
+        b = d["baseline_budgets"][d["agent"]]
+        return (f"mean / worst dataset: {d['agent']} {d['success_rate']:.3f} / "
+                f"{d['success_rate_min']:.3f}; steps {b['steps']} ({', '.join(b['stopped'])})")
     rows = [f"crowdskill {d['success_rate']:.3f} / {d['success_rate_min']:.3f}"]
     rows += [f"{m} {b['success_rate']:.3f} / {b['success_rate_min']:.3f}"
              for m, b in d.get("baselines", {}).items()]

@@ -386,7 +386,8 @@ def test_every_recorded_ogbench_evaluation_ran_its_tuning_choice_on_test_dataset
     from pathlib import Path
     results = Path(__file__).resolve().parents[1] / "benchmarks" / "results"
     tunings = sorted(results.glob("ogbench-tuning*.json"))
-    evals = sorted(p for p in results.glob("ogbench-*.json") if p not in tunings)
+    evals = sorted(p for p in results.glob("ogbench-*.json") if p not in tunings
+                   and "agent" not in json.loads(p.read_text()))  # untuned: its own test
     if not tunings or not evals:
         pytest.skip("no OGBench tuning or evaluation recorded")
     tuned = {p.name: json.loads(p.read_text()) for p in tunings}

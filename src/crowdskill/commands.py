@@ -49,8 +49,9 @@ def register_all(sub):
     _, esub = _group(sub, "eval", "evaluate synthesized skills against baselines")
     gym_eval.register(esub)
     bottle_eval.register_eval(esub)
-    from .jobs import ogbench_data, ogbench_eval
+    from .jobs import ogbench_agents, ogbench_data, ogbench_eval
     ogbench_eval.register(esub)
+    ogbench_agents.register(esub)
     _, datasub = _group(sub, "data", "generate a benchmark's dataset from its published recipe")
     _, impsub = _group(sub, "import", "read a benchmark's dataset file into a knowledge library")
     ogbench_data.register(datasub, impsub)
