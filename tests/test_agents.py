@@ -8,7 +8,8 @@ import pytest
 
 pytest.importorskip("torch")
 
-from crowdskill.agents.gcbc import GCBC, episode_ends, hindsight_goals  # noqa: E402
+from crowdskill.agents.data import episode_ends, future_goals, relabel  # noqa: E402
+from crowdskill.agents.gcbc import GCBC  # noqa: E402
 from crowdskill.demonstrations import Demonstration  # noqa: E402
 from crowdskill.space import StateSpace  # noqa: E402
 
@@ -21,7 +22,7 @@ def test_hindsight_goals_are_later_states_of_the_same_episode():
     ends = episode_ends(lengths)
     episode = np.repeat(np.arange(len(lengths)), lengths)
     rows = np.tile(np.arange(ends[-1] + 1), 200)
-    g = hindsight_goals(rows, ends, np.random.default_rng(0))
+    g = future_goals(rows, ends, np.random.default_rng(0))
     assert (episode[g] == episode[rows]).all()
     last = rows == ends[rows]
     assert (g[last] == rows[last]).all() and (g[~last] > rows[~last]).all()
@@ -85,23 +86,27 @@ def test_gcbc_names_what_it_cannot_use():
         GCBC(PLANE, STEER, batch_size=0)
 
 
-def test_eval_ogbench_agent_reports_its_budget_and_its_ledger_line(tmp_path, monkeypatch):
+@pytest.mark.parametrize("agent", ["gcbc", "gcivl"])
+def test_eval_ogbench_agent_reports_its_budget_and_its_ledger_line(agent, tmp_path,
+                                                                   monkeypatch):
     """A reference-scale agent on a generated test-seed dataset: the official tasks with
     eval ogbench's episode seeds, the steps it trained beside the reference's, a cut
     budget said so, and the evaluation in the test ledger."""
     from crowdskill.cli import main
     from crowdskill.evaluation import ledger
     monkeypatch.setenv("CROWDSKILL_LEDGER", str(tmp_path / "ledger.jsonl"))
-    name, js = "pointmaze-medium-stitch-v0", tmp_path / "gcbc.json"
-    assert main(["eval", "ogbench-agent", "--dataset", name, "--dataset-seeds", "10000",
+    name, js = "pointmaze-medium-stitch-v0", tmp_path / "agent.json"
+    assert main(["eval", "ogbench-agent", "--agent", agent, "--dataset", name, "--dataset-seeds", "10000",
                  "--episodes", "40", "--data", str(tmp_path / "data"), "--tasks", "1",
                  "--episodes-per-task", "2", "--max-steps", "20", "--threads", "1",
                  "--json", str(js)]) == 0
     r = json.loads(js.read_text())
-    b = r["baseline_budgets"]["gcbc"]
+    b = r["baseline_budgets"][agent]
     assert b["steps"] == [20] and b["stopped"] == ["max_steps"]
     assert b["reference_steps"] == 1_000_000 and "20 steps" in b["cut"]
     assert b["hidden"] == [512, 512, 512] and b["batch_size"] == 1024
+    if agent == "gcivl":   # the reference's stitch setting: half the actor's goals random
+        assert b["config"]["actor_p_future"] == 0.5 and b["config"]["discount"] == 0.99
     (run,) = r["runs"]
     assert run["tasks"][0]["task_id"] == 1 and run["tasks"][0]["episodes"] == 2
     assert r["held_out"] is True and run["ledger_seen"] == 0
@@ -127,3 +132,38 @@ def test_every_recorded_agent_file_ran_the_reference_on_test_datasets():
         short = any(why == "max_steps" and s < b["reference_steps"]
                     for s, why in zip(b["steps"], b["stopped"]))
         assert (b["cut"] is not None) == short, path.name
+
+
+def test_relabelling_mixes_the_state_itself_later_states_and_any_state():
+    ends = episode_ends([400, 400])
+    rows = np.zeros(4000, np.int64) + 10
+    rng = np.random.default_rng(4)
+    assert (relabel(rows, ends, rng, p_current=1.0, p_future=0.0) == 10).all()
+    far = relabel(rows, ends, rng, p_current=0.0, p_future=0.0, pool=np.arange(400, 800))
+    assert far.min() >= 400 and len(set(far)) > 300   # the pool's, spread over it
+    geo = relabel(rows, ends, rng, p_current=0.0, p_future=1.0, discount=0.9)
+    assert (geo > 10).all() and abs((geo - 10).mean() - 10.0) < 0.6   # mean 1 / (1 - 0.9)
+    mix = relabel(rows, ends, rng, p_current=0.2, p_future=0.5, discount=0.9)
+    assert abs((mix == 10).mean() - 0.2) < 0.03 and abs((mix >= 400).mean() - 0.15) < 0.03
+
+
+def test_gcivl_values_nearer_goals_higher_and_heads_for_its_goal():
+    from crowdskill.agents.gcivl import GCIVL
+    rng = np.random.default_rng(5)
+    pol = GCIVL(PLANE, STEER, hidden=(64, 64), value_hidden=(64, 64), batch_size=256,
+                max_steps=2500, eval_every=500, seed=0).fit(_straight_lines(400, rng))
+    s = np.array([[0.0, 0.0]] * 3)
+    g = np.array([[0.2, 0.0], [1.0, 0.0], [2.4, 0.0]])   # 1, 5 and 12 steps away
+    v = pol.value(s, g)
+    assert v[0] > v[1] > v[2] and v[2] < -4.0, v
+    cos = []
+    for _ in range(100):
+        x, d = rng.uniform(-1.5, 1.5, 2), rng.normal(size=2)
+        d /= np.linalg.norm(d)
+        pol.set_goal(x + 2.0 * d)
+        u = pol(x)
+        cos.append(u @ d / np.linalg.norm(u))
+    assert np.mean(cos) > 0.9, np.mean(cos)
+    assert pol.training_["steps"] == 2500 and pol.training_["stopped"] == "max_steps"
+    with pytest.raises(ValueError, match="unknown GCIVL settings"):
+        GCIVL(PLANE, STEER, temperature=1.0)

@@ -23,13 +23,13 @@ from . import add_phases_argument, ogbench_data
 from .ogbench_eval import DEFAULT_SEEDS, PLAY_SEEDS, QUICK_SEED, TASK_IDS, demonstrations, \
     task_or_exit
 
-AGENTS = ("gcbc",)
+AGENTS = ("gcbc", "gcivl")
 REFERENCE_STEPS = 1_000_000   # OGBench trains every agent 1M steps
 
 
 def register(sub):
-    p = sub.add_parser("ogbench-agent", help="a learned OGBench baseline (GCBC) at its "
-                                             "reference scale, on PyTorch")
+    p = sub.add_parser("ogbench-agent", help="a learned OGBench baseline (GCBC, GCIVL) at "
+                                             "its reference scale, on PyTorch")
     p.add_argument("--agent", choices=AGENTS, default="gcbc")
     p.add_argument("--dataset", required=True)
     add_phases_argument(p)
@@ -57,14 +57,20 @@ def register(sub):
 
 
 def make_agent(name, task, max_steps=None, seed=0):
-    """The agent ``name`` with its reference configuration (its module's ``CONFIG``),
-    ``max_steps`` at most."""
-    from ..agents.gcbc import CONFIG, GCBC
-    if name != "gcbc":
+    """The agent ``name`` with its reference configuration for ``task``'s dataset (its
+    module's ``CONFIG``, and GCIVL's per-dataset settings), ``max_steps`` at most (None:
+    the reference's). Returns ``(agent, configuration)``."""
+    from ..agents import gcbc, gcivl
+    if name not in AGENTS:
         raise ValueError(f"unknown agent {name!r} (known: {', '.join(AGENTS)})")
-    steps = CONFIG["max_steps"] if max_steps is None else int(max_steps)
-    return GCBC(task.space, task.controls, goal_dims=task.goal_dims, max_steps=steps,
-                seed=seed)
+    steps = {} if max_steps is None else {"max_steps": int(max_steps)}
+    if name == "gcbc":
+        config = {**gcbc.CONFIG, **steps}
+        return gcbc.GCBC(task.space, task.controls, goal_dims=task.goal_dims, seed=seed,
+                         **config), config
+    config = {**gcivl.CONFIG, **gcivl.reference_config(task.dataset), **steps}
+    return gcivl.GCIVL(task.space, task.controls, goal_dims=task.goal_dims, seed=seed,
+                       **config), config
 
 
 def _plan(args):
@@ -138,7 +144,7 @@ def run(args):
         if not npz.exists():
             ogbench_data.write(npz.parent, args.dataset, plan["episodes"], seed)
         demos = demonstrations(task, npz)
-        agent = make_agent(args.agent, task, plan["max_steps"])
+        agent, config = make_agent(args.agent, task, plan["max_steps"])
         with progress.bar(total=agent.max_steps, desc=f"{args.agent} seed {seed}: training",
                           unit="step") as bar:
             agent.fit(demos, bar=bar)
@@ -161,7 +167,7 @@ def run(args):
               "success_rate": float(np.mean(rates)), "success_rate_min": float(np.min(rates)),
               "held_out": None if None in flags else all(flags),
               "published": PUBLISHED.get(args.dataset, {}),
-              "baseline_budgets": {args.agent: budget(runs, torch.__version__,
+              "baseline_budgets": {args.agent: budget(runs, config, torch.__version__,
                                                       torch.get_num_threads())},
               "plan": plan, "runs": runs}
     js = args.json or Path(args.data) / f"{args.dataset}-{args.agent}.json"
@@ -174,15 +180,16 @@ def run(args):
     return 0
 
 
-def budget(runs, torch_version, threads):
-    """What the agent was given to learn with, per dataset seed, and the reference's."""
-    from ..agents.gcbc import CONFIG
+def budget(runs, config, torch_version, threads):
+    """What the agent was given to learn with (its ``config``), per dataset seed, and the
+    reference's steps."""
     steps = [r["training"]["steps"] for r in runs]
     stopped = [r["training"]["stopped"] for r in runs]
     cut = [s for s, why in zip(steps, stopped) if why == "max_steps" and s < REFERENCE_STEPS]
     return {"trainer": f"PyTorch {torch_version} (CPU, {threads} threads), Adam",
-            "hidden": list(CONFIG["hidden"]), "batch_size": CONFIG["batch_size"],
-            "lr": CONFIG["lr"], "steps": steps, "stopped": stopped,
+            "config": {k: list(v) if isinstance(v, tuple) else v for k, v in config.items()},
+            "hidden": list(config["hidden"]), "batch_size": config["batch_size"],
+            "lr": config["lr"], "steps": steps, "stopped": stopped,
             "seconds": [round(r["training"]["seconds"], 1) for r in runs],
             "reference_steps": REFERENCE_STEPS,
             "cut": (f"stopped by --max-steps at {', '.join(map(str, cut))} steps, short of "
