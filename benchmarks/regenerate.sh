@@ -24,13 +24,14 @@
 #   are not measurements), each evaluation as soon as its own tuning is done; then
 #   timing: one job at a time, alone on the machine.
 # - OGBench reads its datasets from $OGBENCH_DATA (default crowdskill-data/ogbench):
-#   the tuning dataset (seed 100) and the evaluation datasets (seeds 10000-10002; the
-#   cube's: 11000-11002), each in DATA/seed{S}-{episodes}/. `tune ogbench` and `eval
+#   the tuning dataset (seed 100) and the evaluation datasets (seeds 11000-11002; the
+#   mazes' earlier rows ran on 10000-10002), each in DATA/seed{S}-{episodes}/. `tune ogbench` and `eval
 #   ogbench` generate a missing one by the recipe (`crowdskill data ogbench DATASET --seed
 #   S --out DATA/seed{S}-{episodes}`, about 3 minutes of one core for a maze, an hour for
 #   the cube), so a fresh machine needs nothing beforehand.
-# - About 12 hours of 2 cores in all (bottle evaluation 4, OGBench 6: the cube's four
-#   datasets are an hour each, the rest 2); long
+# - About 12 hours of 2 cores in all (bottle evaluation 4 and the reference-scale GCBC
+#   2 on one core; OGBench 6 on the other: the cube's four datasets are an hour each,
+#   the rest 2); long
 #   jobs log to OUT/NAME.log. When every phase is done, copy OUT/*.json and OUT/*.png
 #   into benchmarks/results and write the README's "Where it stands" from them.
 # - A session's files outside the repository do not outlive it, and the whole set is longer
@@ -125,6 +126,11 @@ evals_a() {
     --resume >> "$OUT/bottle.log" 2>&1
   for f in crowds success sweep; do cp "$OUT/bottle/$f.png" "$OUT/bottle-$f.png"; done
   echo "bottle: $(date -u +%H:%M) done"
+  # OGBench's GCBC at its reference scale (PyTorch, one thread): one dataset, 100k steps
+  # at most (about 2 h; its reference's 1M would be 20 h), after the rows above
+  job ogbench-pointmaze-medium-stitch-v0-gcbc eval ogbench-agent --agent gcbc \
+    --dataset pointmaze-medium-stitch-v0 --dataset-seeds 11000 --max-steps 100000 \
+    --threads 1 --data "$DATA" --json "$OUT/ogbench-pointmaze-medium-stitch-v0-gcbc.json"
 }
 
 evals_b() {
@@ -132,7 +138,8 @@ evals_b() {
   tuned ogbench-tuning-hand
   local d cube=cube-single-play-v0 seeds="--dataset-seeds 11000 11001 11002"
   for d in $MAZES; do
-    job "ogbench-$d" eval ogbench --dataset "$d" --params "$OUT/ogbench-tuning.json" \
+    # shellcheck disable=SC2086
+    job "ogbench-$d" eval ogbench --dataset "$d" $seeds --params "$OUT/ogbench-tuning.json" \
       --data "$DATA" --out "$OUT/ogbench" --json "$OUT/ogbench-$d.json"
     if [ -f "$OUT/ogbench/$d.png" ]; then cp "$OUT/ogbench/$d.png" "$OUT/ogbench-$d.png"; fi
   done
