@@ -29,8 +29,8 @@
 #   ogbench` generate a missing one by the recipe (`crowdskill data ogbench DATASET --seed
 #   S --out DATA/seed{S}-{episodes}`, about 3 minutes of one core for a maze, an hour for
 #   the cube), so a fresh machine needs nothing beforehand.
-# - About 12 hours of 2 cores in all (bottle evaluation 4 and the reference-scale GCBC
-#   2 on one core; OGBench 6 on the other: the cube's four datasets are an hour each,
+# - About 15 hours of 2 cores in all (bottle evaluation 4 on one core; OGBench 9 on
+#   the other: the cube's four datasets are an hour each, the reference-scale GCBC 3,
 #   the rest 2); long
 #   jobs log to OUT/NAME.log. When every phase is done, copy OUT/*.json and OUT/*.png
 #   into benchmarks/results and write the README's "Where it stands" from them.
@@ -126,11 +126,6 @@ evals_a() {
     --resume >> "$OUT/bottle.log" 2>&1
   for f in crowds success sweep; do cp "$OUT/bottle/$f.png" "$OUT/bottle-$f.png"; done
   echo "bottle: $(date -u +%H:%M) done"
-  # OGBench's GCBC at its reference scale (PyTorch, one thread): one dataset, 100k steps
-  # at most (about 2 h; its reference's 1M would be 20 h), after the rows above
-  job ogbench-pointmaze-medium-stitch-v0-gcbc eval ogbench-agent --agent gcbc \
-    --dataset pointmaze-medium-stitch-v0 --dataset-seeds 11000 --max-steps 100000 \
-    --threads 1 --data "$DATA" --json "$OUT/ogbench-pointmaze-medium-stitch-v0-gcbc.json"
 }
 
 evals_b() {
@@ -154,6 +149,16 @@ evals_b() {
   if [ -f "$OUT/ogbench-hand/$cube.png" ]; then
     cp "$OUT/ogbench-hand/$cube.png" "$OUT/ogbench-$cube-hand.png"
   fi
+  # OGBench's GCBC at its reference scale (PyTorch, one thread), on one dataset of each
+  # kind, after crowdskill's rows in this queue: the ledger shares their seeds, and the
+  # first evaluation of a seed is the held-out one (100k steps about 2 h, 50k about 1 h;
+  # the reference's 1M would be about a day)
+  job ogbench-pointmaze-medium-stitch-v0-gcbc eval ogbench-agent --agent gcbc \
+    --dataset pointmaze-medium-stitch-v0 --dataset-seeds 11000 --max-steps 100000 \
+    --threads 1 --data "$DATA" --json "$OUT/ogbench-pointmaze-medium-stitch-v0-gcbc.json"
+  job ogbench-$cube-gcbc eval ogbench-agent --agent gcbc --dataset $cube \
+    --dataset-seeds 11000 --max-steps 50000 --threads 1 --data "$DATA" \
+    --json "$OUT/ogbench-$cube-gcbc.json"
 }
 
 queues() {  # queues PHASE...: queue a's parts of the phases on one core, queue b's on the other
