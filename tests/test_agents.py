@@ -96,10 +96,10 @@ def test_eval_ogbench_agent_reports_its_budget_and_its_ledger_line(agent, tmp_pa
     from crowdskill.evaluation import ledger
     monkeypatch.setenv("CROWDSKILL_LEDGER", str(tmp_path / "ledger.jsonl"))
     name, js = "pointmaze-medium-stitch-v0", tmp_path / "agent.json"
-    assert main(["eval", "ogbench-agent", "--agent", agent, "--dataset", name, "--dataset-seeds", "10000",
-                 "--episodes", "40", "--data", str(tmp_path / "data"), "--tasks", "1",
-                 "--episodes-per-task", "2", "--max-steps", "20", "--threads", "1",
-                 "--json", str(js)]) == 0
+    assert main(["eval", "ogbench-agent", "--agent", agent, "--dataset", name,
+                 "--dataset-seeds", "10000", "--episodes", "40", "--data",
+                 str(tmp_path / "data"), "--tasks", "1", "--episodes-per-task", "2",
+                 "--max-steps", "20", "--threads", "1", "--json", str(js)]) == 0
     r = json.loads(js.read_text())
     b = r["baseline_budgets"][agent]
     assert b["steps"] == [20] and b["stopped"] == ["max_steps"]
@@ -109,6 +109,8 @@ def test_eval_ogbench_agent_reports_its_budget_and_its_ledger_line(agent, tmp_pa
         assert b["config"]["actor_p_future"] == 0.5 and b["config"]["discount"] == 0.99
     (run,) = r["runs"]
     assert run["tasks"][0]["task_id"] == 1 and run["tasks"][0]["episodes"] == 2
+    # every training episode learned from, the dataset's validation file validated on
+    assert run["val_path"].endswith(f"{name}-val.npz") and run["training"]["episodes"] == 40
     assert r["held_out"] is True and run["ledger_seen"] == 0
     assert ledger.seen(tmp_path / "ledger.jsonl") == {(f"ogbench:{name}", 10000): 1}
 
@@ -147,7 +149,7 @@ def test_relabelling_mixes_the_state_itself_later_states_and_any_state():
     assert abs((mix == 10).mean() - 0.2) < 0.03 and abs((mix >= 400).mean() - 0.15) < 0.03
 
 
-def test_gcivl_values_nearer_goals_higher_and_heads_for_its_goal():
+def test_gcivl_values_nearer_goals_higher():
     from crowdskill.agents.gcivl import GCIVL
     rng = np.random.default_rng(5)
     pol = GCIVL(PLANE, STEER, hidden=(64, 64), value_hidden=(64, 64), batch_size=256,
@@ -156,14 +158,58 @@ def test_gcivl_values_nearer_goals_higher_and_heads_for_its_goal():
     g = np.array([[0.2, 0.0], [1.0, 0.0], [2.4, 0.0]])   # 1, 5 and 12 steps away
     v = pol.value(s, g)
     assert v[0] > v[1] > v[2] and v[2] < -4.0, v
-    cos = []
-    for _ in range(100):
-        x, d = rng.uniform(-1.5, 1.5, 2), rng.normal(size=2)
-        d /= np.linalg.norm(d)
-        pol.set_goal(x + 2.0 * d)
-        u = pol(x)
-        cos.append(u @ d / np.linalg.norm(u))
-    assert np.mean(cos) > 0.9, np.mean(cos)
     assert pol.training_["steps"] == 2500 and pol.training_["stopped"] == "max_steps"
     with pytest.raises(ValueError, match="unknown GCIVL settings"):
         GCIVL(PLANE, STEER, temperature=1.0)
+    with pytest.raises(ValueError, match="add up to 1.1"):
+        GCIVL(PLANE, STEER, value_p_current=0.6, value_p_future=0.5)
+
+
+def _random_walks(n, rng, steps=30):
+    """Episodes of random headings: most controls lead away from a later state, so
+    cloning them is weak, and weighting them by the advantage picks the good ones."""
+    out = []
+    for _ in range(n):
+        a = rng.uniform(0, 2 * np.pi, steps)
+        u = np.c_[np.cos(a), np.sin(a)]
+        s = rng.uniform(-1, 1, 2) + np.r_[np.zeros((1, 2)), np.cumsum(0.2 * u, 0)[:-1]]
+        out.append(Demonstration(t=0.1 * np.arange(steps), states=s, controls=u))
+    return out
+
+
+def test_gcivl_weights_the_controls_that_lead_to_the_goal():
+    """AWR: on random walks GCIVL's actor steers toward the goal harder than GCBC's
+    (a wrong sign or no weighting would not)."""
+    from crowdskill.agents.gcivl import GCIVL
+    demos = _random_walks(200, np.random.default_rng(6))
+    small = {"hidden": (64, 64), "batch_size": 128, "max_steps": 1500, "eval_every": 500,
+             "seed": 0}
+    ivl = GCIVL(PLANE, STEER, value_hidden=(64, 64), **small).fit(demos)
+    bc = GCBC(PLANE, STEER, patience=50, **small).fit(demos)
+
+    def toward(pol):   # the control's component toward a goal 5 steps away
+        r, out = np.random.default_rng(7), []
+        for _ in range(200):
+            x, d = r.uniform(-1, 1, 2), r.normal(size=2)
+            d /= np.linalg.norm(d)
+            pol.set_goal(x + 1.0 * d)
+            out.append(pol(x) @ d)
+        return np.mean(out)
+    assert toward(ivl) > toward(bc) + 0.2, (toward(ivl), toward(bc))
+
+
+def test_training_keeps_the_lowest_loss_and_stops_at_a_plateau():
+    from crowdskill.agents.training import train
+    losses = iter([1.0, 0.5, 0.52, 0.49, 0.51, 0.6, 0.3])
+    k = [0]
+
+    def step():
+        k[0] += 1
+        return 0.0
+    record, kept = train(step, lambda: next(losses), lambda: {"step": k[0]}, max_steps=100,
+                         eval_every=10, patience=3, min_gain=0.05)
+    # 0.52, 0.49 and 0.51 none 5 % below 0.5: a plateau at the fifth check; 0.49 kept
+    assert record["stopped"] == "plateau" and record["steps"] == 50
+    assert kept == {"step": 40} and record["best_step"] == 40 and record["best_val_loss"] == 0.49
+    with pytest.raises(RuntimeError, match="validation loss is nan"):
+        train(step, lambda: float("nan"), None, max_steps=5, eval_every=5)

@@ -46,24 +46,30 @@ def relabel(rows, ends, rng, p_current=0.0, p_future=1.0, discount=None, pool=No
 
 
 class GoalData:
-    """Demonstrations ``demos`` as flat float32 tensors: ``X`` (N, F + G) the state
-    features then the goal features of every row, standardised by the training rows'
-    mean and spread (``mean``, ``std``: NumPy, for the policy's own inputs), ``U`` (N, C)
-    the controls; ``ends`` each row's episode's last row; ``train_rows`` and
-    ``val_rows``: the rows of the training and the held-out episodes (a ``val_fraction``
-    of them, at least one), ``train_steps`` and ``val_steps`` those of them with a next
-    row. ``features`` and ``goal_features`` map states (N, D) to
-    their state and goal features."""
+    """Demonstrations ``demos`` (and the held-out ``val_demos``) as flat float32
+    tensors: ``X`` (N, F + G) the state features then the goal features of every row,
+    standardised by the training rows' mean and spread (``mean``, ``std``: NumPy, for
+    the policy's own inputs), ``U`` (N, C) the controls; ``ends`` each row's episode's
+    last row; ``train_rows`` and ``val_rows``: the rows of the training and the held-out
+    episodes (``val_demos``, as OGBench validates on a dataset's own validation file;
+    None: a ``val_fraction`` of ``demos``, at least one); ``train_steps`` and
+    ``val_steps``: those of them with a next row. ``features`` and ``goal_features`` map
+    states (N, D) to their state and goal features."""
 
-    def __init__(self, demos, features, goal_features, val_fraction, rng):
+    def __init__(self, demos, features, goal_features, val_fraction, rng, val_demos=None):
         import torch
         demos = [d for d in demos if len(d) >= 2]
-        if len(demos) < 2:
+        held = [d for d in (val_demos or ()) if len(d) >= 2]
+        if len(demos) + len(held) < 2 or (val_demos is not None and not held):
             raise ValueError("an agent needs at least two episodes of two or more steps "
                              "(one is held out for the validation loss)")
-        val = np.zeros(len(demos), bool)
-        val[rng.choice(len(demos), max(1, int(round(val_fraction * len(demos)))),
-                       replace=False)] = True
+        if val_demos is None:
+            val = np.zeros(len(demos), bool)
+            val[rng.choice(len(demos), max(1, int(round(val_fraction * len(demos)))),
+                           replace=False)] = True
+        else:
+            val = np.r_[np.zeros(len(demos), bool), np.ones(len(held), bool)]
+            demos = demos + held
         lengths = [len(d) for d in demos]
         self.ends = episode_ends(lengths)
         in_val = np.repeat(val, lengths)

@@ -7,13 +7,15 @@ Adam at 3e-4, batches of 1,024 transitions drawn uniformly, each with a goal dra
 uniformly from the later states of its own episode, 1M steps, the mean action clipped to
 the control range at evaluation.
 
-Here the same network, loss, optimiser, batch and goal sampling, with two changes that a
-2-core machine asks for, both reported by :attr:`GCBC.training_`: training ends at a
-plateau of the loss on held-out episodes (``patience`` checks ``eval_every`` steps apart
-without a ``min_gain`` relative improvement on the last check that made one) or at
-``max_steps``, whichever comes first, keeping the weights of the lowest validation loss; and the inputs are standardised by the training
-data's mean and spread (the reference feeds raw observations), which changes nothing the
-network could not learn but lets one learning rate serve every dataset's units.
+Here the same network (its output layer started small, as the reference's), loss,
+optimiser, batch and goal sampling, with two changes, both reported by
+:attr:`GCBC.training_`. Training ends at a plateau of the loss on held-out episodes
+(``patience`` checks ``eval_every`` steps apart without a ``min_gain`` relative
+improvement on the last check that made one) or at ``max_steps``, whichever comes first,
+keeping the weights of the lowest validation loss: a 2-core machine cannot give every
+dataset 1M steps. And the inputs are standardised by the training data's mean and spread
+(the reference feeds raw observations), which changes nothing the network could not
+learn but lets one learning rate serve every dataset's units.
 """
 from __future__ import annotations
 
@@ -22,7 +24,7 @@ import numpy as np
 from ..baselines import Features
 from .data import GoalData, relabel
 from .policy import TorchGoalPolicy
-from .training import mlp, train
+from .training import ACTOR_OUT_SCALE, mlp, train
 
 # OGBench's GCBC configuration, and the plateau rule that replaces its fixed 1M steps
 CONFIG = {
@@ -44,11 +46,13 @@ class GCBC(TorchGoalPolicy):
     state dimension), the policy protocol of :class:`~crowdskill.baselines.GoalConditionedBC`
     (``set_goal``, ``reset``, ``__call__(state, t) -> control (C,)``).
 
-    ``fit(demos, bar=None)`` trains; ``bar`` (a :func:`crowdskill.progress.bar`) is
-    advanced by steps. Afterwards ``training_`` says what training was given and where
-    it stopped: ``steps``, ``stopped`` ("plateau" or "max_steps"), ``best_step``,
-    ``seconds``, ``history`` ([step, mean training loss since the last check,
-    validation loss] per check) and the episodes and transitions it learned from.
+    ``fit(demos, val_demos=None, bar=None)`` trains on ``demos``, validating on
+    ``val_demos`` (None: a ``val_fraction`` of ``demos`` held out); ``bar`` (a
+    :func:`crowdskill.progress.bar`) is advanced by steps. Afterwards ``training_`` says
+    what training was given and where it stopped: ``steps``, ``stopped`` ("plateau" or
+    "max_steps"), ``best_step``, ``seconds``, ``history`` ([step, mean training loss
+    since the last check, validation loss] per check) and the episodes and transitions
+    it learned from.
     """
 
     def __init__(self, space, controls, goal_dims=None, hidden=CONFIG["hidden"],
@@ -68,21 +72,21 @@ class GCBC(TorchGoalPolicy):
         if not 0.0 < self.val_fraction < 1.0:
             raise ValueError(f"val_fraction must be in (0, 1), got {self.val_fraction}")
 
-    def fit(self, demos, bar=None):
+    def fit(self, demos, val_demos=None, bar=None):
         import torch
         self.check_goal_dims()
         torch.manual_seed(self.seed)
         rng = np.random.default_rng(self.seed)
         self.features_ = Features(self.space)
-        data = GoalData(demos, self.features_, self._goal_features, self.val_fraction, rng)
+        data = GoalData(demos, self.features_, self._goal_features, self.val_fraction, rng,
+                        val_demos)
         self.mean_, self.std_ = data.mean, data.std
-        self._states = data.states[data.train_rows]   # set_goal's region means
 
         def batch(rows):   # OGBench's GCBC goals: a later state, uniformly
             return data.inputs(rows, relabel(rows, data.ends, rng)), data.U[rows]
 
         xv, uv = batch(data.sample(data.val_rows, self.val_samples, rng))
-        net = mlp(data.X.shape[1], self.hidden, data.U.shape[1])
+        net = mlp(data.X.shape[1], self.hidden, data.U.shape[1], out_scale=ACTOR_OUT_SCALE)
         opt = torch.optim.Adam(net.parameters(), lr=self.lr)
 
         def step():

@@ -25,7 +25,7 @@ import numpy as np
 from ..baselines import Features
 from .data import GoalData, relabel
 from .policy import TorchGoalPolicy
-from .training import mlp, train
+from .training import ACTOR_OUT_SCALE, mlp, train
 
 CONFIG = {
     "hidden": (512, 512, 512),        # actor_hidden_dims
@@ -68,8 +68,9 @@ def expectile_loss(weight_from, diff, expectile):
 class GCIVL(TorchGoalPolicy):
     """GCIVL on PyTorch (:data:`CONFIG`; any of its keys a constructor argument), over
     ``space``'s encoded state and the goal in ``goal_dims``, with GCBC's policy protocol.
-    ``fit(demos, bar=None)`` trains; ``training_`` then says for how long (``steps``,
-    ``seconds``, ``history`` of [step, training loss, held-out value loss])."""
+    ``fit(demos, val_demos=None, bar=None)`` trains (``val_demos``: as GCBC's);
+    ``training_`` then says for how long (``steps``, ``seconds``, ``history`` of [step,
+    training loss, held-out value loss]); the weights are the last step's."""
 
     def __init__(self, space, controls, goal_dims=None, seed=0, **config):
         unknown = sorted(set(config) - set(CONFIG))
@@ -82,24 +83,29 @@ class GCIVL(TorchGoalPolicy):
         for name in ("batch_size", "max_steps", "eval_every", "val_samples"):
             if int(self.config[name]) < 1:
                 raise ValueError(f"{name} must be at least 1, got {self.config[name]}")
-        if not 0.0 < self.config["val_fraction"] < 1.0:
-            raise ValueError(f"val_fraction must be in (0, 1), got {self.config['val_fraction']}")
+        for name in ("val_fraction", "expectile", "tau", "discount"):
+            if not 0.0 < self.config[name] < 1.0:
+                raise ValueError(f"{name} must be in (0, 1), got {self.config[name]}")
+        for who, p in (("value", self.config["value_p_current"] + self.config["value_p_future"]),
+                       ("actor", self.config["actor_p_future"])):
+            if not 0.0 <= p <= 1.0:
+                raise ValueError(f"the {who} goals' probabilities add up to {p}, not at most 1")
 
-    def fit(self, demos, bar=None):
+    def fit(self, demos, val_demos=None, bar=None):
         import torch
         c = self.config
         self.check_goal_dims()
         torch.manual_seed(self.seed)
         rng = np.random.default_rng(self.seed)
         self.features_ = Features(self.space)
-        data = GoalData(demos, self.features_, self._goal_features, c["val_fraction"], rng)
+        data = GoalData(demos, self.features_, self._goal_features, c["val_fraction"], rng,
+                        val_demos)
         self.mean_, self.std_ = data.mean, data.std
-        self._states = data.states[data.train_rows]
         n_in, n_u = data.X.shape[1], data.U.shape[1]
         values = torch.nn.ModuleList(
             [mlp(n_in, c["value_hidden"], 1, layer_norm=True) for _ in range(2)])
         targets = copy.deepcopy(values).requires_grad_(False)
-        actor = mlp(n_in, c["hidden"], n_u)
+        actor = mlp(n_in, c["hidden"], n_u, out_scale=ACTOR_OUT_SCALE)
         opt = torch.optim.Adam([*values.parameters(), *actor.parameters()], lr=c["lr"])
 
         def value_batch(rows):
@@ -130,11 +136,11 @@ class GCIVL(TorchGoalPolicy):
             loss = loss + (w * err).mean()
             opt.zero_grad()
             loss.backward()
-            opt.step()
-            with torch.no_grad():
+            with torch.no_grad():   # toward the weights this step's losses used, as OGBench
                 for t, v in zip(targets, values):
                     for pt, pv in zip(t.parameters(), v.parameters()):
                         pt.mul_(1.0 - c["tau"]).add_(c["tau"] * pv)
+            opt.step()
             return loss.item()
 
         val = value_batch(data.sample(data.val_steps, c["val_samples"], rng))
@@ -143,8 +149,7 @@ class GCIVL(TorchGoalPolicy):
             with torch.no_grad():
                 return float(value_loss(*val, values))
 
-        record, _ = train(step, validate, actor.state_dict, self.max_steps, c["eval_every"],
-                          bar=bar)
+        record, _ = train(step, validate, None, self.max_steps, c["eval_every"], bar=bar)
         actor.eval()
         self.model_, self.values_ = actor, values
         self.training_ = {**record, "episodes": data.episodes,

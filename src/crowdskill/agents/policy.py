@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..baselines import GoalConditionedBC
+from ..baselines import GoalConditionedBC, goal_state
 
 
 class TorchGoalPolicy(GoalConditionedBC):
@@ -12,6 +12,12 @@ class TorchGoalPolicy(GoalConditionedBC):
     features) rows (``mean_``, ``std_``: the training data's,
     :class:`~crowdskill.agents.data.GoalData`) to controls; the control is clipped to
     the control space, as OGBench clips its actions."""
+
+    def set_goal(self, goal):
+        """The goal itself, as OGBench's agents are given it: a state, or a region's
+        centre (a circle's centre; the cube's target), not the mean of the data's states
+        inside it that scikit-learn's GCBC takes."""
+        self._g = self._goal_features(goal_state(self.space, goal))
 
     def check_goal_dims(self):
         """Refuse goal dimensions that are not the space's, naming them."""

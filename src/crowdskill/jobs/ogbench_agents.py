@@ -2,12 +2,14 @@
 (:mod:`crowdskill.agents`, PyTorch) on the datasets and episodes of ``eval ogbench``.
 
 Each dataset seed trains one agent on the dataset's training episodes (the same
-demonstrations, state and goal that crowdskill's libraries get) with the agent's
+demonstrations, state and goal that crowdskill's libraries get), validated on the
+dataset's validation file where it has one (``NAME-val.npz``), with the agent's
 reference configuration, no tuning, then runs the five official tasks with the episode
 seeds ``eval ogbench`` uses (``role_rng("evaluation", dataset seed, task id)``), so the
 two files compare episode by episode. The file's ``baseline_budgets`` says what training
 was given: steps run, where they stopped, and the reference's 1M beside them. A test
-seed's evaluation goes in the test ledger like any other (:mod:`crowdskill.evaluation.ledger`).
+seed's evaluation goes in the test ledger like any other, as soon as it is done
+(:mod:`crowdskill.evaluation.ledger`).
 """
 from __future__ import annotations
 
@@ -20,8 +22,8 @@ from ..envs.ogbench import PUBLISHED, spec
 from ..evaluation import Provenance, ledger, run_episode, summarise, write_result
 from ..evaluation.seeds import role_of, role_rng
 from . import add_phases_argument, ogbench_data
-from .ogbench_eval import DEFAULT_SEEDS, PLAY_SEEDS, QUICK_SEED, TASK_IDS, demonstrations, \
-    task_or_exit
+from .ogbench_eval import DEFAULT_SEEDS, PLAY_SEEDS, QUICK_SEED, TASK_IDS, dataset_name, \
+    demonstrations, task_or_exit
 
 AGENTS = ("gcbc", "gcivl")
 REFERENCE_STEPS = 1_000_000   # OGBench trains every agent 1M steps
@@ -135,6 +137,7 @@ def run(args):
                              "training": "torch.manual_seed(0), numpy default_rng(0)",
                              "evaluation_episodes": "role_rng('evaluation', dataset seed, "
                                                     "task id), as eval ogbench"})
+    js = args.json or Path(args.data) / f"{args.dataset}-{args.agent}.json"
     runs = []
     for seed in plan["dataset_seeds"]:
         npz = args.dataset_path or (
@@ -143,24 +146,26 @@ def run(args):
             raise SystemExit(f"--dataset-path {npz}: no such file")
         if not npz.exists():
             ogbench_data.write(npz.parent, args.dataset, plan["episodes"], seed)
-        demos = demonstrations(task, npz)
+        val = npz.with_name(f"{dataset_name(npz)}-val.npz")  # validated on, as OGBench does
         agent, config = make_agent(args.agent, task, plan["max_steps"])
         with progress.bar(total=agent.max_steps, desc=f"{args.agent} seed {seed}: training",
                           unit="step") as bar:
-            agent.fit(demos, bar=bar)
-        r = {"dataset_seed": seed, "dataset_path": str(npz), "training": agent.training_,
+            agent.fit(demonstrations(task, npz),
+                      demonstrations(task, val) if val.exists() else None, bar=bar)
+        r = {"dataset_seed": seed, "dataset_path": str(npz),
+             "val_path": str(val) if val.exists() else None, "training": agent.training_,
              **evaluate_seed(task, agent, tasks, seed, plan["episodes_per_task"],
                              f"{args.agent} seed {seed}")}
+        # the seed has been looked at: into the ledger now, whatever happens to the rest
+        test = not args.dataset_path and role_of(seed, None) == "test"
+        before = (ledger.record(js, f"ogbench:{args.dataset}", seed,
+                                {f"{args.agent}_reference": r["success_rate"]}, prov)
+                  if test else None)
+        r["ledger_seen"], r["held_out"] = before, (before == 0 if test else None)
         runs.append(r)
         t = agent.training_
-        print(f"seed {seed}: {t['steps']} steps ({t['stopped']}, best at {t['best_step']}, "
-              f"{t['seconds']:.0f} s); {args.agent} {r['success_rate']:.3f}", flush=True)
-    seen = ledger.seen(ledger.ledger_path())
-    for r in runs:  # a test seed's first evaluation is the held-out one
-        test = not args.dataset_path and role_of(r["dataset_seed"], None) == "test"
-        before = seen.get((f"ogbench:{args.dataset}", int(r["dataset_seed"])), 0)
-        r["ledger_seen"] = before if test else None
-        r["held_out"] = before == 0 if test else None
+        print(f"seed {seed}: {t['steps']} steps ({t['stopped']}, {t['seconds']:.0f} s); "
+              f"{args.agent} {r['success_rate']:.3f}", flush=True)
     rates = [r["success_rate"] for r in runs]
     flags = [r["held_out"] for r in runs]
     report = {"dataset": args.dataset, "agent": args.agent,
@@ -170,12 +175,7 @@ def run(args):
               "baseline_budgets": {args.agent: budget(runs, config, torch.__version__,
                                                       torch.get_num_threads())},
               "plan": plan, "runs": runs}
-    js = args.json or Path(args.data) / f"{args.dataset}-{args.agent}.json"
     write_result(js, report, prov)
-    if not args.dataset_path:  # a user's own file has no seed of ours
-        for r in runs:
-            ledger.record(js, f"ogbench:{args.dataset}", r["dataset_seed"],
-                          {f"{args.agent}_reference": r["success_rate"]}, prov)
     print(f"wrote {js}")
     return 0
 
