@@ -150,3 +150,50 @@ def test_the_mode_may_be_a_goal_dimension_and_too_few_changes_are_no_phases():
     # one pick in all: a mode, but too few exits to tell each phase's state
     few = PhaseFinder(goal_dims=["block_x"]).fit(SPACE, [_episode(rng, picks=1)])
     assert len(few.phases_) == 1 and "too few" in few.report_["mode_rejected"]
+
+
+SLIP_NAMES = ["hand_x", "hand_y", "contact", "block_x", "block_y", "block_z"]
+SLIP_SPACE = StateSpace(SLIP_NAMES, [-2, -2, 0, -2, -2, 0], [2, 2, 1, 2, 2, 1])
+
+
+def _slipping_episode(rng, picks=3, n=30, slips=2, fall=8):
+    """Noisy data's picks: the hand reaches the block at rest on the table (height 0),
+    lifts it (height 1) and carries it, but slips ``slips`` times on the way: contact
+    lost for ``fall`` steps, the block falls and skids in the first half of them, and
+    the hand follows it down to grip it again."""
+    hand, block = rng.uniform(-1.5, 1.5, 2), rng.uniform(-1.5, 1.5, 2)
+    rows = []
+    for _ in range(picks):
+        for s in np.linspace(0, 1, n):
+            rows.append([*(hand + s * (block - hand)), 0.0, *block, 0.0])
+        for _ in range(slips + 1):
+            target = rng.uniform(-1.5, 1.5, 2)
+            for s in np.linspace(0, 1, n // 2)[1:]:
+                p = block + s * (target - block)
+                rows.append([*p, 1.0, *p, 1.0])
+            skid = np.clip(target + rng.uniform(-0.6, 0.6, 2), -1.8, 1.8)
+            for s in np.linspace(0, 1, fall)[1:]:
+                f = min(1.0, 2 * s)
+                rows.append([*(target + s * (skid - target)), 0.0,
+                             *(target + f * (skid - target)), 1.0 - f])
+            hand, block = target, skid
+        away = rng.uniform(-1.5, 1.5, 2)
+        for s in np.linspace(0, 1, n // 2)[1:]:
+            rows.append([*(block + s * (away - block)), 0.0, *block, 0.0])
+        hand = away
+    X = np.array(rows)
+    return Demonstration(np.arange(len(X)) * 0.1, X, np.zeros((len(X), 1)))
+
+
+def test_short_slips_leave_the_reach_in_the_blocks_frame_and_holding_its_height():
+    """Most runs without contact are slips in which the block moves; most steps are
+    reaches in which it rests. Still is the typical step's, so the reach stays relative
+    to the block, and it keeps the block's height, which it holds and the carry does
+    not. The carry's state is the goal's."""
+    rng = np.random.default_rng(4)
+    demos = [_slipping_episode(rng) for _ in range(30)]
+    finder = PhaseFinder(goal_dims=["block_x", "block_y"]).fit(SLIP_SPACE, demos)
+    reach = finder.phases_["contact-low"]
+    assert {"hand_x-rel", "hand_y-rel", "block_z"} <= set(reach.space.names), reach.space.names
+    assert finder.report_["phases"]["contact-low"]["held"] == ["block_z"]
+    assert finder.phases_["contact-high"].space.names == ["contact", "block_x", "block_y"]

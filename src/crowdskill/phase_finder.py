@@ -13,8 +13,12 @@ state is, from the episodes alone:
 2. **Which side is which.** The phase in which the goal's dimensions move (the object
    is carried) has the episode's goal; the other's goal is to enter it (the grasp).
 3. **Each phase's state**: the mode, the goal's dimensions in the phase that moves
-   them, and every feature that tells the phase's exit, among each moving dimension
-   and its residual against the dimensions that stay still inside the phase (a linear
+   them, in the other phase every dimension it *holds* (its spread there at most
+   ``exit_spread`` of the data's: the object's height while the arm reaches), and
+   every feature that tells the phase's exit, among each moving dimension
+   and its residual against the dimensions that stay *still* inside the phase (in the
+   run of the typical step: noisy data's short slips, in which a dropped object falls,
+   do not outvote the long reaches in which it rests; a linear
    regression at the exit states: the effector less where the grasp puts it, given
    where the object lies) and, for an angle, its difference with each still angle
    times k in :data:`ANGLE_ORDERS` (an object that looks the same every quarter turn
@@ -152,12 +156,14 @@ class PhaseFinder:
             self.phases_ = Phases.single(space)
             return self
         moving = self._phase_that_moves_the_goal(space, episodes, labels, col)
+        data_spread = np.array([_spread(X[:, c], bool(p)) if X[:, c].std() >= 1e-3 * s else 0.0
+                                for c, (p, s) in enumerate(zip(space.periodic, space.span))])
         name = space.names[col]
         names = {False: f"{name}-low", True: f"{name}-high"}
         phases, report = [], {}
         for side in (not moving, moving):
-            ph, rep = self._phase(space, episodes, labels, side, col, thr,
-                                  names[side], goal_phase=side == moving)
+            ph, rep = self._phase(space, episodes, labels, side, col, thr, names[side],
+                                  goal_phase=side == moving, data_spread=data_spread)
             phases.append(ph)
             report[names[side]] = rep
         self.report_.update({"mode": name, "threshold": thr, "goal_phase": names[moving],
@@ -207,8 +213,8 @@ class PhaseFinder:
 
     # -- a phase's state -------------------------------------------------------------
 
-    def _phase(self, space, episodes, labels, side, col, thr, name, goal_phase):
-        inside, exits, moved = [], [], []
+    def _phase(self, space, episodes, labels, side, col, thr, name, goal_phase, data_spread):
+        inside, exits, moved, lengths = [], [], [], []
         for e, lab in zip(episodes, labels):
             rr = runs(lab)
             for k, (a, b, v) in enumerate(rr):
@@ -216,13 +222,17 @@ class PhaseFinder:
                     continue
                 inside.append(e[a:b])
                 moved.append(np.sqrt((_about_mean(e[a:b], space.periodic) ** 2).mean(0)))
+                lengths.append(b - a)
                 if k + 1 < len(rr) and rr[k + 1][1] - rr[k + 1][0] >= self.min_run:
                     exits.append(e[b - 1])
         V, E = np.concatenate(inside), np.asarray(exits)
-        # still: in the typical run it moves little beside how runs differ (the median
-        # run: a cube that tumbles when let go in a few runs is still in the others)
+        # still: in the run of the typical step it moves little beside how runs differ
+        # (the median over runs weighted by their length: a cube that tumbles when let
+        # go, or falls in a short run between a slip and the next grasp, is still in
+        # the long runs)
         across = np.sqrt((_about_mean(V, space.periodic) ** 2).mean(0))
-        still = np.median(np.asarray(moved), 0) <= self.still * (across + 1e-12)
+        still = (_weighted_median(np.asarray(moved), np.asarray(lengths, np.float64))
+                 <= self.still * (across + 1e-12))
         terms = [("dim", col)]
         named = [space.names[col]]
         if goal_phase:
@@ -230,6 +240,15 @@ class PhaseFinder:
                 if n not in named:
                     terms.append(("dim", space.names.index(n)))
                     named.append(n)
+        # held: what the phase that leads into the goal's keeps where the data elsewhere
+        # do not (the object's height while the arm reaches). The goal phase takes none:
+        # its state is the goal's (the gripper's opening held while carrying did not
+        # help on the cube's tuning data)
+        held = [] if goal_phase else [
+            c for c in range(space.dim) if c != col and data_spread[c] > 0
+            and _spread(V[:, c], bool(space.periodic[c])) <= self.exit_spread * data_spread[c]]
+        terms += [("dim", c) for c in held]
+        named += [space.names[c] for c in held]
         chosen, scores = [], {}
         if len(E) >= self.min_exits:
             for c in range(space.dim):
@@ -252,6 +271,7 @@ class PhaseFinder:
             pspace, {named[0]: toward},
             name=f"{named[0]} {'>=' if not side else '<='} {thr:.3g}")
         report = {"exits": len(E), "features": named, "exit_spread": scores,
+                  "held": [space.names[c] for c in held],
                   "still": [space.names[c] for c in np.flatnonzero(still)]}
         return Phase(name, pspace, goal=goal, features=feats), report
 
@@ -330,12 +350,23 @@ def _about_mean(X, periodic):
     return out
 
 
+def _spread(a, periodic):
+    """The 10-90 % range of ``a`` (N,) (an angle's about its circular mean, wrapped):
+    a few odd values (a grasp of a cube that tumbled) do not decide it."""
+    if periodic:
+        a = wrap_angle(a - np.angle(np.exp(1j * a).mean()))
+    return float(np.subtract(*np.percentile(a, [90, 10])))
+
+
 def _spread_ratio(values, exits, periodic):
-    """The spread of ``exits`` over that of ``values``: their 10-90 % ranges (an
-    angle's about its circular mean, wrapped), so that a few odd exits (a grasp of a
-    cube that tumbled) do not decide it."""
-    def spread(a):
-        if periodic:
-            a = wrap_angle(a - np.angle(np.exp(1j * a).mean()))
-        return float(np.subtract(*np.percentile(a, [90, 10])))
-    return float(spread(exits) / max(spread(values), 1e-12))
+    """The spread of ``exits`` over that of ``values`` (:func:`_spread`)."""
+    return float(_spread(exits, periodic) / max(_spread(values, periodic), 1e-12))
+
+
+def _weighted_median(X, w):
+    """The median of each column of ``X`` (N, D), row i counted ``w[i]`` times."""
+    order = np.argsort(X, axis=0)
+    cw = np.cumsum(w[order], axis=0)
+    k = (cw >= 0.5 * w.sum()).argmax(0)
+    cols = np.arange(X.shape[1])
+    return X[order[k, cols], cols]
