@@ -111,7 +111,7 @@ class RoutingGraph:
         outcomes = outcomes or {}
         drawn = np.isin(seg, np.fromiter(outcomes, np.int64, len(outcomes)))
         order = np.lexsort((cost, drawn, dst, src))
-        src, dst, cost, seg = src[order], dst[order], cost[order], seg[order]
+        src, dst, cost, seg, drawn = (a[order] for a in (src, dst, cost, seg, drawn))
         first = np.ones(len(src), bool)
         first[1:] = (src[1:] != src[:-1]) | (dst[1:] != dst[:-1])
         self.src, self.dst = src[first], dst[first]
@@ -123,10 +123,9 @@ class RoutingGraph:
         self.indices = self.dst.astype(np.int64)
         self._dist = np.empty(self.n)
         self._pred = np.empty(self.n, np.int64)
-        drawn = [k for k, sid in enumerate(self.segment.tolist()) if sid in outcomes]
-        self.drawn = np.asarray(drawn, np.int64)
-        self.drawn_outcomes = [np.asarray(outcomes[int(self.segment[k])], np.int64)
-                               for k in drawn]
+        self.drawn = np.flatnonzero(drawn[first])
+        self.drawn_outcomes = [np.asarray(outcomes[int(sid)], np.int64)
+                               for sid in self.segment[self.drawn]]
 
     @property
     def n_edges(self):
@@ -187,13 +186,10 @@ class RoutingGraph:
             mean = np.array([V[o].mean() for o in self.drawn_outcomes])
             with np.errstate(invalid="ignore"):   # inf - inf: the arc leads nowhere
                 extra = np.where(np.isfinite(mean), np.maximum(mean - V[to], 0.0), np.inf)
-            new = own + extra
-            old = w[self.drawn]
+            new, old = own + extra, w[self.drawn]
             w[self.drawn] = new
-            same = (np.isinf(new) == np.isinf(old)) & (
-                ~np.isfinite(new) | (np.abs(new - np.where(np.isfinite(old), old, 0.0))
-                                     <= 1e-9 * (1.0 + np.abs(new))))
-            if same.all():
+            # equal infinities are close: an arc that leads nowhere stays so
+            if np.allclose(old, new, rtol=1e-9, atol=1e-9):
                 return w
         warnings.warn(f"expected_weights: the costs still moved after {rounds} rounds "
                       "(draws that mostly lead back): the drawn arcs are priced low")

@@ -51,7 +51,7 @@ class Router:
         self.lib = library
         self._graph = None
         self._points = None
-        self._draws = self._after_draw = None
+        self._draws = self._after_draw = self._ids = self._durations = None
 
     def invalidate(self):
         self._graph = None
@@ -59,10 +59,12 @@ class Router:
 
     def _segment_points(self):
         """Every archived segment's states stacked (M, D), the row each segment starts
-        and ends at, and its first and last cells; None without segments. Cached: every
-        new goal scans them all (a goal change is milliseconds, a rebuild is not)."""
+        and ends at, and its first and last cells; None without segments. Cached, with
+        the segments' ids and durations the graph is built from: every new goal scans
+        them all (a goal change is milliseconds, a rebuild is not)."""
         if self._points is None:
-            segs = [self.lib.segment(i) for i in self.lib.segment_ids()]
+            ids = np.asarray(self.lib.segment_ids(), np.int64)
+            segs = [self.lib.segment(i) for i in ids]
             if not segs:
                 return None
             ends = np.cumsum([len(s.states) for s in segs])
@@ -70,6 +72,7 @@ class Router:
                             np.concatenate([[0], ends[:-1]]), ends,
                             np.array([s.src for s in segs], np.int64),
                             np.array([s.dst for s in segs], np.int64))
+            self._ids, self._durations = ids, np.array([s.duration for s in segs])
             X, starts = self._points[:2]
             jumps = find_jumps(self.lib.space, X, starts, ends)
             self._draws = jump_outcomes(self.lib.space, X, jumps, self._points[4])
@@ -86,14 +89,14 @@ class Router:
         """The routing graph; a segment whose jump is a draw is a drawn arc
         (:func:`~.outcomes.jump_outcomes`)."""
         if self._graph is None:
-            lib = self.lib
-            ids = np.asarray(lib.segment_ids(), np.int64)
-            segs = [lib.segment(i) for i in ids]
             points = self._segment_points()
-            drawn = {} if points is None else self._draws
-            self._graph = RoutingGraph(lib.n_cells, [s.src for s in segs], [s.dst for s in segs],
-                                       [s.duration for s in segs], ids,
-                                       outcomes={int(ids[k]): c for k, c in drawn.items()})
+            if points is None:
+                self._graph = RoutingGraph(self.lib.n_cells, [], [], [], [])
+            else:
+                ids = self._ids
+                self._graph = RoutingGraph(
+                    self.lib.n_cells, points[3], points[4], self._durations, ids,
+                    outcomes={int(ids[k]): c for k, c in self._draws.items()})
         return self._graph
 
     def target_cells(self, goal):
@@ -102,8 +105,8 @@ class Router:
         segments that pass through it (a region smaller than a cell may hold no centre
         and no archived segment's end; a segment whose jump is a draw passes through
         only what it reaches before its jump: where a draw lands is not where its first
-        cell leads);
-        for a goal state: its cell and every cell whose centre is within t of it."""
+        cell leads); for a goal state: its cell and every cell whose centre is within t
+        of it."""
         lib = self.lib
         if not isinstance(goal, Region):
             c, _ = lib.locate(goal)
