@@ -377,6 +377,34 @@ def test_cube_task_goal_is_the_cube_position_whatever_the_arm_does():
     env.close()
 
 
+def test_puzzle_task_reads_the_buttons_and_its_goal_agrees_with_success():
+    """The puzzle's state holds each button's state as the environment has it; the goal
+    region bounds the buttons only and agrees with the environment's own success; and
+    every change of the buttons in data by the recipe is our press rule (the tuning
+    tasks' goals are drawn with it)."""
+    from crowdskill.envs.ogbench import task_for
+    from crowdskill.envs.ogbench_puzzle import press
+    task = task_for("puzzle-3x3-play-v0")
+    env = task.make_env()
+    init = [1, 0, 0, 1, 1, 0, 0, 0, 1]
+    for goal, solved in ((init, True), (press(init, 4, 3, 3).tolist(), False)):
+        s = task.reset(env, {"init_button_states": init, "goal_button_states": goal}, seed=2)
+        assert s.shape == (6 + 9,) and s[6:].tolist() == init
+        s, _, _, _, info = task.step(env, np.zeros(5))
+        assert s[6:].tolist() == list(info["button_states"]) == init
+        assert bool(info["success"]) == solved == bool(task.goal.contains(s[None])[0])
+        elsewhere = s.copy()
+        elsewhere[:6] = task.space.low[:6]   # the arm elsewhere: the same goal or not
+        assert bool(task.goal.contains(elsewhere[None])[0]) == solved
+    env.close()
+    data = ogbench_data.generate("puzzle-3x3-play-v0", episodes=1, seed=3)
+    B = task.observe(data["observations"])[:, 6:].astype(int)
+    changed = np.flatnonzero((B[1:] != B[:-1]).any(1))
+    assert len(changed) >= 5
+    for t in changed:
+        assert any(np.array_equal(press(B[t], i, 3, 3), B[t + 1]) for i in range(9)), t
+
+
 def test_cube_reach_is_in_the_cubes_frame_and_the_carry_lasts_while_held():
     """The reach's state does not depend on where the cube lies, nor on a quarter turn
     of it; the phase is carry once the held cube is off the table, and stays so while

@@ -38,7 +38,7 @@ import numpy as np
 
 from .goals import Region
 from .phases import Phase, Phases
-from .space import StateSpace, wrap_angle
+from .space import StateSpace, spread, wrap_angle
 
 ANGLE_ORDERS = (1, 2, 3, 4, 6)
 
@@ -156,7 +156,7 @@ class PhaseFinder:
             self.phases_ = Phases.single(space)
             return self
         moving = self._phase_that_moves_the_goal(space, episodes, labels, col)
-        data_spread = np.array([_spread(X[:, c], bool(p)) if X[:, c].std() >= 1e-3 * s else 0.0
+        data_spread = np.array([spread(X[:, c], bool(p)) if X[:, c].std() >= 1e-3 * s else 0.0
                                 for c, (p, s) in enumerate(zip(space.periodic, space.span))])
         name = space.names[col]
         names = {False: f"{name}-low", True: f"{name}-high"}
@@ -246,7 +246,7 @@ class PhaseFinder:
         # help on the cube's tuning data)
         held = [] if goal_phase else [
             c for c in range(space.dim) if c != col and data_spread[c] > 0
-            and _spread(V[:, c], bool(space.periodic[c])) <= self.exit_spread * data_spread[c]]
+            and spread(V[:, c], bool(space.periodic[c])) <= self.exit_spread * data_spread[c]]
         terms += [("dim", c) for c in held]
         named += [space.names[c] for c in held]
         chosen, scores = [], {}
@@ -350,17 +350,9 @@ def _about_mean(X, periodic):
     return out
 
 
-def _spread(a, periodic):
-    """The 10-90 % range of ``a`` (N,) (an angle's about its circular mean, wrapped):
-    a few odd values (a grasp of a cube that tumbled) do not decide it."""
-    if periodic:
-        a = wrap_angle(a - np.angle(np.exp(1j * a).mean()))
-    return float(np.subtract(*np.percentile(a, [90, 10])))
-
-
 def _spread_ratio(values, exits, periodic):
     """The spread of ``exits`` over that of ``values`` (:func:`_spread`)."""
-    return float(_spread(exits, periodic) / max(_spread(values, periodic), 1e-12))
+    return float(spread(exits, periodic) / max(spread(values, periodic), 1e-12))
 
 
 def _weighted_median(X, w):

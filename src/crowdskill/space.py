@@ -13,6 +13,15 @@ def wrap_angle(a):
     return (a + np.pi) % (2 * np.pi) - np.pi
 
 
+def spread(a, periodic=False):
+    """The 10-90 % range of values ``a`` (N,) (an angle's about its circular mean,
+    wrapped): a few odd values (a grasp of a cube that tumbled) do not decide it."""
+    a = np.asarray(a, np.float64)
+    if periodic:
+        a = wrap_angle(a - np.angle(np.exp(1j * a).mean()))
+    return float(np.subtract(*np.percentile(a, [90, 10])))
+
+
 class StateSpace:
     """A box of states with named dimensions.
 

@@ -193,7 +193,8 @@ def task_for(dataset, phases="data"):
     """The evaluation task of ``dataset``: :class:`OGBenchTask` for a pointmaze,
     :class:`~.ogbench_cube.CubeTask` for the single cube (play or noisy), its phases
     found in the data (``phases="data"``) or written by hand (``"hand"``; a maze has
-    one phase either way). The other manipulation datasets are made (``crowdskill data
+    one phase either way), :class:`~.ogbench_puzzle.PuzzleTask` for a puzzle (its
+    events found in the data). The other manipulation datasets are made (``crowdskill data
     ogbench``) but have no task yet. A task's ``fit_phases(demos)`` is called on the
     demonstrations before its libraries are built."""
     sp = spec(dataset)
@@ -202,9 +203,12 @@ def task_for(dataset, phases="data"):
     if sp.env_id == "cube-single-v0":
         from .ogbench_cube import CubeTask
         return CubeTask(dataset, phases=phases)
+    if sp.family == "puzzle":
+        from .ogbench_puzzle import PuzzleTask
+        return PuzzleTask(dataset, phases=phases)
     raise UnknownName(f"{dataset}: its data are made here (crowdskill data ogbench), but "
-                      "there is no evaluation task for it yet (the point mazes and the "
-                      "single cube have one)")
+                      "there is no evaluation task for it yet (the point mazes, the "
+                      "single cube and the puzzles have one)")
 
 
 class OGBenchTask:

@@ -25,7 +25,7 @@ from ..evaluation import Provenance, ledger, run_episode, summarise, write_resul
 from ..evaluation.seeds import role_of, role_rng
 from . import add_control_argument, add_phases_argument
 from ..library import KnowledgeLibrary
-from ..synthesis import PhasedController
+from ..synthesis import EventController, PhasedController
 from . import ogbench_data
 
 TASK_IDS = (1, 2, 3, 4, 5)
@@ -156,12 +156,12 @@ def build_libraries(task, demos, factor=1.0, path=None, cell_size=None):
             Path(path).with_name(f"{Path(path).stem}.{ph.name}{Path(path).suffix}"))
         lib, i = build_library(ph.space, task.controls, per[ph.name], path=where,
                                cell_size=cell_size, factor=factor)
-        counts = {k: i[k] for k in ("transitions", "episodes")}  # every phase's the same
         libs[ph.name] = lib
         phases[ph.name] = {"cells": lib.n_cells, "segments": lib.stats()["segments"],
                            "cell_size": i["cell_size"], "build_s": i["build_s"],
                            "dims": ph.space.names}
-    info = {**counts, "cells": sum(v["cells"] for v in phases.values()),
+    info = {"transitions": int(sum(len(d.controls) for d in demos)), "episodes": len(demos),
+            "cells": sum(v["cells"] for v in phases.values()),
             "segments": sum(v["segments"] for v in phases.values()),
             "build_s": sum(v["build_s"] for v in phases.values())}
     if len(phases) == 1:
@@ -189,9 +189,13 @@ def graph_search_applies(task):
 
 def make_policy(name, task, libs, demos, p, seed=0):
     """One method with its parameters ``p``: crowdskill on the task's phase libraries
-    ``libs`` (:func:`build_libraries`), plain graph search on the one library of a
+    ``libs`` (:func:`build_libraries`; the events of a task that has them, one at a
+    time: :class:`~crowdskill.synthesis.EventController`), plain graph search on the one library of a
     one-phase task, GCBC on the demonstrations, its goals given in the task's
     ``goal_dims``."""
+    if name == "crowdskill" and getattr(task, "events", None) is not None:
+        return EventController(task.events, task.phases, libs, seed=seed,
+                               **without_cell_size(p))
     if name == "crowdskill":
         return PhasedController(task.phases, libs, seed=seed, **without_cell_size(p))
     if name == "graph_search":
@@ -392,9 +396,10 @@ def _plot(task, libs, shown, path):
     Path(path).parent.mkdir(parents=True, exist_ok=True)
     fig, ax = plt.subplots(figsize=(7, 6))
     maze = task.maze_map
-    # the maze's (x, y); on the table, the cube's
-    i, j = (0, 1) if maze is not None else (task.space.names.index("cube_x"),
-                                            task.space.names.index("cube_y"))
+    # the maze's (x, y); on the table, the cube's; a task's own (the puzzle's effector)
+    names = getattr(task, "plot_dims", None) or (
+        task.space.names[:2] if maze is not None else ("cube_x", "cube_y"))
+    i, j = (task.space.names.index(n) for n in names)
     lo, hi = task.space.low, task.space.high
     if maze is not None:
         ax.imshow(maze, cmap="Greys", origin="lower", extent=(lo[0], hi[0], lo[1], hi[1]),

@@ -79,7 +79,10 @@ MIN_MOVE = 0.15
 
 def tuning_sampler(task):
     """``sampler(rng) -> start`` by the module's rule: ``{"init_ij", "goal_ij"}`` in a
-    maze, ``{"init_xyzs", "goal_xyzs"}`` on the cube's table."""
+    maze, ``{"init_xyzs", "goal_xyzs"}`` on the cube's table, a task's own where it
+    draws them (the puzzle's buttons: ``task.tuning_sampler()``)."""
+    if hasattr(task, "tuning_sampler"):
+        return task.tuning_sampler()
     if task.maze_map is None:
         return _table_sampler()
     maze_map = task.maze_map

@@ -6,11 +6,14 @@
 - :mod:`.recovery`: stalled routes, cells without a route, states off the library.
 - :mod:`.goal_conditioned`: a new goal per episode without refitting.
 - :mod:`.phased`: a task in phases, one goal-conditioned controller per phase.
+- :mod:`.events`: a task on discrete goal dimensions, one event at a time.
 """
 from .controller import Decision, SkillController
+from .events import EventController
 from .goal_conditioned import GoalConditioned
 from .phased import PhasedController
 from .training import fit_hyperparameters, pairs, relative_mask
 
-__all__ = ["SkillController", "Decision", "GoalConditioned", "PhasedController", "pairs",
+__all__ = ["SkillController", "Decision", "GoalConditioned", "PhasedController",
+           "EventController", "pairs",
            "relative_mask", "fit_hyperparameters"]
