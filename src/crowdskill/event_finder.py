@@ -17,7 +17,10 @@ dimensions its goal is on.
    ``exit_spread`` of their range: the puzzle's gripper, kept closed, without which
    the fingers straddle a button instead of pressing it). Each kind's trigger is a box
    around the median of its events (an angle's circular mean), each side's half-width
-   the ``coverage`` quantile of their distances from it along that dimension.
+   the ``coverage`` quantile of their distances from it along that dimension; its
+   *approach distance* is how far from the trigger the effector was ``approach_steps``
+   before the event (the median, in normalised coordinates): where a controller that
+   pressed and bounced back goes to come down again.
 4. **Which event next** (:class:`EventModel`): the goal's configuration is reached by
    a sequence of events, each kind assumed possible from every configuration with the
    effect it had in the data; breadth-first search from the goal gives every
@@ -55,13 +58,16 @@ class EventModel:
     dimensions of ``skill_space`` in their own units; ``goal_cols``: the goal
     dimensions' columns in the task's state."""
 
-    def __init__(self, goal_cols, values, effects, skill_space, centres, half_widths):
+    def __init__(self, goal_cols, values, effects, skill_space, centres, half_widths,
+                 approach_distances=None):
         self.goal_cols = np.asarray(goal_cols, int)
         self.values = np.asarray(values, np.int64)
         self.effects = np.asarray(effects, np.int64).reshape(-1, len(self.values))
         self.skill_space = skill_space
         self.centres = np.asarray(centres, np.float64)
         self.half_widths = np.asarray(half_widths, np.float64)
+        self.approach_distances = (np.zeros(len(self.centres)) if approach_distances is None
+                                   else np.asarray(approach_distances, np.float64))
         n = int(np.prod(self.values))
         if n > MAX_CONFIGURATIONS:
             raise ValueError(f"{n} configurations of the goal's dimensions: more than the "
@@ -135,6 +141,13 @@ class EventModel:
             start = t + 1
         return out
 
+    def distance_to_trigger(self, kind, x):
+        """How far skill state ``x`` (S,) is from kind ``kind``'s trigger centre
+        (normalised coordinates of ``skill_space``)."""
+        sp = self.skill_space
+        return float(np.linalg.norm(sp.encode(np.asarray(x)[None])[0]
+                                    - sp.encode(self.centres[kind][None])[0]))
+
     def trigger(self, kind):
         """Kind ``kind``'s trigger as a :class:`Region` on ``skill_space``."""
         c, h, sp = self.centres[kind], self.half_widths[kind], self.skill_space
@@ -147,15 +160,17 @@ class EventFinder:
     ``fit(space, demos)`` reads demonstrations whose states (N, D) are in ``space`` and
     sets ``model_``, ``phases_`` and ``report_``."""
 
-    def __init__(self, goal_dims, atol=1e-3, min_events=10, exit_spread=0.2, coverage=0.9):
+    def __init__(self, goal_dims, atol=1e-3, min_events=10, exit_spread=0.2, coverage=0.9,
+                 approach_steps=5):
         self.goal_dims = tuple(goal_dims)
         if not self.goal_dims:
             raise ValueError("goal_dims: the dimensions the task's goal is on, at least one")
         for name, v in (("exit_spread", exit_spread), ("coverage", coverage)):
             if not 0.0 < v <= 1.0:
                 raise ValueError(f"{name} must be in (0, 1], got {v}")
-        if min_events < 2 or not atol > 0:
-            raise ValueError("min_events must be >= 2 and atol > 0")
+        if min_events < 2 or not atol > 0 or approach_steps < 1:
+            raise ValueError("min_events must be >= 2, atol > 0 and approach_steps >= 1")
+        self.approach_steps = int(approach_steps)
         self.atol, self.min_events = float(atol), int(min_events)
         self.exit_spread, self.coverage = float(exit_spread), float(coverage)
 
@@ -175,7 +190,7 @@ class EventFinder:
             raise ValueError(f"goal dimensions {bad or list(self.goal_dims)} are not "
                              "discrete (integers from 0): no events to find")
         values = np.rint(G).max(0).astype(np.int64) + 1
-        effects, triggers = self._events(episodes, cols, values)
+        effects, triggers, before = self._events(episodes, cols, values)
         kinds = [e for e in effects if len(triggers[e]) >= self.min_events]
         if not kinds:
             raise ValueError(f"no kind of event happens {self.min_events} times or more")
@@ -193,17 +208,19 @@ class EventFinder:
                 and np.ptp(X[:, c]) > 0 and data_spread[c] <= self.exit_spread * space.span[c]]
         skill = sorted(telling + held)
         sub = subspace(space, [space.names[c] for c in skill])
-        centres, widths, report = [], [], []
+        centres, widths, approach, report = [], [], [], []
         for e in kinds:
             T = np.array(triggers[e])[:, skill]
             c = _centre(T, sub.periodic)
             h = np.quantile(np.abs(sub.difference(T, c)), self.coverage, axis=0)
             centres.append(c)
             widths.append(np.maximum(h, 1e-6 * sub.span))
+            B = sub.encode(np.array(before[e])[:, skill]) if before[e] else sub.encode(c[None])
+            approach.append(float(np.median(np.linalg.norm(B - sub.encode(c[None]), axis=1))))
             report.append({"changes": [self.goal_dims[k] for k in np.flatnonzero(e)],
                            "events": len(triggers[e]), "at": c.tolist(),
-                           "half_widths": widths[-1].tolist()})
-        self.model_ = EventModel(cols, values, kinds, sub, centres, widths)
+                           "half_widths": widths[-1].tolist(), "approach_distance": approach[-1]})
+        self.model_ = EventModel(cols, values, kinds, sub, centres, widths, approach)
         self.phases_ = EventPhases(space, sub, self.model_)
         seen = len({tuple(r) for r in np.rint(G).astype(np.int64)})
         self.report_ = {"goal_dims": list(self.goal_dims), "values": values.tolist(),
@@ -214,15 +231,20 @@ class EventFinder:
                         "kinds": report}
         return self
 
-    @staticmethod
-    def _events(episodes, cols, values):
+    def _events(self, episodes, cols, values):
         """``{effect: [state after the event, ...]}`` over every step of every episode
-        after which the goal's dimensions differ."""
-        triggers = {}
+        after which the goal's dimensions differ, and ``{effect: [state
+        approach_steps before it, ...]}`` (where no other event came between)."""
+        triggers, before = {}, {}
         for S in episodes:
+            last = -1
             for t, effect in _jumps(S, cols, values):
                 triggers.setdefault(effect, []).append(S[t + 1])
-        return list(triggers), triggers
+                b = before.setdefault(effect, [])
+                if t + 1 - self.approach_steps > last:
+                    b.append(S[t + 1 - self.approach_steps])
+                last = t + 1
+        return list(triggers), triggers, before
 
 
 class EventPhases(Phases):
